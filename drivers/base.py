@@ -1,0 +1,93 @@
+"""The one interface every robot adapter implements (ros2_control-style lifecycle).
+
+Joint arrays are always in the driver's *hardware* order (``joint_names``); the daemon
+maps them to policy order by name, never by index.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A problem a driver saw (actuator error code, lost reply, bad packet...)."""
+
+    source: str  # e.g. "fsa:l_knee_pitch", "h1:lowstate"
+    kind: str  # e.g. "timeout", "error_code", "crc", "bus_error"
+    value: float = 0.0
+    message: str = ""
+
+
+@dataclass
+class ImuState:
+    quat: np.ndarray  # (4,) w, x, y, z: base (pelvis) orientation in the world frame
+    gyro: np.ndarray  # (3,) rad/s, base frame
+    acc: np.ndarray  # (3,) m/s^2, base frame (specific force, +z up when standing)
+
+
+@dataclass
+class RobotState:
+    stamp: float  # seconds, time.monotonic() of the host when the sample arrived
+    q: np.ndarray  # (n,) rad, hardware order
+    dq: np.ndarray  # (n,) rad/s
+    tau: np.ndarray  # (n,) N*m, estimated
+    imu: ImuState
+    seq: int = 0  # source sequence number (tick counter), 0 when unknown
+
+
+@dataclass
+class JointCommand:
+    """Per-joint PD targets, applied by the motor as tau = kp(q-q_m) + kd(dq-dq_m) + tau_ff."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau_ff: np.ndarray
+
+    @classmethod
+    def damping(cls, n: int, kd: np.ndarray | float) -> "JointCommand":
+        z = np.zeros(n)
+        return cls(q=z.copy(), dq=z.copy(), kp=z.copy(), kd=np.broadcast_to(kd, (n,)).astype(float), tau_ff=z.copy())
+
+    @classmethod
+    def zero_torque(cls, n: int) -> "JointCommand":
+        return cls.damping(n, 0.0)
+
+
+@dataclass
+class DriverInfo:
+    name: str
+    extras: dict = field(default_factory=dict)
+
+
+class Driver(ABC):
+    """start -> (read, write)* -> stop. ``read`` never blocks for long; ``write`` never raises
+    for a bad command (the daemon validates before writing)."""
+
+    joint_names: tuple[str, ...]
+
+    @abstractmethod
+    def start(self) -> None: ...
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Leave the robot safe (damping kept up where the transport allows) and release it."""
+
+    @abstractmethod
+    def read(self) -> RobotState | None:
+        """The newest state, or None when nothing arrived since the last read."""
+
+    @abstractmethod
+    def write(self, cmd: JointCommand) -> None: ...
+
+    def poll_faults(self) -> list[Fault]:
+        """Faults seen since the last call (drained)."""
+        return []
+
+    def stats(self) -> dict:
+        """Counters for the summary (rejected packets, timeouts...)."""
+        return {}
