@@ -1,0 +1,103 @@
+# Fourier GR-1 (T1 default, T2 selectable with variant / --variant). Figures: shared/facts/fourier-gr1.md.
+# hardware_joints is the SDK (URDF) order; joints are matched by name everywhere. Arm, waist, head and wrist
+# limits and efforts not in the facts are approximations.
+robot: gr1
+variant: T1
+variants:
+  T1:
+    model_file: gr1_t1.xml
+    effort: {}
+  T2:
+    model_file: gr1_t2.xml
+    effort: {l_hip_roll: 84.2, l_hip_yaw: 65.0, l_hip_pitch: 135.0, l_knee_pitch: 135.0, l_ankle_pitch: 41.7, l_ankle_roll: 41.7,
+      r_hip_roll: 84.2, r_hip_yaw: 65.0, r_hip_pitch: 135.0, r_knee_pitch: 135.0, r_ankle_pitch: 41.7, r_ankle_roll: 41.7}
+model:
+  file: gr1_t1.xml
+  base_body: base
+  foot_bodies: [l_foot, r_foot]
+nominal_base_height: 0.9
+hardware_joints: [l_hip_roll, l_hip_yaw, l_hip_pitch, l_knee_pitch, l_ankle_pitch, l_ankle_roll, r_hip_roll, r_hip_yaw,
+  r_hip_pitch, r_knee_pitch, r_ankle_pitch, r_ankle_roll, waist_yaw, waist_pitch, waist_roll, head_yaw, head_roll,
+  head_pitch, l_shoulder_pitch, l_shoulder_roll, l_shoulder_yaw, l_elbow_pitch, l_wrist_yaw, l_wrist_pitch, l_wrist_roll,
+  r_shoulder_pitch, r_shoulder_roll, r_shoulder_yaw, r_elbow_pitch, r_wrist_yaw, r_wrist_pitch, r_wrist_roll]
+limits:
+  l_hip_roll: {lower: -0.09, upper: 0.79, velocity: 12.0, effort: 48.0}
+  l_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 12.0, effort: 66.0}
+  l_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 12.0, effort: 225.0}
+  l_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 12.0, effort: 225.0}
+  l_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 12.0, effort: 15.0}
+  l_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 12.0, effort: 30.0}
+  r_hip_roll: {lower: -0.79, upper: 0.09, velocity: 12.0, effort: 48.0}
+  r_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 12.0, effort: 66.0}
+  r_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 12.0, effort: 225.0}
+  r_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 12.0, effort: 225.0}
+  r_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 12.0, effort: 15.0}
+  r_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 12.0, effort: 30.0}
+  waist_yaw: {lower: -1.05, upper: 1.05, velocity: 8.0, effort: 66.0}
+  waist_pitch: {lower: -0.52, upper: 1.22, velocity: 8.0, effort: 66.0}
+  waist_roll: {lower: -0.7, upper: 0.7, velocity: 8.0, effort: 66.0}
+  head_yaw: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
+  head_roll: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
+  head_pitch: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
+  l_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 8.0, effort: 38.0}
+  l_shoulder_roll: {lower: -0.57, upper: 3.27, velocity: 8.0, effort: 38.0}
+  l_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 8.0, effort: 30.0}
+  l_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 8.0, effort: 30.0}
+  l_wrist_yaw: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+  l_wrist_pitch: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+  l_wrist_roll: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+  r_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 8.0, effort: 38.0}
+  r_shoulder_roll: {lower: -3.27, upper: 0.57, velocity: 8.0, effort: 38.0}
+  r_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 8.0, effort: 30.0}
+  r_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 8.0, effort: 30.0}
+  r_wrist_yaw: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+  r_wrist_pitch: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+  r_wrist_roll: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
+default_pose: {l_hip_roll: 0.0, l_hip_yaw: 0.0, l_hip_pitch: -0.2618, l_knee_pitch: 0.5236, l_ankle_pitch: -0.2618,
+  l_ankle_roll: 0.0, r_hip_roll: 0.0, r_hip_yaw: 0.0, r_hip_pitch: -0.2618, r_knee_pitch: 0.5236, r_ankle_pitch: -0.2618,
+  r_ankle_roll: 0.0, waist_yaw: 0.0, waist_pitch: 0.0, waist_roll: 0.0, head_yaw: 0.0, head_roll: 0.0, head_pitch: 0.0,
+  l_shoulder_pitch: 0.0, l_shoulder_roll: 0.2, l_shoulder_yaw: 0.0, l_elbow_pitch: -0.3, l_wrist_yaw: 0.0, l_wrist_pitch: 0.0,
+  l_wrist_roll: 0.0, r_shoulder_pitch: 0.0, r_shoulder_roll: -0.2, r_shoulder_yaw: 0.0, r_elbow_pitch: -0.3, r_wrist_yaw: 0.0,
+  r_wrist_pitch: 0.0, r_wrist_roll: 0.0}
+policy:
+  joints: [l_hip_roll, l_hip_yaw, l_hip_pitch, l_knee_pitch, l_ankle_pitch, l_ankle_roll, r_hip_roll, r_hip_yaw,
+    r_hip_pitch, r_knee_pitch, r_ankle_pitch, r_ankle_roll, waist_yaw, waist_pitch, waist_roll, l_shoulder_pitch,
+    l_shoulder_roll, l_shoulder_yaw, l_elbow_pitch, r_shoulder_pitch, r_shoulder_roll, r_shoulder_yaw, r_elbow_pitch]
+  kp: {l_hip_roll: 251.6, l_hip_yaw: 362.5, l_hip_pitch: 200.0, l_knee_pitch: 200.0, l_ankle_pitch: 10.98, l_ankle_roll: 10.98,
+    r_hip_roll: 251.6, r_hip_yaw: 362.5, r_hip_pitch: 200.0, r_knee_pitch: 200.0, r_ankle_pitch: 10.98, r_ankle_roll: 10.98,
+    waist_yaw: 362.5, waist_pitch: 362.5, waist_roll: 362.5, l_shoulder_pitch: 92.85, l_shoulder_roll: 92.85, l_shoulder_yaw: 112.06,
+    l_elbow_pitch: 112.06, r_shoulder_pitch: 92.85, r_shoulder_roll: 92.85, r_shoulder_yaw: 112.06, r_elbow_pitch: 112.06}
+  kd: {l_hip_roll: 14.7, l_hip_yaw: 10.1, l_hip_pitch: 11.0, l_knee_pitch: 11.0, l_ankle_pitch: 0.6, l_ankle_roll: 0.6,
+    r_hip_roll: 14.7, r_hip_yaw: 10.1, r_hip_pitch: 11.0, r_knee_pitch: 11.0, r_ankle_pitch: 0.6, r_ankle_roll: 0.6,
+    waist_yaw: 10.1, waist_pitch: 10.1, waist_roll: 10.1, l_shoulder_pitch: 2.575, l_shoulder_roll: 2.575, l_shoulder_yaw: 3.1,
+    l_elbow_pitch: 3.1, r_shoulder_pitch: 2.575, r_shoulder_roll: 2.575, r_shoulder_yaw: 3.1, r_elbow_pitch: 3.1}
+  action_scale: 0.25
+  action_clip: 100.0
+  history_length: 6
+  history_order: newest_first
+  heights: {nx: 12, ny: 8, length_x: 1.2, length_y: 0.8, offset: -0.9, scale: 1.0, clip: 1.0}
+stand:
+  kp: {l_hip_roll: 251.6, l_hip_yaw: 362.5, l_hip_pitch: 200.0, l_knee_pitch: 200.0, l_ankle_pitch: 10.98, l_ankle_roll: 10.98,
+    r_hip_roll: 251.6, r_hip_yaw: 362.5, r_hip_pitch: 200.0, r_knee_pitch: 200.0, r_ankle_pitch: 10.98, r_ankle_roll: 10.98,
+    waist_yaw: 362.5, waist_pitch: 362.5, waist_roll: 362.5, head_yaw: 10.0, head_roll: 10.0, head_pitch: 10.0,
+    l_shoulder_pitch: 92.85, l_shoulder_roll: 92.85, l_shoulder_yaw: 112.06, l_elbow_pitch: 112.06, l_wrist_yaw: 10.0,
+    l_wrist_pitch: 10.0, l_wrist_roll: 10.0, r_shoulder_pitch: 92.85, r_shoulder_roll: 92.85, r_shoulder_yaw: 112.06,
+    r_elbow_pitch: 112.06, r_wrist_yaw: 10.0, r_wrist_pitch: 10.0, r_wrist_roll: 10.0}
+  kd: {l_hip_roll: 14.7, l_hip_yaw: 10.1, l_hip_pitch: 11.0, l_knee_pitch: 11.0, l_ankle_pitch: 0.6, l_ankle_roll: 0.6,
+    r_hip_roll: 14.7, r_hip_yaw: 10.1, r_hip_pitch: 11.0, r_knee_pitch: 11.0, r_ankle_pitch: 0.6, r_ankle_roll: 0.6,
+    waist_yaw: 10.1, waist_pitch: 10.1, waist_roll: 10.1, head_yaw: 1.0, head_roll: 1.0, head_pitch: 1.0, l_shoulder_pitch: 2.575,
+    l_shoulder_roll: 2.575, l_shoulder_yaw: 3.1, l_elbow_pitch: 3.1, l_wrist_yaw: 1.0, l_wrist_pitch: 1.0, l_wrist_roll: 1.0,
+    r_shoulder_pitch: 2.575, r_shoulder_roll: 2.575, r_shoulder_yaw: 3.1, r_elbow_pitch: 3.1, r_wrist_yaw: 1.0,
+    r_wrist_pitch: 1.0, r_wrist_roll: 1.0}
+  standup_s: 2.0
+  damping_kd: 5.0
+imu:
+  body: base
+  pos: [-0.0648, 0.0, -0.0596]
+  rpy: [3.141592653589793, 0.0, 0.0]
+lidar:
+  body: head_pitch_link
+  pos: [0.08, 0.0, 0.1]
+  rpy: [3.141592653589793, 0.0, 0.0]
+safety: {state_timeout_s: 0.1, max_tilt_rad: 0.8, base_height_min: 0.5, soft_limit_margin: 0.02}
+transports: {}

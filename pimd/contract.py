@@ -1,0 +1,212 @@
+"""The policy contract: everything a deployed network assumes about its inputs and outputs.
+
+The trainer writes it into checkpoints, the exporter embeds it in every artifact, and the
+daemon refuses an artifact whose contract does not fit the robot config."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pimd.errors import ContractError
+from pimd.robot_config import HeightGridConfig, RobotConfig
+from pimd.typed_config import from_dict, to_dict
+
+CONTRACT_VERSION = 1
+# One-step observation terms the observer knows, with their size (n = number of policy joints).
+TERM_DIMS = {
+    "commands": lambda n: 3,
+    "base_ang_vel": lambda n: 3,
+    "projected_gravity": lambda n: 3,
+    "joint_pos": lambda n: n,
+    "joint_vel": lambda n: n,
+    "last_action": lambda n: n,
+}
+DEFAULT_TERM_SCALES = {
+    "commands": (2.0, 2.0, 0.25),
+    "base_ang_vel": (0.25,),
+    "projected_gravity": (1.0,),
+    "joint_pos": (1.0,),
+    "joint_vel": (0.05,),
+    "last_action": (1.0,),
+}
+
+
+@dataclass(frozen=True)
+class ObsTerm:
+    name: str
+    dim: int
+    scale: tuple[float, ...]  # one value, or one per element
+
+    def scale_vector(self) -> np.ndarray:
+        return np.broadcast_to(np.asarray(self.scale, dtype=np.float32), (self.dim,)).copy()
+
+
+@dataclass(frozen=True)
+class HeightGrid:
+    nx: int
+    ny: int
+    length_x: float
+    length_y: float
+    offset: float
+    scale: float
+    clip: float
+
+    @property
+    def size(self) -> int:
+        return self.nx * self.ny
+
+    def points(self) -> np.ndarray:
+        """(nx*ny, 2) sample offsets in the yaw-aligned base frame, cell centres, x-major."""
+        xs = (np.arange(self.nx) + 0.5) * self.length_x / self.nx - self.length_x / 2
+        ys = (np.arange(self.ny) + 0.5) * self.length_y / self.ny - self.length_y / 2
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+    def encode(self, terrain_z: np.ndarray, base_z: float) -> np.ndarray:
+        rel = np.asarray(terrain_z, dtype=np.float64) - base_z - self.offset
+        return (np.clip(rel, -self.clip, self.clip) * self.scale).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PolicyContract:
+    kind: Literal["pim", "him", "stand"]
+    robot: str
+    joint_names: tuple[str, ...]
+    default_joint_pos: tuple[float, ...]
+    kp: tuple[float, ...]
+    kd: tuple[float, ...]
+    action_scale: tuple[float, ...]
+    action_clip: float
+    obs_terms: tuple[ObsTerm, ...]
+    obs_clip: float
+    history_length: int
+    history_order: Literal["newest_first", "newest_last"]
+    heights: HeightGrid | None
+    dt: float
+    decimation: int
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...] = ("actions",)
+    version: int = CONTRACT_VERSION
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def one_step_dim(self) -> int:
+        return sum(t.dim for t in self.obs_terms)
+
+    @property
+    def obs_history_dim(self) -> int:
+        return self.one_step_dim * self.history_length
+
+    @property
+    def n_heights(self) -> int:
+        return 0 if self.heights is None else self.heights.size
+
+    def observation_names(self) -> list[str]:
+        """Flat names of one step's elements, e.g. 'joint_pos/left_knee_joint'."""
+        names = []
+        for t in self.obs_terms:
+            if t.dim == self.n_actions and t.name.startswith(("joint_", "last_")):
+                names += [f"{t.name}/{j}" for j in self.joint_names]
+            else:
+                names += [f"{t.name}/{i}" for i in range(t.dim)]
+        return names
+
+    def validate(self, where: str, path: str) -> None:
+        n = self.n_actions
+        for name in ("default_joint_pos", "kp", "kd", "action_scale"):
+            if len(getattr(self, name)) != n:
+                raise ContractError(f"{where}: contract field '{name}' has {len(getattr(self, name))} values for {n} joints")
+        for t in self.obs_terms:
+            if t.name not in TERM_DIMS:
+                raise ContractError(f"{where}: contract obs term '{t.name}' is unknown (known: {', '.join(TERM_DIMS)})")
+            if t.dim != TERM_DIMS[t.name](n):
+                raise ContractError(f"{where}: contract obs term '{t.name}' has dim {t.dim}, expected {TERM_DIMS[t.name](n)}")
+            if len(t.scale) not in (1, t.dim):
+                raise ContractError(f"{where}: contract obs term '{t.name}' has {len(t.scale)} scales for dim {t.dim}")
+        want_inputs = ("obs_history", "heights") if self.heights is not None else ("obs_history",)
+        if tuple(self.input_names) != want_inputs:
+            raise ContractError(f"{where}: contract input_names {list(self.input_names)} should be {list(want_inputs)}")
+        if self.history_length < 1 or self.decimation < 1 or self.dt <= 0:
+            raise ContractError(f"{where}: contract history_length/decimation/dt must be positive")
+        if self.version != CONTRACT_VERSION:
+            raise ContractError(f"{where}: contract version {self.version} is not supported (this pimd reads {CONTRACT_VERSION})")
+
+    # --- serialisation -------------------------------------------------------------
+    def to_json(self) -> str:
+        return json.dumps(to_dict(self), separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str, where: str) -> "PolicyContract":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ContractError(f"{where}: embedded contract is not valid JSON: {e}") from None
+        return from_dict(cls, data, f"{where} (embedded contract)")
+
+    # --- building and checking -----------------------------------------------------
+    @classmethod
+    def for_robot(cls, robot: RobotConfig, kind: Literal["pim", "him", "stand"] = "pim", *,
+                  gains: Literal["policy", "stand"] = "policy") -> "PolicyContract":
+        """The robot config's default contract; `stand` gains for the bundled stand-only policy."""
+        pol = robot.policy
+        joints = pol.joints
+        n = len(joints)
+        src = robot.stand if gains == "stand" else pol
+        terms = tuple(ObsTerm(name, TERM_DIMS[name](n), DEFAULT_TERM_SCALES[name]) for name in TERM_DIMS)
+        heights = None if kind == "him" else _grid(pol.heights)
+        return cls(
+            kind=kind,
+            robot=robot.robot,
+            joint_names=joints,
+            default_joint_pos=tuple(robot.default_pose[j] for j in joints),
+            kp=tuple(src.kp[j] for j in joints),
+            kd=tuple(src.kd[j] for j in joints),
+            action_scale=(pol.action_scale,) * n,
+            action_clip=pol.action_clip,
+            obs_terms=terms,
+            obs_clip=100.0,
+            history_length=pol.history_length,
+            history_order=pol.history_order,
+            heights=heights,
+            dt=0.02,
+            decimation=10,
+            input_names=("obs_history", "heights") if heights is not None else ("obs_history",),
+        )
+
+    def check_against(self, robot: RobotConfig, where: str) -> None:
+        """Refuse a policy made for another robot or another observation layout."""
+        if self.robot != robot.robot:
+            raise ContractError(f"{where}: policy is for robot '{self.robot}', config is '{robot.robot}'")
+        known = set(robot.joint_names)
+        missing = [j for j in self.joint_names if j not in known]
+        if missing:
+            raise ContractError(f"{where}: policy joint '{missing[0]}' is not a joint of {robot.robot} ({robot.source})")
+        # Order may differ (joints are mapped by name); the set may not.
+        differ = sorted(set(self.joint_names) ^ set(robot.policy.joints))
+        if differ:
+            raise ContractError(f"{where}: policy has {self.n_actions} joints, config policy.joints has "
+                                f"{len(robot.policy.joints)}; they differ in {differ[:3]}")
+        want = robot.policy.heights
+        if self.heights is not None and (self.heights.nx, self.heights.ny) != (want.nx, want.ny):
+            raise ContractError(f"{where}: policy height grid {self.heights.nx}x{self.heights.ny} does not match "
+                                f"the config's {want.nx}x{want.ny}")
+        if self.heights is not None and (abs(self.heights.length_x - want.length_x) > 1e-6
+                                         or abs(self.heights.length_y - want.length_y) > 1e-6):
+            raise ContractError(f"{where}: policy height grid covers {self.heights.length_x}x{self.heights.length_y} m, "
+                                f"config {want.length_x}x{want.length_y} m")
+        for j, q in zip(self.joint_names, self.default_joint_pos):
+            lim = robot.limits[j]
+            if not lim.lower <= q <= lim.upper:
+                raise ContractError(f"{where}: policy default pose {j}={q} is outside the config limits "
+                                    f"[{lim.lower}, {lim.upper}]")
+
+
+def _grid(h: HeightGridConfig) -> HeightGrid:
+    return HeightGrid(nx=h.nx, ny=h.ny, length_x=h.length_x, length_y=h.length_y,
+                      offset=h.offset, scale=h.scale, clip=h.clip)

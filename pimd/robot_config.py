@@ -1,0 +1,194 @@
+"""Robot configuration (config/robots/<robot>.yaml): hardware joints, limits, poses, gains,
+sensors, safety thresholds and transport settings, validated on load."""
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from pimd.errors import ConfigError
+from pimd.typed_config import from_dict
+
+ROBOTS = ("h1", "gr1")
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    lower: float
+    upper: float
+    velocity: float
+    effort: float
+
+    def validate(self, where: str, path: str) -> None:
+        if not self.lower < self.upper:
+            raise ConfigError(f"{where}: field '{path}': lower {self.lower} is not below upper {self.upper}")
+        for name in ("velocity", "effort"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{where}: field '{path}.{name}': must be positive, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class HeightGridConfig:
+    """The policy's height samples: nx along x over length_x by ny along y over length_y,
+    centred on the base in a gravity- and yaw-aligned frame; value =
+    clip(z_terrain - z_base - offset, -clip, clip) * scale."""
+
+    nx: int = 12
+    ny: int = 8
+    length_x: float = 1.2
+    length_y: float = 0.8
+    offset: float = -1.0
+    scale: float = 1.0
+    clip: float = 1.0
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Defaults for the policy contract a trainer writes for this robot."""
+
+    joints: tuple[str, ...]
+    kp: dict[str, float]
+    kd: dict[str, float]
+    action_scale: float
+    action_clip: float = 100.0
+    history_length: int = 6
+    history_order: Literal["newest_first", "newest_last"] = "newest_first"
+    heights: HeightGridConfig = field(default_factory=HeightGridConfig)
+
+
+@dataclass(frozen=True)
+class StandConfig:
+    """Gains and timing of the daemon's own modes (stand-up, hold, damp)."""
+
+    kp: dict[str, float]
+    kd: dict[str, float]
+    standup_s: float = 2.0
+    damping_kd: float = 8.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    file: str  # relative to config/models/, or an absolute path to any MJCF with these joint names
+    base_body: str
+    foot_bodies: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class SensorMount:
+    body: str
+    pos: Vec3
+    rpy: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    state_timeout_s: float = 0.1
+    max_tilt_rad: float = 0.8
+    base_height_min: float = 0.5
+    soft_limit_margin: float = 0.02  # rad inside the hard joint limits
+
+
+@dataclass(frozen=True)
+class VariantConfig:
+    model_file: str
+    effort: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    robot: Literal["h1", "gr1"]
+    model: ModelConfig
+    hardware_joints: tuple[str | None, ...]  # hardware slot order; None = unused slot
+    limits: dict[str, JointLimits]
+    default_pose: dict[str, float]
+    policy: PolicyConfig
+    stand: StandConfig
+    imu: SensorMount
+    safety: SafetyConfig
+    nominal_base_height: float
+    lidar: SensorMount | None = None
+    variant: str | None = None
+    variants: dict[str, VariantConfig] = field(default_factory=dict)
+    transports: dict[str, dict[str, Any]] = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Hardware joints in hardware order, unused slots skipped."""
+        return tuple(j for j in self.hardware_joints if j is not None)
+
+    @property
+    def model_path(self) -> Path:
+        p = Path(self.model.file)
+        return p if p.is_absolute() else models_dir() / p
+
+    def validate(self, where: str, path: str) -> None:
+        names = self.joint_names
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise ConfigError(f"{where}: field 'hardware_joints': joint '{dup}' listed twice")
+        known = set(names)
+
+        def need(field_name: str, mapping: dict, required: tuple[str, ...]) -> None:
+            for key in mapping:
+                if key not in known:
+                    raise ConfigError(f"{where}: field '{field_name}.{key}': not a hardware joint")
+            for key in required:
+                if key not in mapping:
+                    raise ConfigError(f"{where}: field '{field_name}.{key}': missing")
+
+        need("limits", self.limits, names)
+        need("default_pose", self.default_pose, names)
+        need("stand.kp", self.stand.kp, names)
+        need("stand.kd", self.stand.kd, names)
+        for j in self.policy.joints:
+            if j not in known:
+                raise ConfigError(f"{where}: field 'policy.joints': '{j}' is not a hardware joint")
+        need("policy.kp", self.policy.kp, self.policy.joints)
+        need("policy.kd", self.policy.kd, self.policy.joints)
+        for j, q in self.default_pose.items():
+            lim = self.limits[j]
+            if not lim.lower <= q <= lim.upper:
+                raise ConfigError(f"{where}: field 'default_pose.{j}': {q} outside the limits [{lim.lower}, {lim.upper}]")
+        if self.variant is not None and self.variant not in self.variants:
+            raise ConfigError(f"{where}: field 'variant': unknown variant '{self.variant}' (known: {', '.join(self.variants)})")
+
+
+def configs_dir() -> Path:
+    return Path(str(importlib.resources.files("pimd.configs")))
+
+
+def models_dir() -> Path:
+    return configs_dir() / "models"
+
+
+def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotConfig:
+    """`robot` is a bundled name ('h1', 'gr1') or a path to a YAML file."""
+    path = Path(robot)
+    if str(robot) in ROBOTS:
+        path = configs_dir() / "robots" / f"{robot}.yaml"
+    elif path.suffix not in (".yaml", ".yml"):
+        raise ConfigError(f"unknown robot '{robot}' (known: {', '.join(ROBOTS)}, or a path to a .yaml config)")
+    if not path.is_file():
+        raise ConfigError(f"{path}: robot config not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}: not valid YAML{at}: {getattr(e, 'problem', e)}") from None
+    cfg = from_dict(RobotConfig, data, str(path))
+    if variant is not None:
+        if variant not in cfg.variants:
+            raise ConfigError(f"{path}: field 'variant': unknown variant '{variant}' (known: {', '.join(cfg.variants) or 'none'})")
+        cfg = dataclasses.replace(cfg, variant=variant)
+    if cfg.variant is not None:
+        v = cfg.variants[cfg.variant]
+        limits = {j: dataclasses.replace(lim, effort=v.effort.get(j, lim.effort)) for j, lim in cfg.limits.items()}
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, file=v.model_file), limits=limits)
+    return dataclasses.replace(cfg, source=str(path))
