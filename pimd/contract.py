@@ -210,3 +210,7 @@ class PolicyContract:
 def _grid(h: HeightGridConfig) -> HeightGrid:
     return HeightGrid(nx=h.nx, ny=h.ny, length_x=h.length_x, length_y=h.length_y,
                       offset=h.offset, scale=h.scale, clip=h.clip)
+
+# Where artifacts carry the contract (the exporter writes, the runtime reads).
+ONNX_CONTRACT_KEY = "pimd_contract"
+TORCHSCRIPT_CONTRACT_FILE = "pimd_contract.json"
