@@ -1,0 +1,191 @@
+"""The MuJoCo robot that stands in for the real one: motors' PD law and torque limits at the
+physics rate, IMU with noise, a virtual hoist, and ground truth for tests.
+
+Both emulator faces use it: the in-process driver (lockstep) and the wire emulators."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from pimd.drivers.base import ImuState, JointCommand, RobotState
+from pimd.drivers.mujoco_world import build_world, spawn_height
+from pimd.errors import ConfigError
+from pimd.robot_config import RobotConfig
+from pimd.terrain import Terrain
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    physics_dt: float = 0.002
+    decimation: int = 10  # physics steps per control tick (50 Hz at 0.002 s)
+    gyro_noise: float = 0.005  # rad/s, std
+    acc_noise: float = 0.05  # m/s^2, std
+    joint_pos_noise: float = 0.0005  # rad, std
+    joint_vel_noise: float = 0.01  # rad/s, std
+    hoist: bool = True
+    hoist_stiffness: float = 8000.0  # N/m
+    hoist_damping: float = 800.0  # N*s/m
+    hoist_hold_s: float = 0.5  # pose held this long before lowering starts
+    hoist_lower_speed: float = 0.15  # m/s
+    hoist_pose_tol: float = 0.05  # rad
+    seed: int = 0
+
+
+class Hoist:
+    """An elastic band from an overhead anchor to the base: it can only pull. Holds the robot
+    through passive and stand-up, lowers once the joints hold the default pose, then lets go."""
+
+    def __init__(self, cfg: EmulatorConfig, anchor: np.ndarray, weight: float):
+        self.cfg = cfg
+        self.anchor = anchor.copy()
+        self.anchor[2] += weight / cfg.hoist_stiffness  # hangs at the spawn height
+        self.attached = cfg.hoist
+        self.lowering = False
+        self._held = 0.0
+        self._slack = 0.0
+
+    def force(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        c = self.cfg
+        f = np.zeros(6)
+        if not self.attached:
+            return f
+        f[2] = max(0.0, c.hoist_stiffness * (self.anchor[2] - pos[2]) - c.hoist_damping * vel[2])
+        f[:2] = 0.1 * c.hoist_stiffness * (self.anchor[:2] - pos[:2]) - 0.2 * c.hoist_damping * vel[:2]
+        return f
+
+    def update(self, dt: float, pose_error: float, band_force: float) -> None:
+        if not self.attached:
+            return
+        if not self.lowering:
+            self._held = self._held + dt if pose_error < self.cfg.hoist_pose_tol else 0.0
+            self.lowering = self._held >= self.cfg.hoist_hold_s
+            return
+        self.anchor[2] -= self.cfg.hoist_lower_speed * dt
+        self._slack = self._slack + dt if band_force <= 1.0 else 0.0
+        if self._slack >= 0.3:
+            self.attached = False
+
+
+class Emulator:
+    """MuJoCo model of one robot on one terrain, stepped `decimation` physics steps per tick."""
+
+    def __init__(self, robot: RobotConfig, terrain: Terrain, cfg: EmulatorConfig | None = None):
+        self.robot = robot
+        self.terrain = terrain
+        self.cfg = cfg = cfg or EmulatorConfig()
+        self.model = build_world(robot.model_path, terrain, cfg.physics_dt)
+        self.data = mujoco.MjData(self.model)
+        self.rng = np.random.default_rng(cfg.seed)
+        m = self.model
+        names = robot.joint_names
+        jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in names]
+        missing = [j for j, i in zip(names, jids) if i < 0]
+        if missing:
+            raise ConfigError(f"{robot.model_path}: model has no joint '{missing[0]}' (config {robot.source})")
+        self.qadr = np.array([m.jnt_qposadr[i] for i in jids])
+        self.vadr = np.array([m.jnt_dofadr[i] for i in jids])
+        aids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, j) for j in names]
+        self.act = np.array(aids)
+        self.effort = np.array([robot.limits[j].effort for j in names])
+        self.base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
+        self.default_q = np.array([robot.default_pose[j] for j in names])
+        self.n = len(names)
+        self.cmd = JointCommand.zero_torque(self.n)
+        self.tau = np.zeros(self.n)
+        self.time = 0.0
+        self.ticks = 0
+        self._lin_vel_prev = np.zeros(3)
+        self._acc_world = np.zeros(3)
+        self._push = np.zeros(3)
+        self._push_ticks = 0
+        self.reset()
+
+    # --- setup -----------------------------------------------------------------
+    def reset(self) -> None:
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self.qadr] = self.default_q
+        d.qpos[0:2] = 0.0
+        d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[2] = spawn_height(m, d, self.terrain, self.robot.model.foot_bodies) + 0.02
+        mujoco.mj_forward(m, d)
+        weight = float(m.body_subtreemass[self.base_id]) * GRAVITY
+        self.hoist = Hoist(self.cfg, d.qpos[0:3].copy(), weight)
+        self.time = 0.0
+        self.ticks = 0
+
+    # --- the motors --------------------------------------------------------------
+    def apply(self, cmd: JointCommand) -> None:
+        """Latch the command that the motors track until the next one (like the real bus)."""
+        self.cmd = cmd
+
+    def _pd(self) -> None:
+        d, c = self.data, self.cmd
+        q = d.qpos[self.qadr]
+        dq = d.qvel[self.vadr]
+        tau = c.kp * (c.q - q) + c.kd * (c.dq - dq) + c.tau_ff
+        np.clip(tau, -self.effort, self.effort, out=self.tau)
+        d.ctrl[self.act] = self.tau
+
+    def step_tick(self) -> None:
+        """One control period of physics."""
+        m, d, cfg = self.model, self.data, self.cfg
+        push = self._push if self._push_ticks > 0 else 0.0
+        self._push_ticks = max(0, self._push_ticks - 1)
+        for _ in range(cfg.decimation):
+            self._pd()
+            f = self.hoist.force(d.qpos[0:3], d.qvel[0:3])
+            f[:3] += push
+            d.xfrc_applied[self.base_id] = f
+            mujoco.mj_step(m, d)
+        lin = d.qvel[0:3].copy()
+        self._acc_world = (lin - self._lin_vel_prev) / (cfg.physics_dt * cfg.decimation)
+        self._lin_vel_prev = lin
+        dt = cfg.physics_dt * cfg.decimation
+        self.time += dt
+        self.ticks += 1
+        pose_err = float(np.max(np.abs(d.qpos[self.qadr] - self.default_q)))
+        self.hoist.update(dt, pose_err, self.hoist.force(d.qpos[0:3], d.qvel[0:3])[2])
+
+    def push(self, force_xyz: tuple[float, float, float], ticks: int = 5) -> None:
+        """An external shove on the base (N, world frame) for the next `ticks` control periods."""
+        self._push = np.asarray(force_xyz, dtype=float)
+        self._push_ticks = ticks
+
+    # --- what the sensors see -------------------------------------------------------
+    def state(self, stamp: float) -> RobotState:
+        d, r, cfg = self.data, self.rng, self.cfg
+        quat = d.qpos[3:7].copy()
+        rot = d.xmat[self.base_id].reshape(3, 3)
+        gyro = d.qvel[3:6] + r.normal(0.0, cfg.gyro_noise, 3)  # free joint: body-frame angular velocity
+        acc = rot.T @ (self._acc_world + (0.0, 0.0, GRAVITY)) + r.normal(0.0, cfg.acc_noise, 3)
+        q = d.qpos[self.qadr] + r.normal(0.0, cfg.joint_pos_noise, self.n)
+        dq = d.qvel[self.vadr] + r.normal(0.0, cfg.joint_vel_noise, self.n)
+        return RobotState(stamp=stamp, q=q, dq=dq, tau=self.tau.copy(),
+                          imu=ImuState(quat=quat, gyro=gyro, acc=acc), seq=self.ticks)
+
+    # --- ground truth ------------------------------------------------------------
+    @property
+    def base_pos(self) -> np.ndarray:
+        return self.data.qpos[0:3].copy()
+
+    @property
+    def base_quat(self) -> np.ndarray:
+        return self.data.qpos[3:7].copy()
+
+    @property
+    def base_lin_vel_world(self) -> np.ndarray:
+        return self.data.qvel[0:3].copy()
+
+    def base_height_above_terrain(self) -> float:
+        x, y, z = self.data.qpos[0:3]
+        return float(z - self.terrain.height(np.array([x]), np.array([y]))[0])
+
+    def tilt(self) -> float:
+        """Angle between the base z axis and the world z axis."""
+        rot = self.data.xmat[self.base_id].reshape(3, 3)
+        return float(np.arccos(np.clip(rot[2, 2], -1.0, 1.0)))

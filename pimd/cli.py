@@ -1,0 +1,96 @@
+"""`pimd`: run the control loop on an emulated robot (or, with drivers, a real one)."""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+
+from pimd.argparse_oneline import OneLineParser
+from pimd.errors import PimdError
+from pimd.robot_config import ROBOTS, configs_dir, load_robot_config
+
+
+def default_policy(robot: str):
+    return configs_dir() / "policies" / f"{robot}_stand.onnx"
+
+
+def parser() -> OneLineParser:
+    p = OneLineParser(prog="pimd", description="PIM locomotion daemon for Unitree H1 and Fourier GR-1.")
+    p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or a robot config .yaml")
+    p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
+    p.add_argument("--emulate", action="store_true", help="run against the in-process MuJoCo robot")
+    p.add_argument("--terrain", default="flat", help="emulated terrain (flat, stairs_up, stairs_down, platform, gap, slope, mixed)")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds to run (robot time)")
+    p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
+    p.add_argument("--backend", choices=("onnx", "torchscript"), help="policy runtime (default from the file suffix)")
+    p.add_argument("--vx", type=float, default=0.0, help="forward velocity command, m/s")
+    p.add_argument("--vy", type=float, default=0.0, help="lateral velocity command, m/s")
+    p.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
+    p.add_argument("--realtime", action="store_true", help="pace the emulator at wall-clock time (default: lockstep)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    p.add_argument("-v", "--verbose", action="store_true", help="log mode changes and safety events")
+    return p
+
+
+class StatusLine:
+    """Live status on stderr: in place on a terminal, one line every few seconds otherwise."""
+
+    def __init__(self, every_s: float = 5.0):
+        self.tty = sys.stderr.isatty()
+        self.every = 0.5 if self.tty else every_s
+        self.next = 0.0
+
+    def __call__(self, loop, emu) -> None:
+        t = loop.clock.now()
+        if t < self.next:
+            return
+        self.next = t + self.every
+        v = emu.base_lin_vel_world
+        line = (f"t={t:6.1f}s mode={loop.modes.mode.value:<7} ticks={loop.ticks} overruns={loop.clock.overruns} "
+                f"base_h={emu.base_height_above_terrain():.3f}m vx={v[0]:+.2f} vy={v[1]:+.2f}")
+        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return run(args)
+    except PimdError as e:
+        print(f"pimd: {e}", file=sys.stderr)
+        return 2
+
+
+def run(args) -> int:
+    # everything is validated before anything starts
+    from pimd.runtime import load_policy
+    from pimd.terrain import make_terrain
+
+    robot = load_robot_config(args.robot, args.variant)
+    if not args.emulate:
+        raise PimdError("no robot transport selected: use --emulate (hardware drivers: see README)")
+    if args.duration <= 0:
+        raise PimdError(f"--duration must be positive, got {args.duration}")
+    terrain = make_terrain(args.terrain)
+    policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
+    policy.contract.check_against(robot, str(policy.path))
+
+    from pimd.emulated_run import run_emulated
+
+    status = StatusLine()
+    result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
+                          realtime=args.realtime, status=status)
+    if status.tty:
+        print(file=sys.stderr)
+    for k in ("robot", "terrain", "ticks", "overruns", "fell", "final_mode", "base_height_min", "distance_x"):
+        print(f"{k:>16}: {result[k]}")
+    for trip in result["trips"]:
+        print(f"{'trip':>16}: {trip}")
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

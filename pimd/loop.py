@@ -1,0 +1,149 @@
+"""The 50 Hz control tick: read -> safety -> observe -> act -> targets -> write."""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from pimd.drivers.base import Driver, JointCommand, RobotState
+from pimd.heights import HeightSample
+from pimd.modes import Mode, ModeMachine
+from pimd.observation import ActionMap, JointMap, Observer, projected_gravity
+from pimd.robot_config import RobotConfig
+from pimd.runtime import Policy
+from pimd.safety import Reaction, Safety
+
+log = logging.getLogger("pimd.loop")
+
+
+class Clock(Protocol):
+    period: float
+    overruns: int
+
+    def now(self) -> float: ...
+
+    async def wait(self) -> None: ...
+
+
+class HeightSource(Protocol):
+    def sample(self) -> HeightSample: ...
+
+
+@dataclass
+class TickTimes:
+    """Per-tick compute time and the part of it spent in the network, seconds."""
+
+    compute: list[float] = field(default_factory=list)
+    inference: list[float] = field(default_factory=list)
+
+
+class ControlLoop:
+    def __init__(self, robot: RobotConfig, driver: Driver, policy: Policy, clock: Clock,
+                 heights: HeightSource | None = None):
+        c = policy.contract
+        c.check_against(robot, str(policy.path))
+        if c.heights is not None and heights is None:
+            raise ValueError("the policy needs heights but no height source was given")
+        self.robot, self.driver, self.policy, self.clock, self.heights = robot, driver, policy, clock, heights
+        self.contract = c
+        hw = driver.joint_names
+        self.observer = Observer(c)
+        self.actions = ActionMap(c, robot)
+        self.modes = ModeMachine(robot, c, hw)
+        self.safety = Safety(robot)
+        self.policy_joints = JointMap(hw, c.joint_names)
+        self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
+        self.state: RobotState | None = None
+        self.state_time: float | None = None
+        self.gravity = np.array([0.0, 0.0, -1.0])
+        self.ticks = 0
+        self.times = TickTimes()
+        self.last_command: JointCommand | None = None
+        self._record_times = False
+
+    # --- operator inputs --------------------------------------------------------
+    def set_velocity(self, vx: float, vy: float, wz: float) -> None:
+        self.command[:] = (vx, vy, wz)
+
+    def request(self, name: str) -> bool:
+        if name == "reset":
+            self.safety.reset()
+        return self.modes.request(name, self.clock.now())
+
+    # --- one tick ---------------------------------------------------------------
+    def tick(self) -> None:
+        t0 = time.perf_counter()
+        now = self.clock.now()
+        state = self.driver.read()
+        if state is not None and self._state_ok(state):
+            self.state, self.state_time = state, now
+        self.safety.check_state_age(now, self.state_time, self.ticks)
+        if self.state is None:  # nothing from the robot yet: send nothing (take-over rule)
+            self.ticks += 1
+            return
+        s = self.state
+        self.gravity = projected_gravity(s.imu.quat)
+        if self.modes.mode not in (Mode.PASSIVE, Mode.DAMP):
+            self.safety.check_tilt(self.gravity, self.ticks)
+        if self.safety.reaction == Reaction.DAMP and self.modes.mode != Mode.DAMP:
+            self.modes.enter(Mode.DAMP, now, str(self.safety.latched))
+        policy_q, t_inf = self._policy_step(s)
+        cmd = self.modes.command(s.q, now, self.clock.period, policy_q)
+        self.driver.write(cmd)
+        self.last_command = cmd
+        self.ticks += 1
+        if self._record_times:
+            self.times.compute.append(time.perf_counter() - t0)
+            self.times.inference.append(t_inf)
+
+    def _state_ok(self, s: RobotState) -> bool:
+        return all(self.safety.check_finite(name, v, self.ticks) for name, v in
+                   (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", s.imu.quat), ("imu_gyro", s.imu.gyro)))
+
+    def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
+        """Observe in hold and walk (so the history is warm when walking starts); infer in walk."""
+        mode = self.modes.mode
+        if mode not in (Mode.HOLD, Mode.WALK):
+            return None, 0.0
+        command = self.command if self.safety.reaction is None else np.zeros(3, dtype=np.float32)
+        q = self.policy_joints.gather(s.q)
+        dq = self.policy_joints.gather(s.dq)
+        obs = self.observer.push(command, s.imu.gyro, self.gravity, q, dq)
+        if mode != Mode.WALK:
+            return None, 0.0
+        heights = None
+        if self.heights is not None:
+            h = self.heights.sample()
+            heights = self.contract.heights.encode(h.z, h.base_z)
+        if not self.safety.check_finite("observation", obs, self.ticks):
+            return None, 0.0
+        t0 = time.perf_counter()
+        raw = self.policy.act(obs, heights)
+        t_inf = time.perf_counter() - t0
+        if not self.safety.check_finite("action", raw, self.ticks):
+            return None, t_inf
+        self.observer.record_action(raw)
+        return self.actions.targets(raw), t_inf
+
+    # --- running ----------------------------------------------------------------
+    async def run(self, ticks: int, on_tick=None) -> None:
+        """Run `ticks` ticks; `on_tick(loop)` after each (scripts, status line). Never raises
+        out of a tick: an unexpected error damps the robot and is logged."""
+        self.driver.start()
+        try:
+            for _ in range(ticks):
+                try:
+                    self.tick()
+                except Exception as e:  # last line of defence: the robot must not go limp
+                    log.exception("control tick failed")
+                    self.safety.trip(f"tick_exception:{type(e).__name__}", 1, 0, Reaction.DAMP, self.ticks)
+                    self.modes.enter(Mode.DAMP, self.clock.now(), str(e))
+                    self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
+                if on_tick is not None:
+                    on_tick(self)
+                await self.clock.wait()
+        finally:
+            self.driver.stop()

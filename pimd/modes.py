@@ -1,0 +1,96 @@
+"""Operating modes and the joint command each produces, in hardware order.
+
+passive (zero torque) -> stand-up (ramp measured -> default pose, gains ramped) -> hold
+-> walk (policy); damp (kp 0, kd > 0) from any mode. Leaving damp needs an operator reset."""
+from __future__ import annotations
+
+import logging
+from enum import Enum
+
+import numpy as np
+
+from pimd.contract import PolicyContract
+from pimd.drivers.base import JointCommand
+from pimd.observation import JointMap
+from pimd.robot_config import RobotConfig
+
+log = logging.getLogger("pimd.modes")
+
+
+class Mode(str, Enum):
+    PASSIVE = "passive"
+    STANDUP = "standup"
+    HOLD = "hold"
+    WALK = "walk"
+    DAMP = "damp"
+
+
+# request -> (modes it is accepted in, mode it leads to)
+TRANSITIONS = {
+    "stand": ((Mode.PASSIVE,), Mode.STANDUP),
+    "walk": ((Mode.HOLD,), Mode.WALK),
+    "hold": ((Mode.WALK,), Mode.HOLD),
+    "damp": (tuple(Mode), Mode.DAMP),
+    "reset": ((Mode.DAMP,), Mode.PASSIVE),
+}
+
+
+class ModeMachine:
+    def __init__(self, robot: RobotConfig, contract: PolicyContract, hardware: tuple[str, ...]):
+        self.n = len(hardware)
+        st = robot.stand
+        self.default = np.array([robot.default_pose[j] for j in hardware])
+        self.stand_kp = np.array([st.kp[j] for j in hardware])
+        self.stand_kd = np.array([st.kd[j] for j in hardware])
+        self.standup_s = st.standup_s
+        self.damp_kd = st.damping_kd
+        self.policy_map = JointMap(hardware, contract.joint_names)
+        # walk: policy joints get the contract's gains, held joints (head, wrists) keep stand gains
+        self.walk_kp = self.stand_kp.copy()
+        self.walk_kd = self.stand_kd.copy()
+        self.policy_map.scatter(np.asarray(contract.kp), self.walk_kp)
+        self.policy_map.scatter(np.asarray(contract.kd), self.walk_kd)
+        self.mode = Mode.PASSIVE
+        self.time_in_mode = 0.0
+        self.history: list[tuple[float, str, str]] = []  # (time, mode, why)
+        self._start_q = self.default.copy()
+        self._zero = np.zeros(self.n)
+
+    def request(self, name: str, now: float, why: str = "operator") -> bool:
+        allowed, target = TRANSITIONS[name]
+        if self.mode not in allowed:
+            log.info("request '%s' ignored in mode %s", name, self.mode.value)
+            return False
+        self.enter(target, now, why)
+        return True
+
+    def enter(self, mode: Mode, now: float, why: str) -> None:
+        if mode == self.mode:
+            return
+        log.info("mode %s -> %s (%s)", self.mode.value, mode.value, why)
+        self.mode = mode
+        self.time_in_mode = 0.0
+        self.history.append((now, mode.value, why))
+
+    def command(self, q_measured: np.ndarray, now: float, dt: float, policy_q: np.ndarray | None) -> JointCommand:
+        """The tick's command. `policy_q`: policy joint targets (policy order), walk mode only."""
+        self.time_in_mode += dt
+        z = self._zero
+        if self.mode == Mode.PASSIVE:
+            self._start_q = q_measured.copy()
+            return JointCommand(q=q_measured.copy(), dq=z.copy(), kp=z.copy(), kd=z.copy(), tau_ff=z.copy())
+        if self.mode == Mode.DAMP:
+            return JointCommand.damping(self.n, self.damp_kd)
+        if self.mode == Mode.STANDUP:
+            s = min(1.0, self.time_in_mode / self.standup_s)
+            s = s * s * (3.0 - 2.0 * s)  # smoothstep: no velocity jump at either end
+            g = min(1.0, 2.0 * self.time_in_mode / self.standup_s)  # gains reach full at half time
+            q = self._start_q + s * (self.default - self._start_q)
+            if self.time_in_mode >= self.standup_s:
+                self.enter(Mode.HOLD, now, "stand-up done")
+            return JointCommand(q=q, dq=z.copy(), kp=g * self.stand_kp, kd=np.maximum(g, 0.2) * self.stand_kd, tau_ff=z.copy())
+        if self.mode == Mode.WALK and policy_q is not None:
+            q = self.default.copy()
+            self.policy_map.scatter(policy_q, q)
+            return JointCommand(q=q, dq=z.copy(), kp=self.walk_kp, kd=self.walk_kd, tau_ff=z.copy())
+        return JointCommand(q=self.default.copy(), dq=z.copy(), kp=self.stand_kp, kd=self.stand_kd, tau_ff=z.copy())

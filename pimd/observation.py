@@ -1,0 +1,109 @@
+"""Observation builder (one step in contract order, history, heights) and action -> targets."""
+from __future__ import annotations
+
+import numpy as np
+
+from pimd.contract import PolicyContract
+from pimd.robot_config import RobotConfig
+
+
+def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
+    """World -z expressed in the base frame (R^T @ [0, 0, -1]) for a unit quaternion."""
+    w, x, y, z = quat_wxyz
+    return np.array([-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y))])
+
+
+def yaw_of(quat_wxyz: np.ndarray) -> float:
+    w, x, y, z = quat_wxyz
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+class Observer:
+    """Keeps the policy's observation history. Inputs are in policy joint order."""
+
+    def __init__(self, contract: PolicyContract):
+        self.contract = contract
+        self.n = contract.n_actions
+        self.one_step = contract.one_step_dim
+        self.default = np.asarray(contract.default_joint_pos, dtype=np.float32)
+        self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
+        self.clip = contract.obs_clip
+        self.newest_first = contract.history_order == "newest_first"
+        self.history = np.zeros((contract.history_length, self.one_step), dtype=np.float32)
+        self.last_action = np.zeros(self.n, dtype=np.float32)
+        self._filled = False
+        self._step = np.zeros(self.one_step, dtype=np.float32)
+        # slice of each term inside one step
+        self._slices = {}
+        start = 0
+        for t in contract.obs_terms:
+            self._slices[t.name] = slice(start, start + t.dim)
+            start += t.dim
+
+    def reset(self) -> None:
+        self.history[:] = 0.0
+        self.last_action[:] = 0.0
+        self._filled = False
+
+    def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
+                     q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        s, sl = self._step, self._slices
+        s[sl["commands"]] = command
+        s[sl["base_ang_vel"]] = ang_vel
+        s[sl["projected_gravity"]] = gravity
+        s[sl["joint_pos"]] = q - self.default
+        s[sl["joint_vel"]] = dq
+        s[sl["last_action"]] = self.last_action
+        np.multiply(s, self.scale, out=s)
+        np.clip(s, -self.clip, self.clip, out=s)
+        return s
+
+    def push(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
+             q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Add this tick's step; returns the flat history (H*one_step,) in contract order.
+        The first push fills the whole history, so the policy never sees a zero-padded past."""
+        step = self.one_step_obs(command, ang_vel, gravity, q, dq)
+        h = self.history
+        if not self._filled:
+            h[:] = step
+            self._filled = True
+        elif self.newest_first:
+            h[1:] = h[:-1].copy()
+            h[0] = step
+        else:
+            h[:-1] = h[1:].copy()
+            h[-1] = step
+        return h.reshape(-1)
+
+    def record_action(self, raw_action: np.ndarray) -> None:
+        np.clip(raw_action, -self.contract.action_clip, self.contract.action_clip, out=self.last_action)
+
+
+class ActionMap:
+    """Raw policy output -> joint position targets: default + scale * clip(a), inside soft limits."""
+
+    def __init__(self, contract: PolicyContract, robot: RobotConfig):
+        self.clip = contract.action_clip
+        self.default = np.asarray(contract.default_joint_pos)
+        self.scale = np.asarray(contract.action_scale)
+        m = robot.safety.soft_limit_margin
+        self.lower = np.array([robot.limits[j].lower + m for j in contract.joint_names])
+        self.upper = np.array([robot.limits[j].upper - m for j in contract.joint_names])
+
+    def targets(self, raw_action: np.ndarray) -> np.ndarray:
+        q = self.default + self.scale * np.clip(raw_action, -self.clip, self.clip)
+        return np.clip(q, self.lower, self.upper)
+
+
+class JointMap:
+    """Index arrays between the driver's hardware order and another order, by joint name."""
+
+    def __init__(self, hardware: tuple[str, ...], names: tuple[str, ...]):
+        pos = {j: i for i, j in enumerate(hardware)}
+        self.idx = np.array([pos[j] for j in names], dtype=np.intp)  # names[k] is hardware[idx[k]]
+
+    def gather(self, hw_values: np.ndarray) -> np.ndarray:
+        return hw_values[self.idx]
+
+    def scatter(self, values: np.ndarray, into_hw: np.ndarray) -> None:
+        into_hw[self.idx] = values

@@ -1,0 +1,99 @@
+"""Load an exported policy (ONNX Runtime by default, TorchScript on request) with its contract."""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import numpy as np
+
+from pimd.contract import ONNX_CONTRACT_KEY, TORCHSCRIPT_CONTRACT_FILE, PolicyContract
+from pimd.errors import ContractError
+
+
+class Policy(ABC):
+    """One network behind `act`; the contract says what it expects."""
+
+    def __init__(self, contract: PolicyContract, path: Path, backend: str):
+        self.contract = contract
+        self.path = path
+        self.backend = backend
+
+    @abstractmethod
+    def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
+        """One observation (float32, flat) -> raw actions (n,), before scaling."""
+
+
+class OnnxPolicy(Policy):
+    def __init__(self, path: Path, threads: int = 1):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as e:
+            raise ContractError(f"{path}: not a loadable ONNX model: {str(e).splitlines()[0]}") from None
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if ONNX_CONTRACT_KEY not in meta:
+            raise ContractError(f"{path}: ONNX metadata has no '{ONNX_CONTRACT_KEY}': export it with pimd-export")
+        super().__init__(PolicyContract.from_json(meta[ONNX_CONTRACT_KEY], str(path)), path, "onnx")
+        inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        _check_io(self.contract, path, inputs, [o.name for o in self.session.get_outputs()])
+        self._feed: dict[str, np.ndarray] = {}
+
+    def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
+        self._feed["obs_history"] = obs_history.reshape(1, -1)
+        if heights is not None:
+            self._feed["heights"] = heights.reshape(1, -1)
+        return self.session.run(None, self._feed)[0][0]
+
+
+class TorchScriptPolicy(Policy):
+    def __init__(self, path: Path, threads: int = 1):
+        import torch
+
+        torch.set_num_threads(threads)
+        files = {TORCHSCRIPT_CONTRACT_FILE: ""}
+        try:
+            self.module = torch.jit.load(str(path), map_location="cpu", _extra_files=files)
+        except Exception as e:
+            raise ContractError(f"{path}: not a loadable TorchScript module: {str(e).splitlines()[0]}") from None
+        if not files[TORCHSCRIPT_CONTRACT_FILE]:
+            raise ContractError(f"{path}: TorchScript has no extra file '{TORCHSCRIPT_CONTRACT_FILE}': export it with pimd-export")
+        text = files[TORCHSCRIPT_CONTRACT_FILE]
+        super().__init__(PolicyContract.from_json(text.decode() if isinstance(text, bytes) else text, str(path)), path, "torchscript")
+        self.module.eval()
+        self._torch = torch
+
+    def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
+        torch = self._torch
+        with torch.inference_mode():
+            args = [torch.from_numpy(obs_history.reshape(1, -1))]
+            if heights is not None:
+                args.append(torch.from_numpy(heights.reshape(1, -1)))
+            return self.module(*args)[0].numpy()
+
+
+def _check_io(contract: PolicyContract, path: Path, inputs: dict[str, list], outputs: list[str]) -> None:
+    if list(inputs) != list(contract.input_names):
+        raise ContractError(f"{path}: network inputs {list(inputs)} differ from the contract's {list(contract.input_names)}")
+    sizes = {"obs_history": contract.obs_history_dim, "heights": contract.n_heights}
+    for name, shape in inputs.items():
+        if isinstance(shape[-1], int) and shape[-1] != sizes[name]:
+            raise ContractError(f"{path}: input '{name}' has size {shape[-1]}, the contract says {sizes[name]}")
+    if outputs[:1] != ["actions"]:
+        raise ContractError(f"{path}: network output is {outputs[:1]}, expected ['actions']")
+
+
+def load_policy(path: str | Path, backend: str | None = None, threads: int = 1) -> Policy:
+    """`backend`: 'onnx' or 'torchscript'; by default from the file suffix (.onnx / .pt)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ContractError(f"{path}: policy file not found")
+    backend = backend or ("torchscript" if path.suffix == ".pt" else "onnx")
+    if backend == "onnx":
+        return OnnxPolicy(path, threads)
+    if backend == "torchscript":
+        return TorchScriptPolicy(path, threads)
+    raise ContractError(f"unknown policy backend '{backend}' (known: onnx, torchscript)")

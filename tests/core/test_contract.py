@@ -1,0 +1,79 @@
+"""The contract refuses policies that do not fit the robot, naming the mismatch."""
+import dataclasses
+
+import pytest
+
+from pimd.contract import HeightGrid, PolicyContract
+from pimd.errors import ContractError, PimdError
+from pimd.robot_config import load_robot_config
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return load_robot_config("h1"), load_robot_config("gr1")
+
+
+def test_default_contract_dimensions(robots):
+    h1, gr1 = robots
+    c = PolicyContract.for_robot(h1)
+    assert (c.one_step_dim, c.obs_history_dim, c.n_heights) == (66, 396, 96)
+    c = PolicyContract.for_robot(gr1)
+    assert (c.one_step_dim, c.obs_history_dim) == (78, 468)
+    assert PolicyContract.for_robot(gr1, "him").input_names == ("obs_history",)
+
+
+def test_json_round_trip(robots):
+    c = PolicyContract.for_robot(robots[1])
+    assert PolicyContract.from_json(c.to_json(), "x") == c
+
+
+def test_height_grid_points():
+    g = HeightGrid(nx=12, ny=8, length_x=1.2, length_y=0.8, offset=-1.0, scale=1.0, clip=1.0)
+    p = g.points()
+    assert p.shape == (96, 2)
+    assert p[:, 0].min() == pytest.approx(-0.55) and p[:, 0].max() == pytest.approx(0.55)
+    assert p[:, 1].min() == pytest.approx(-0.35) and p[:, 1].max() == pytest.approx(0.35)
+    assert tuple(p[1]) == pytest.approx((-0.55, -0.25))  # x-major: y varies fastest
+    # terrain 1.0 m below a base at 1.0 m: z - base - offset = 0
+    assert g.encode([0.0, 0.15, -3.0], 1.0).tolist() == pytest.approx([0.0, 0.15, -1.0])
+
+
+def test_wrong_robot(robots):
+    h1, gr1 = robots
+    with pytest.raises(ContractError, match="policy is for robot 'gr1', config is 'h1'"):
+        PolicyContract.for_robot(gr1).check_against(h1, "p.onnx")
+
+
+def test_wrong_joints(robots):
+    h1, _ = robots
+    c = PolicyContract.for_robot(h1)
+    c2 = dataclasses.replace(c, joint_names=c.joint_names[:-1] + ("left_wrist_joint",))
+    with pytest.raises(ContractError, match="policy joint 'left_wrist_joint' is not a joint of h1"):
+        c2.check_against(h1, "p.onnx")
+    n = 10
+    c3 = dataclasses.replace(c, joint_names=c.joint_names[:n], default_joint_pos=c.default_joint_pos[:n])
+    with pytest.raises(ContractError, match="policy has 10 joints, config policy.joints has 19"):
+        c3.check_against(h1, "p.onnx")
+
+
+def test_joint_order_may_differ(robots):
+    h1, _ = robots
+    c = PolicyContract.for_robot(h1)
+    rev = dataclasses.replace(c, joint_names=c.joint_names[::-1], default_joint_pos=c.default_joint_pos[::-1])
+    rev.check_against(h1, "p.onnx")
+
+
+def test_wrong_height_grid(robots):
+    h1, _ = robots
+    c = PolicyContract.for_robot(h1)
+    c2 = dataclasses.replace(c, heights=dataclasses.replace(c.heights, nx=17, ny=11))
+    with pytest.raises(ContractError, match="height grid 17x11 does not match the config's 12x8"):
+        c2.check_against(h1, "p.onnx")
+
+
+def test_malformed_contract_json(robots):
+    with pytest.raises(PimdError, match="not valid JSON"):
+        PolicyContract.from_json("{", "p.onnx")
+    bad = PolicyContract.for_robot(robots[0]).to_json().replace('"joint_pos","dim":19', '"joint_pos","dim":18')
+    with pytest.raises(ContractError, match="obs term 'joint_pos' has dim 18, expected 19"):
+        PolicyContract.from_json(bad, "p.onnx")

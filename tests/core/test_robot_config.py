@@ -1,0 +1,78 @@
+"""Robot config validation: bad files name the file, the field and the value."""
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pimd.errors import ConfigError
+from pimd.robot_config import configs_dir, load_robot_config
+
+
+def _write(tmp_path: Path, data) -> Path:
+    p = tmp_path / "robot.yaml"
+    p.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return p
+
+
+@pytest.fixture
+def h1_data():
+    return yaml.safe_load((configs_dir() / "robots" / "h1.yaml").read_text())
+
+
+def test_bundled_configs_load():
+    h1 = load_robot_config("h1")
+    assert len(h1.policy.joints) == 19 and len(h1.hardware_joints) == 20 and h1.hardware_joints[9] is None
+    gr1 = load_robot_config("gr1")
+    assert len(gr1.joint_names) == 32 and len(gr1.policy.joints) == 23
+    assert not {"head_yaw", "l_wrist_roll"} & set(gr1.policy.joints)
+
+
+def test_gr1_variants_select_model_and_efforts():
+    t1, t2 = load_robot_config("gr1", "T1"), load_robot_config("gr1", "T2")
+    assert t1.model_path.name == "gr1_t1.xml" and t2.model_path.name == "gr1_t2.xml"
+    assert t1.limits["l_hip_pitch"].effort == 225.0 and t2.limits["l_hip_pitch"].effort == 135.0
+    assert t2.limits["r_ankle_roll"].effort == 41.7
+
+
+def test_unknown_robot_and_variant():
+    with pytest.raises(ConfigError, match="unknown robot 'go1'"):
+        load_robot_config("go1")
+    with pytest.raises(ConfigError, match="unknown variant 'T9'"):
+        load_robot_config("gr1", "T9")
+
+
+def test_unknown_key_names_file_and_field(tmp_path, h1_data):
+    h1_data["safety"]["max_tilt_deg"] = 40
+    p = _write(tmp_path, h1_data)
+    with pytest.raises(ConfigError) as e:
+        load_robot_config(p)
+    assert str(p) in str(e.value) and "safety.max_tilt_deg" in str(e.value) and "unknown key" in str(e.value)
+
+
+def test_missing_field(tmp_path, h1_data):
+    del h1_data["policy"]["action_scale"]
+    with pytest.raises(ConfigError, match=r"field 'policy.action_scale': missing"):
+        load_robot_config(_write(tmp_path, h1_data))
+
+
+def test_wrong_type_names_value(tmp_path, h1_data):
+    h1_data["limits"]["left_knee_joint"]["effort"] = "strong"
+    with pytest.raises(ConfigError, match=r"field 'limits.left_knee_joint.effort': expected a number, got 'strong'"):
+        load_robot_config(_write(tmp_path, h1_data))
+
+
+def test_cross_field_checks(tmp_path, h1_data):
+    h1_data["default_pose"]["left_knee_joint"] = 3.0
+    with pytest.raises(ConfigError, match=r"default_pose.left_knee_joint': 3.0 outside the limits"):
+        load_robot_config(_write(tmp_path, h1_data))
+    h1_data["default_pose"]["left_knee_joint"] = 0.8
+    h1_data["policy"]["joints"].append("tail_joint")
+    with pytest.raises(ConfigError, match="'tail_joint' is not a hardware joint"):
+        load_robot_config(_write(tmp_path, h1_data))
+
+
+def test_malformed_yaml_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="not valid YAML at line"):
+        load_robot_config(_write(tmp_path, "robot: h1\n  model: [\n"))
+    with pytest.raises(ConfigError, match="robot config not found"):
+        load_robot_config(tmp_path / "nope.yaml")
