@@ -1,0 +1,1 @@
+"""Unitree H1 over zenoh (zenoh-bridge-dds): CDR codec, wireless remote, driver."""

@@ -1,0 +1,381 @@
+"""Unitree H1 driver over zenoh: talks to zenoh-bridge-dds, which relays the robot's DDS
+topics ``rt/lowstate`` / ``rt/lowcmd`` as raw CDR samples (no CycloneDDS on this side).
+
+Samples are decoded on zenoh's callback thread as they arrive, so every one is validated
+and counted (rejected by reason, tick gaps, late ticks); ``read`` hands out the newest
+good state once. Nothing here raises inside the control loop: bad samples, bad commands,
+publish failures and silence become :class:`Fault`s from ``poll_faults``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import zenoh
+
+from pimd.drivers.base import Driver, Fault, ImuState, JointCommand, RobotState
+from pimd.drivers.h1.cdr import NUM_MOTORS, CodecError, DecodeError, LowCmd, LowCmdEncoder, LowState, decode_lowstate
+from pimd.drivers.h1.remote import ModeRequest, RemoteMapping, RemoteState, decode_remote, mode_request, velocity
+from pimd.errors import ConfigError, PimdError
+
+# Hardware slot of each joint (LowCmd/LowState motor index); slot 9 is not fitted.
+H1_MOTOR_SLOTS: tuple[str | None, ...] = (
+    "right_hip_roll_joint", "right_hip_pitch_joint", "right_knee_joint",
+    "left_hip_roll_joint", "left_hip_pitch_joint", "left_knee_joint",
+    "torso_joint", "left_hip_yaw_joint", "right_hip_yaw_joint", None,
+    "left_ankle_joint", "right_ankle_joint",
+    "right_shoulder_pitch_joint", "right_shoulder_roll_joint", "right_shoulder_yaw_joint", "right_elbow_joint",
+    "left_shoulder_pitch_joint", "left_shoulder_roll_joint", "left_shoulder_yaw_joint", "left_elbow_joint",
+)
+WAIST_JOINT = "torso_joint"  # the IMU sits on the torso, above this joint
+WEAK_MOTOR_SLOTS = tuple(range(10, 20))  # ankles and arms: Unitree's SDK drives them in mode 0x01
+REJECT_REASONS = ("truncated", "oversize", "header", "crc", "decode", "internal")
+RESYNC_AFTER = 10  # consecutive non-advancing ticks that mean the robot restarted its counter
+STATE_SOURCE = "h1:lowstate"
+CMD_SOURCE = "h1:lowcmd"
+
+_ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
+
+
+class H1TransportError(PimdError):
+    """The zenoh session could not be opened (bad endpoint, nothing to connect to)."""
+
+
+@dataclass(frozen=True)
+class H1ZenohConfig:
+    mode: Literal["peer", "client"] = "peer"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)  # where zenoh-bridge-dds listens
+    listen: tuple[str, ...] = ()  # none: never bind a port unless asked to
+    key_prefix: str = ""  # "S/" when the bridge runs with --scope S
+    multicast_scouting: bool = False
+    state_timeout_s: float = 0.1  # no valid lowstate for longer than this: "stale" fault
+    check_state_crc: bool = False  # LowState_'s CRC layout is derived, not confirmed on a robot
+    motor_mode: int = 0x0A
+    weak_motor_mode: int = 0x01  # for WEAK_MOTOR_SLOTS; set to motor_mode to use one mode everywhere
+    damping_kd: float = 8.0  # Unitree's exit damping
+    stop_damping_s: float = 0.5  # how long stop() keeps sending damping before closing
+    stop_period_s: float = 0.02
+    remote: RemoteMapping = field(default_factory=RemoteMapping)
+
+    def validate(self, where: str, path: str = "") -> None:
+        def fail(name: str, msg: str) -> ConfigError:
+            return ConfigError(f"{where}: field '{path + '.' if path else ''}{name}': {msg}")
+
+        for name in ("connect", "listen"):
+            for ep in getattr(self, name):
+                if not _ENDPOINT.match(ep):
+                    raise fail(name, f"endpoint {ep!r} is not '<protocol>/<address>' (e.g. 'tcp/127.0.0.1:7447')")
+        if self.mode == "client" and self.listen:
+            raise fail("listen", f"a client cannot listen, got {list(self.listen)!r}")
+        if self.mode == "client" and not self.connect:
+            raise fail("connect", "a client needs at least one endpoint")
+        if not self.connect and not self.listen:
+            raise fail("connect", "no connect and no listen endpoints: the bridge could never be reached")
+        p = self.key_prefix
+        if p and (not p.endswith("/") or p.startswith("/") or "//" in p or any(c in p for c in "*$?#")):
+            raise fail("key_prefix", f"{p!r} must be empty or 'scope/' (no leading '/', no wildcards)")
+        for name in ("state_timeout_s", "stop_period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise fail(name, f"{v!r} must be a finite number > 0")
+        for name in ("stop_damping_s", "damping_kd"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise fail(name, f"{v!r} must be a finite number >= 0")
+        for name in ("motor_mode", "weak_motor_mode"):
+            v = getattr(self, name)
+            if not 0 <= v <= 0xFF:
+                raise fail(name, f"{v!r} must fit in a byte (0..255)")
+
+    @property
+    def lowstate_key(self) -> str:
+        return f"{self.key_prefix}rt/lowstate"
+
+    @property
+    def lowcmd_key(self) -> str:
+        return f"{self.key_prefix}rt/lowcmd"
+
+    def zenoh_config(self) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        return conf
+
+
+def _check_slots(slots: Sequence[str | None]) -> tuple[str | None, ...]:
+    slots = tuple(slots)
+    if len(slots) != NUM_MOTORS:
+        raise ConfigError(f"H1Driver: motor slots: expected {NUM_MOTORS} entries (null for an unused slot), got {len(slots)}")
+    seen: set[str] = set()
+    for i, name in enumerate(slots):
+        if name is None:
+            continue
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"H1Driver: motor slot {i}: {name!r} is not a joint name or null")
+        if name in seen:
+            raise ConfigError(f"H1Driver: motor slot {i}: joint {name!r} appears twice")
+        seen.add(name)
+    if WAIST_JOINT not in seen:
+        raise ConfigError(f"H1Driver: motor slots: {WAIST_JOINT!r} missing (needed to move the IMU to the pelvis)")
+    return slots
+
+
+def _usable(parts: tuple, n: int) -> bool:
+    try:
+        return all(np.shape(a) == (n,) and bool(np.isfinite(a).all()) for a in parts)
+    except TypeError:  # not numbers at all
+        return False
+
+
+class H1Driver(Driver):
+    """``slots``: joint name per hardware motor index (20 entries, None where unused).
+    ``joint_names`` (and every RobotState/JointCommand array) is the used slots in order."""
+
+    def __init__(self, slots: Sequence[str | None] = H1_MOTOR_SLOTS, config: H1ZenohConfig | None = None):
+        slots = _check_slots(slots)
+        self.config = config if config is not None else H1ZenohConfig()
+        self.config.validate("H1Driver config")  # from_dict did this already; direct construction did not
+        self.config.remote.validate("H1Driver config", "remote")
+        self.slots = slots
+        self.joint_names = tuple(n for n in slots if n is not None)
+        self._idx = np.array([i for i, n in enumerate(slots) if n is not None])
+        self._waist = slots.index(WAIST_JOINT)
+        cmd = LowCmd.idle(self.config.motor_mode)
+        cmd.mode[list(WEAK_MOTOR_SLOTS)] = self.config.weak_motor_mode
+        self._cmd = cmd  # unused slots keep the idle targets for good
+        self._encoder = LowCmdEncoder()
+        self._damping = JointCommand.damping(len(self.joint_names), self.config.damping_kd)
+
+        self._lock = threading.Lock()
+        self._session: zenoh.Session | None = None
+        self._sub: zenoh.Subscriber | None = None
+        self._pub: zenoh.Publisher | None = None
+        self._started_at = 0.0
+        self._latest: RobotState | None = None
+        self._latest_msg: LowState | None = None
+        self._fresh = False
+        self._last_stamp: float | None = None
+        self._last_tick: int | None = None
+        self._tick_step: int | None = None
+        self._late_run = 0
+        self._remote: RemoteState | None = None
+        self._request: ModeRequest | None = None
+        self._counts = dict.fromkeys(
+            ("received", "accepted", "tick_zero", "dropped", "late", "resyncs", "sent", "publish_errors", "bad_commands"), 0
+        )
+        self._rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self._pending: dict[tuple[str, str], list] = {}  # (source, kind) -> [count, last message]
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        if self._session is not None:
+            return
+        cfg = self.config
+        try:
+            session = zenoh.open(cfg.zenoh_config())
+        except zenoh.ZError as e:
+            raise H1TransportError(f"H1Driver: cannot open zenoh session ({cfg.mode}, connect {list(cfg.connect)}): {e}") from e
+        self._started_at = time.monotonic()
+        self._session = session
+        self._pub = session.declare_publisher(
+            cfg.lowcmd_key, priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._sub = session.declare_subscriber(cfg.lowstate_key, self._on_sample)
+
+    def stop(self) -> None:
+        """Damping for ``stop_damping_s`` (sent every ``stop_period_s``), then close."""
+        if self._session is None:
+            return
+        cfg = self.config
+        t0 = time.monotonic()
+        k = 0
+        while True:
+            self.write(self._damping)
+            k += 1
+            due = t0 + k * cfg.stop_period_s
+            if due > t0 + cfg.stop_damping_s:
+                break
+            time.sleep(max(0.0, due - time.monotonic()))
+        session, self._session, self._sub, self._pub = self._session, None, None, None
+        session.close()
+
+    # ---------------------------------------------------------------- state in
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        stamp = time.monotonic()
+        try:
+            self.ingest_lowstate(sample.payload.to_bytes(), stamp)
+        except Exception as e:  # a bug must show up as a fault, not die on zenoh's thread
+            self._reject("internal", f"LowState_: {type(e).__name__}: {e}")
+
+    def ingest_lowstate(self, payload: bytes, stamp: float) -> None:
+        """Validate one ``rt/lowstate`` sample and make it the newest state (zenoh's
+        callback calls this; tests and benchmarks may too)."""
+        with self._lock:
+            self._counts["received"] += 1
+        try:
+            msg = decode_lowstate(payload, self.config.check_state_crc)
+            if msg.tick == 0:  # robot not ready: Unitree's take-over rule waits for tick != 0
+                with self._lock:
+                    self._counts["tick_zero"] += 1
+                return
+            state = self._to_state(msg, stamp)
+        except CodecError as e:
+            self._reject(e.reason, str(e))
+            return
+        remote = decode_remote(msg.wireless_remote)
+        with self._lock:
+            if not self._advance_tick(msg.tick):
+                return
+            self._counts["accepted"] += 1
+            request = mode_request(self._remote, remote)
+            if request is not None and self._request is not ModeRequest.DAMP:
+                self._request = request
+            self._remote = remote
+            self._latest, self._latest_msg, self._fresh, self._last_stamp = state, msg, True, stamp
+
+    def _advance_tick(self, tick: int) -> bool:
+        """Tick bookkeeping (lock held). False for a sample that is not newer than the last."""
+        c = self._counts
+        if self._last_tick is not None:
+            delta = (tick - self._last_tick) & 0xFFFFFFFF
+            if delta == 0 or delta >= 1 << 31:
+                c["late"] += 1
+                self._late_run += 1
+                if self._late_run < RESYNC_AFTER:
+                    return False
+                c["resyncs"] += 1
+                self._tick_step = None
+                self._note(STATE_SOURCE, "tick_resync", f"LowState_: tick went back to {tick} (last {self._last_tick}): counter restarted")
+            else:
+                # the nominal step is the smallest advance seen; a larger one means lost samples
+                if self._tick_step is None or delta < self._tick_step:
+                    self._tick_step = delta
+                c["dropped"] += delta // self._tick_step - 1
+        self._late_run = 0
+        self._last_tick = tick
+        return True
+
+    def _to_state(self, msg: LowState, stamp: float) -> RobotState:
+        m = msg.motor
+        block = np.vstack((m.q, m.dq, m.tau_est))[:, self._idx].astype(np.float64)
+        if not np.isfinite(block).all():
+            row, col = np.argwhere(~np.isfinite(block))[0]
+            name = ("q", "dq", "tau_est")[row]
+            raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {block[row, col]}", f"motor.{name}", float(block[row, col]))
+        imu = msg.imu
+        w, x, y, z = imu.quaternion.tolist()
+        gx, gy, gz = imu.gyroscope.tolist()
+        ax, ay, az = imu.accelerometer.tolist()
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if not abs(norm - 1.0) < 0.1:  # also catches NaN
+            raise DecodeError(f"LowState_: field imu.quaternion has norm {norm} ({[w, x, y, z]})", "imu.quaternion", norm)
+        if not all(math.isfinite(v) for v in (gx, gy, gz, ax, ay, az)):
+            raise DecodeError(f"LowState_: field imu gyroscope/accelerometer not finite: {[gx, gy, gz, ax, ay, az]}", "imu", 0.0)
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        # Torso -> pelvis: R_pelvis = R_torso * Rz(q)^T, omega_p = Rz(q) omega_t - (0, 0, dq),
+        # acc_p = Rz(q) acc_t (lever-arm terms of the IMU offset are left in: they need
+        # the angular acceleration, which is not measured).
+        qw, dqw = float(m.q[self._waist]), float(m.dq[self._waist])
+        hc, hs = math.cos(0.5 * qw), math.sin(0.5 * qw)
+        c, s = math.cos(qw), math.sin(qw)
+        pelvis = ImuState(
+            quat=np.array((w * hc + z * hs, x * hc - y * hs, y * hc + x * hs, z * hc - w * hs)),
+            gyro=np.array((c * gx - s * gy, s * gx + c * gy, gz - dqw)),
+            acc=np.array((c * ax - s * ay, s * ax + c * ay, az)),
+        )
+        return RobotState(stamp=stamp, q=block[0], dq=block[1], tau=block[2], imu=pelvis, seq=msg.tick)
+
+    def read(self) -> RobotState | None:
+        with self._lock:
+            if not self._fresh:
+                return None
+            self._fresh = False
+            return self._latest
+
+    def lowstate(self) -> LowState | None:
+        """The full newest decoded LowState_ (foot force, battery, temperatures...)."""
+        return self._latest_msg
+
+    # ---------------------------------------------------------------- operator input
+    def remote(self) -> RemoteState | None:
+        """The wireless remote as of the newest accepted sample (None before the first)."""
+        return self._remote
+
+    def poll_mode_request(self) -> ModeRequest | None:
+        """The latest button request since the last call (damp is never overwritten)."""
+        with self._lock:
+            request, self._request = self._request, None
+        return request
+
+    def velocity_command(self) -> tuple[float, float, float]:
+        """(vx, vy, yaw rate) from the sticks; zeros while the state (and so the remote) is stale."""
+        remote, last = self._remote, self._last_stamp
+        if remote is None or last is None or time.monotonic() - last > self.config.state_timeout_s:
+            return (0.0, 0.0, 0.0)
+        return velocity(remote, self.config.remote)
+
+    # ---------------------------------------------------------------- command out
+    def write(self, cmd: JointCommand) -> None:
+        n = len(self.joint_names)
+        parts = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
+        if not _usable(parts, n):
+            shapes = [np.shape(a) for a in parts]
+            self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite numbers of shape ({n},), got shapes {shapes}: sent damping")
+            with self._lock:
+                self._counts["bad_commands"] += 1
+            parts = (self._damping.q, self._damping.dq, self._damping.tau_ff, self._damping.kp, self._damping.kd)
+        msg, idx = self._cmd, self._idx
+        msg.q[idx], msg.dq[idx], msg.tau[idx], msg.kp[idx], msg.kd[idx] = parts
+        payload = self._encoder.encode(msg)
+        pub = self._pub
+        try:
+            if pub is None:
+                raise RuntimeError("driver not started")
+            pub.put(payload)
+        except (zenoh.ZError, RuntimeError) as e:
+            self._note(CMD_SOURCE, "publish", f"LowCmd_: publish on {self.config.lowcmd_key!r} failed: {e}")
+            with self._lock:
+                self._counts["publish_errors"] += 1
+            return
+        with self._lock:
+            self._counts["sent"] += 1
+
+    # ---------------------------------------------------------------- faults and counters
+    def _note(self, source: str, kind: str, message: str) -> None:
+        with self._lock:
+            entry = self._pending.setdefault((source, kind), [0, ""])
+            entry[0] += 1
+            entry[1] = message
+
+    def _reject(self, reason: str, message: str) -> None:
+        with self._lock:
+            self._rejected[reason] += 1
+        self._note(STATE_SOURCE, reason, message)
+
+    def poll_faults(self) -> list[Fault]:
+        """One fault per (source, kind) seen since the last call (value = how many, message =
+        the last one), plus ``stale`` on every call while no valid lowstate came for longer
+        than ``state_timeout_s`` (value = age in seconds; counted from start before the first)."""
+        with self._lock:
+            pending, self._pending = self._pending, {}
+            last = self._last_stamp
+        faults = [Fault(src, kind, float(count), msg) for (src, kind), (count, msg) in pending.items()]
+        if self._session is not None:
+            age = time.monotonic() - (last if last is not None else self._started_at)
+            if age > self.config.state_timeout_s:
+                what = "no valid rt/lowstate yet" if last is None else "no valid rt/lowstate"
+                faults.append(Fault(STATE_SOURCE, "stale", age, f"{what} for {age:.3f} s (timeout {self.config.state_timeout_s} s)"))
+        return faults
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {**self._counts, "rejected": dict(self._rejected), "tick_step": self._tick_step, "last_tick": self._last_tick}
