@@ -1,0 +1,163 @@
+"""Parity of an export: the eager network vs the TorchScript artifact vs the ONNX Runtime session,
+on observation batches drawn within realistic ranges (and recorded ones when given)."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from pimd.contract import ONNX_CONTRACT_KEY, TORCHSCRIPT_CONTRACT_FILE, PolicyContract
+from pimd.errors import PimdError
+from pimd.robot_config import JointLimits
+
+TOLERANCE = 1e-5
+BATCH = 16
+Batch = dict[str, np.ndarray]
+
+# Raw (unscaled) ranges of the one-step terms; joint positions come from the limits.
+_COMMAND_RANGE = np.array([1.0, 0.5, 1.0])  # vx, vy m/s, yaw rate rad/s
+_ANG_VEL = 2.0  # rad/s
+_JOINT_VEL = 4.0  # rad/s
+_ACTION = 1.5  # raw policy output
+_TILT = 0.4  # max horizontal component of the unnormalised gravity direction
+_JOINT_SPAN = 0.5  # rad around the default when no limits are known
+
+
+class ParityError(PimdError):
+    pass
+
+
+def _term_values(name: str, dim: int, b: int, rng: np.random.Generator, contract: PolicyContract,
+                 limits: dict[str, JointLimits] | None) -> np.ndarray:
+    if name == "commands":
+        return rng.uniform(-1, 1, (b, dim)) * _COMMAND_RANGE[:dim]
+    if name == "base_ang_vel":
+        return rng.uniform(-_ANG_VEL, _ANG_VEL, (b, dim))
+    if name == "projected_gravity":
+        g = np.concatenate([rng.uniform(-_TILT, _TILT, (b, 2)), -np.ones((b, 1))], axis=1)
+        return g / np.linalg.norm(g, axis=1, keepdims=True)
+    if name == "joint_pos":
+        default = np.asarray(contract.default_joint_pos)
+        if limits is None:
+            lo, hi = default - _JOINT_SPAN, default + _JOINT_SPAN
+        else:
+            lo = np.array([limits[j].lower for j in contract.joint_names])
+            hi = np.array([limits[j].upper for j in contract.joint_names])
+        return rng.uniform(lo, hi, (b, dim)) - default
+    if name == "joint_vel":
+        return rng.uniform(-_JOINT_VEL, _JOINT_VEL, (b, dim))
+    return rng.uniform(-_ACTION, _ACTION, (b, dim))  # last_action
+
+
+def random_batches(contract: PolicyContract, n_batches: int, seed: int = 0,
+                   limits: dict[str, JointLimits] | None = None, batch: int = BATCH) -> list[Batch]:
+    """Scaled, clipped observations; the first batch has one sample (the deployed shape)."""
+    rng = np.random.default_rng(seed)
+    scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
+    out = []
+    for i in range(n_batches):
+        b = 1 if i == 0 else batch
+        steps = [np.concatenate([_term_values(t.name, t.dim, b, rng, contract, limits) for t in contract.obs_terms], axis=1)
+                 * scale for _ in range(contract.history_length)]
+        hist = np.clip(np.concatenate(steps, axis=1), -contract.obs_clip, contract.obs_clip)
+        feed = {"obs_history": hist.astype(np.float32)}
+        if contract.heights is not None:
+            g = contract.heights
+            feed["heights"] = (rng.uniform(-g.clip, g.clip, (b, g.size)) * g.scale).astype(np.float32)
+        out.append(feed)
+    return out
+
+
+def recorded_batches(path: str | Path, contract: PolicyContract, batch: int = BATCH) -> list[Batch]:
+    """An .npz with `obs_history` [N, H*one_step] (and `heights` [N, n_heights] for a perceptive policy)."""
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+        arrays = {k: data[k] for k in data.files}
+    except Exception as e:
+        raise ParityError(f"{path}: not a readable .npz of arrays ({type(e).__name__}: {str(e)[:120]})") from None
+    sizes = {"obs_history": contract.obs_history_dim, "heights": contract.n_heights}
+    feeds = {}
+    for name in contract.input_names:
+        if name not in arrays:
+            raise ParityError(f"{path}: missing array '{name}' (has: {', '.join(arrays) or 'none'})")
+        a = np.asarray(arrays[name])
+        a = a.reshape(1, -1) if a.ndim == 1 else a
+        if a.ndim != 2 or a.shape[1] != sizes[name] or not np.issubdtype(a.dtype, np.floating):
+            raise ParityError(f"{path}: array '{name}' has shape {a.shape} {a.dtype}, "
+                              f"expected float (N, {sizes[name]})")
+        feeds[name] = a.astype(np.float32)
+    n = {len(a) for a in feeds.values()}
+    if len(n) != 1:
+        raise ParityError(f"{path}: arrays {', '.join(feeds)} have different lengths {sorted(n)}")
+    total = n.pop()
+    return [{k: v[i:i + batch] for k, v in feeds.items()} for i in range(0, total, batch)]
+
+
+def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
+    if a.shape != b.shape:
+        return float("inf")
+    d = np.abs(a.astype(np.float64) - b.astype(np.float64))
+    return float(np.nan_to_num(d, nan=np.inf).max(initial=0.0))
+
+
+def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, pt_path: Path,
+               sources: dict[str, list[Batch]], tolerance: float = TOLERANCE) -> dict[str, Any]:
+    """Max |difference| per backend and per batch source; `passed` when all are within tolerance
+    and both artifacts carry exactly this contract."""
+    import onnxruntime as ort
+
+    files = {TORCHSCRIPT_CONTRACT_FILE: ""}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.load(str(pt_path), map_location="cpu", _extra_files=files)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
+    meta = session.get_modelmeta().custom_metadata_map
+    ts_text = files[TORCHSCRIPT_CONTRACT_FILE]
+    ts_text = ts_text.decode() if isinstance(ts_text, bytes) else ts_text
+    want = contract.to_json()
+    report: dict[str, Any] = {
+        "tolerance": tolerance,
+        "contract_in_onnx": meta.get(ONNX_CONTRACT_KEY) == want,
+        "contract_in_torchscript": ts_text == want,
+        "sources": {},
+    }
+    worst = {"torchscript": 0.0, "onnx": 0.0}
+    reference.eval()
+    for name, batches in sources.items():
+        diff = {"torchscript": 0.0, "onnx": 0.0}
+        for feed in batches:
+            args = [torch.from_numpy(feed[n]) for n in contract.input_names]
+            with torch.no_grad():
+                eager = reference(*args).numpy()
+                ts = scripted(*args).numpy()
+            onnx_out = session.run(list(contract.output_names[:1]), feed)[0]
+            diff["torchscript"] = max(diff["torchscript"], _max_diff(eager, ts))
+            diff["onnx"] = max(diff["onnx"], _max_diff(eager, onnx_out))
+        report["sources"][name] = {"batches": len(batches), "samples": int(sum(len(f["obs_history"]) for f in batches)),
+                                   "max_abs_diff": diff}
+        worst = {k: max(worst[k], diff[k]) for k in worst}
+    report["max_abs_diff"] = worst
+    report["passed"] = (max(worst.values()) <= tolerance and report["contract_in_onnx"]
+                        and report["contract_in_torchscript"])
+    return report
+
+
+def format_report(report: dict[str, Any], title: str) -> str:
+    lines = [f"parity {title}:"]
+    for name, s in report["sources"].items():
+        d = s["max_abs_diff"]
+        lines.append(f"  {name:<9} {s['batches']:>3} batches {s['samples']:>5} samples   max |diff| vs eager: "
+                     f"torchscript {d['torchscript']:.3g}, onnx {d['onnx']:.3g}")
+    if not (report["contract_in_onnx"] and report["contract_in_torchscript"]):
+        lines.append("  the contract read back from an artifact differs from the one written")
+    w = report["max_abs_diff"]
+    lines.append(f"  worst: torchscript {w['torchscript']:.3g}, onnx {w['onnx']:.3g} "
+                 f"(tolerance {report['tolerance']:g}): {'PASS' if report['passed'] else 'FAIL'}")
+    return "\n".join(lines)

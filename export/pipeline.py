@@ -1,0 +1,147 @@
+"""Checkpoint -> checked network -> artifacts -> parity report: what `pimd-export` does."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from pimd.contract import PolicyContract
+from pimd.errors import ContractError
+from pimd.export.artifact import artifact_paths, example_inputs, write_artifacts
+from pimd.export.checkpoint import Source, read_source
+from pimd.export.contract_source import resolve_contract
+from pimd.export.networks import VELOCITY_DIM, PimActorCritic, PimDims, StandPolicy, deployable, dims_from_state_dict
+from pimd.export.parity import ParityError, format_report, random_batches, recorded_batches, run_parity
+from pimd.robot_config import ROBOTS, RobotConfig, load_robot_config
+
+DEFAULT_CHECKS = 8
+
+
+@dataclass
+class ExportResult:
+    onnx_path: Path
+    pt_path: Path
+    report_path: Path
+    report: dict[str, Any]
+    contract: PolicyContract
+
+
+def check_dims(state: dict[str, torch.Tensor], contract: PolicyContract, where: str) -> PimDims:
+    """Every size the checkpoint's shapes imply must be the contract's."""
+    dims = dims_from_state_dict(state, where)
+    one_step, nh, hl = contract.one_step_dim, contract.n_heights, contract.history_length
+    plus_h = f" + {nh} heights" if nh else ""
+
+    def shape(key: str) -> tuple[int, ...]:
+        return tuple(state[key].shape)
+
+    if dims.one_step != one_step:
+        raise ContractError(f"{where}: key 'estimator.target.0.weight' has shape {shape('estimator.target.0.weight')}: "
+                            f"input {dims.one_step} != the contract's one_step {one_step} ({contract.n_actions} joints)")
+    if dims.n_actions != contract.n_actions:
+        raise ContractError(f"{where}: key 'std' has shape {shape('std')}: {dims.n_actions} actions != the contract's "
+                            f"{contract.n_actions} joints")
+    actor_want = one_step + VELOCITY_DIM + dims.latent + nh
+    if dims.actor_in != actor_want:
+        raise ContractError(f"{where}: key 'actor.0.weight' has shape {shape('actor.0.weight')}: actor input "
+                            f"{dims.actor_in} != one_step {one_step} + {VELOCITY_DIM} + latent {dims.latent}{plus_h} = "
+                            f"{actor_want} (contract kind '{contract.kind}')")
+    if dims.estimator_in != hl * one_step + nh:
+        raise ContractError(f"{where}: key 'estimator.encoder.0.weight' has shape {shape('estimator.encoder.0.weight')}: "
+                            f"estimator input {dims.estimator_in} != history {hl} x one_step {one_step}{plus_h} = "
+                            f"{hl * one_step + nh} (the checkpoint holds a history of {dims.history_length})")
+    return dims
+
+
+def check_script(module: torch.jit.ScriptModule, contract: PolicyContract, where: str) -> None:
+    args = example_inputs(contract, batch=2)
+    shapes = ", ".join(f"{n} {list(a.shape)}" for n, a in zip(contract.input_names, args))
+    try:
+        with torch.no_grad():
+            out = module(*args)
+    except Exception as e:
+        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+        raise ContractError(f"{where}: forward({shapes}) fails: {first[:160]}") from None
+    if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, contract.n_actions):
+        got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+        raise ContractError(f"{where}: forward({shapes}) gives {got}, the contract needs (2, {contract.n_actions})")
+
+
+def network_for(src: Source, contract: PolicyContract) -> nn.Module:
+    """The eager network the artifacts are made from (and compared against)."""
+    if src.module is not None:
+        check_script(src.module, contract, src.where)
+        return src.module
+    assert src.state is not None
+    check_dims(src.state, contract, src.where)
+    return deployable(PimActorCritic.from_state_dict(src.state, src.where, contract.history_order))
+
+
+def _limits(contract: PolicyContract, robot: RobotConfig | None):
+    if robot is not None:
+        return robot.limits
+    return load_robot_config(contract.robot).limits if contract.robot in ROBOTS else None
+
+
+def finish(module: nn.Module, contract: PolicyContract, out_stem: Path, *, checks: int, seed: int,
+           recorded: Path | None, robot: RobotConfig | None, title: str) -> ExportResult:
+    """Write both artifacts, compare them with `module`, write OUT.parity.json; on a parity
+    failure the artifacts are removed (nobody should deploy them) and ParityError is raised."""
+    sources = {"random": random_batches(contract, checks, seed, _limits(contract, robot))}
+    if recorded is not None:
+        sources["recorded"] = recorded_batches(recorded, contract)
+    onnx_path, pt_path = write_artifacts(module, contract, out_stem)
+    report = run_parity(module, contract, onnx_path, pt_path, sources)
+    report["artifacts"] = {"onnx": str(onnx_path), "torchscript": str(pt_path)}
+    report_path = onnx_path.with_suffix(".parity.json")
+    report_path.write_text(json.dumps(report, indent=2) + "\n")
+    print(format_report(report, title))
+    if not report["passed"]:
+        onnx_path.unlink()
+        pt_path.unlink()
+        w = report["max_abs_diff"]
+        raise ParityError(f"{out_stem}: parity failed: max |diff| torchscript {w['torchscript']:.3g}, onnx {w['onnx']:.3g} "
+                          f"> {report['tolerance']:g} (report {report_path}; artifacts removed)")
+    return ExportResult(onnx_path, pt_path, report_path, report, contract)
+
+
+def default_out(path: Path) -> Path:
+    return path.with_name(path.stem + "_policy")
+
+
+def export_policy(path: str | Path, out_stem: str | Path | None = None, *, robot: str | None = None,
+                  contract_file: str | Path | None = None, checks: int = DEFAULT_CHECKS, seed: int = 0,
+                  recorded: str | Path | None = None) -> ExportResult:
+    path = Path(path)
+    cfg = load_robot_config(robot) if robot is not None else None
+    src = read_source(path)
+    out = Path(out_stem) if out_stem is not None else default_out(path)
+    if path.resolve() in {p.resolve() for p in artifact_paths(out)}:
+        raise ContractError(f"{path}: the output {out} would overwrite the input; choose another -o")
+    if src.state is not None:
+        kind = "pim" if dims_from_state_dict(src.state, src.where).perceptive else "him"
+    else:
+        kind = "him"  # a TorchScript module without a contract: HIMLoco's blind export
+    contract = resolve_contract(src.contract, str(path), kind=kind, robot=cfg, contract_file=contract_file)
+    module = network_for(src, contract)
+    return finish(module, contract, out, checks=checks, seed=seed, robot=cfg,
+                  recorded=Path(recorded) if recorded is not None else None,
+                  title=f"{path.name} ({src.format}, {contract.robot} {contract.kind})")
+
+
+def stand_contract(robot: RobotConfig) -> PolicyContract:
+    """Blind contract of kind 'stand' with the stand gains: the daemon's bundled default policy."""
+    base = PolicyContract.for_robot(robot, "stand", gains="stand")
+    return dataclasses.replace(base, heights=None, input_names=("obs_history",))
+
+
+def export_stand(robot: str, out_stem: str | Path, *, checks: int = DEFAULT_CHECKS, seed: int = 0) -> ExportResult:
+    cfg = load_robot_config(robot)
+    contract = stand_contract(cfg)
+    return finish(StandPolicy(contract.n_actions).eval(), contract, Path(out_stem), checks=checks, seed=seed,
+                  recorded=None, robot=cfg, title=f"stand ({cfg.robot})")
