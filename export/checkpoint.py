@@ -59,6 +59,9 @@ def read_source(path: str | Path) -> Source:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: not a file")
+    if path.suffix == ".onnx":
+        raise CheckpointError(f"{path}: an ONNX model; pimd-export reads checkpoints and TorchScript modules "
+                              f"(--inspect shows an ONNX artifact)")
     if zipfile.is_zipfile(path) and _is_torchscript(path):
         return _read_torchscript(path)
     try:

@@ -22,8 +22,10 @@ def describe_onnx(path: Path) -> str:
 
     try:
         model = onnx.load(str(path))
+        onnx.checker.check_model(model)
     except Exception as e:
-        raise ContractError(f"{path}: not a loadable ONNX model ({type(e).__name__})") from None
+        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
+        raise ContractError(f"{path}: not a loadable ONNX model ({type(e).__name__}: {first[:120]})") from None
 
     def shape(v) -> list:
         return [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]

@@ -37,6 +37,10 @@ def test_not_a_file_and_not_a_torch_file(kit, capsys):
     empty.write_bytes(b"")
     refuse(capsys, [empty], "empty.pt: not a torch checkpoint")
     refuse(capsys, [kit.save("list.pt", [torch.zeros(2)])], "list.pt: holds a list, expected a dict with key 'model_state_dict'")
+    model = kit.tmp / "policy.onnx"
+    model.write_bytes(b"\x08\x07")
+    refuse(capsys, [model, "--robot", "h1"], "policy.onnx: an ONNX model")
+    refuse(capsys, ["--inspect", model], "policy.onnx: not a loadable ONNX model")
 
 
 @pytest.mark.parametrize("writer", ["torch.save", "pickle.dump"])
