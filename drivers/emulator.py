@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from pimd.drivers.base import ImuState, JointCommand, RobotState
-from pimd.drivers.mujoco_world import build_world, spawn_height
+from pimd.drivers.mujoco_world import build_world, spawn_qpos
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
 from pimd.terrain import Terrain
@@ -29,6 +29,8 @@ class EmulatorConfig:
     hoist: bool = True
     hoist_stiffness: float = 8000.0  # N/m
     hoist_damping: float = 800.0  # N*s/m
+    hoist_upright_stiffness: float = 1500.0  # N*m/rad: the harness keeps the base upright
+    hoist_upright_damping: float = 150.0  # N*m*s/rad
     hoist_hold_s: float = 0.5  # pose held this long before lowering starts
     hoist_lower_speed: float = 0.15  # m/s
     hoist_pose_tol: float = 0.05  # rad
@@ -48,13 +50,17 @@ class Hoist:
         self._held = 0.0
         self._slack = 0.0
 
-    def force(self, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    def wrench(self, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, omega_world: np.ndarray) -> np.ndarray:
+        """(force, torque) on the base in the world frame."""
         c = self.cfg
         f = np.zeros(6)
         if not self.attached:
             return f
         f[2] = max(0.0, c.hoist_stiffness * (self.anchor[2] - pos[2]) - c.hoist_damping * vel[2])
         f[:2] = 0.1 * c.hoist_stiffness * (self.anchor[:2] - pos[:2]) - 0.2 * c.hoist_damping * vel[:2]
+        # a harness above the centre of mass: restoring torque about the tilt axis (z_base x z_world)
+        zb = rot[:, 2]
+        f[3:] = c.hoist_upright_stiffness * np.array([zb[1], -zb[0], 0.0]) - c.hoist_upright_damping * omega_world
         return f
 
     def update(self, dt: float, pose_error: float, band_force: float) -> None:
@@ -108,10 +114,8 @@ class Emulator:
     def reset(self) -> None:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        d.qpos[self.qadr] = self.default_q
-        d.qpos[0:2] = 0.0
-        d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
-        d.qpos[2] = spawn_height(m, d, self.terrain, self.robot.model.foot_bodies) + 0.02
+        # hoisted 2 cm above the ground in the default pose
+        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.robot.default_pose, clearance=0.02)
         mujoco.mj_forward(m, d)
         weight = float(m.body_subtreemass[self.base_id]) * GRAVITY
         self.hoist = Hoist(self.cfg, d.qpos[0:3].copy(), weight)
@@ -133,23 +137,32 @@ class Emulator:
 
     def step_tick(self) -> None:
         """One control period of physics."""
+        self.step(self.cfg.decimation)
+
+    def step(self, n: int) -> None:
+        """`n` physics steps (wire emulators publish state more often than once per tick)."""
         m, d, cfg = self.model, self.data, self.cfg
         push = self._push if self._push_ticks > 0 else 0.0
         self._push_ticks = max(0, self._push_ticks - 1)
-        for _ in range(cfg.decimation):
+        for _ in range(n):
             self._pd()
-            f = self.hoist.force(d.qpos[0:3], d.qvel[0:3])
+            f = self._hoist_wrench()
             f[:3] += push
             d.xfrc_applied[self.base_id] = f
             mujoco.mj_step(m, d)
+        dt = cfg.physics_dt * n
         lin = d.qvel[0:3].copy()
-        self._acc_world = (lin - self._lin_vel_prev) / (cfg.physics_dt * cfg.decimation)
+        self._acc_world = (lin - self._lin_vel_prev) / dt
         self._lin_vel_prev = lin
-        dt = cfg.physics_dt * cfg.decimation
         self.time += dt
         self.ticks += 1
         pose_err = float(np.max(np.abs(d.qpos[self.qadr] - self.default_q)))
-        self.hoist.update(dt, pose_err, self.hoist.force(d.qpos[0:3], d.qvel[0:3])[2])
+        self.hoist.update(dt, pose_err, self._hoist_wrench()[2])
+
+    def _hoist_wrench(self) -> np.ndarray:
+        d = self.data
+        rot = d.xmat[self.base_id].reshape(3, 3)
+        return self.hoist.wrench(d.qpos[0:3], d.qvel[0:3], rot, rot @ d.qvel[3:6])
 
     def push(self, force_xyz: tuple[float, float, float], ticks: int = 5) -> None:
         """An external shove on the base (N, world frame) for the next `ticks` control periods."""

@@ -19,6 +19,9 @@ def parser() -> OneLineParser:
     p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or a robot config .yaml")
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--emulate", action="store_true", help="run against the in-process MuJoCo robot")
+    p.add_argument("--endpoints", metavar="FILE", help="connection settings written by pimd-emulate --write-endpoints")
+    p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
+    p.add_argument("--sequence", help="scripted requests, e.g. stand@0.5,walk@6,damp@20 (seconds from start)")
     p.add_argument("--terrain", default="flat", help="emulated terrain (flat, stairs_up, stairs_down, platform, gap, slope, mixed)")
     p.add_argument("--duration", type=float, default=20.0, help="seconds to run (robot time)")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
@@ -40,14 +43,18 @@ class StatusLine:
         self.every = 0.5 if self.tty else every_s
         self.next = 0.0
 
-    def __call__(self, loop, emu) -> None:
-        t = loop.clock.now()
+    def __call__(self, loop, emu=None) -> None:
+        t = loop.clock.now() - loop.started_at
         if t < self.next:
             return
         self.next = t + self.every
-        v = emu.base_lin_vel_world
-        line = (f"t={t:6.1f}s mode={loop.modes.mode.value:<7} ticks={loop.ticks} overruns={loop.clock.overruns} "
-                f"base_h={emu.base_height_above_terrain():.3f}m vx={v[0]:+.2f} vy={v[1]:+.2f}")
+        line = (f"t={t:6.1f}s mode={loop.modes.mode.value:<7} ticks={loop.ticks} "
+                f"rate={loop.ticks / max(t, 1e-9):5.1f}Hz overruns={loop.clock.overruns}")
+        if emu is not None:
+            v = emu.base_lin_vel_world
+            line += f" base_h={emu.base_height_above_terrain():.3f}m vx={v[0]:+.2f} vy={v[1]:+.2f}"
+        else:
+            line += f" cmd=({loop.command[0]:+.2f}, {loop.command[1]:+.2f}, {loop.command[2]:+.2f})"
         print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
 
 
@@ -65,22 +72,30 @@ def main(argv: list[str] | None = None) -> int:
 def run(args) -> int:
     # everything is validated before anything starts
     from pimd.runtime import load_policy
+    from pimd.sequence import Sequence
     from pimd.terrain import make_terrain
 
     robot = load_robot_config(args.robot, args.variant)
-    if not args.emulate:
-        raise PimdError("no robot transport selected: use --emulate (hardware drivers: see README)")
     if args.duration <= 0:
         raise PimdError(f"--duration must be positive, got {args.duration}")
-    terrain = make_terrain(args.terrain)
+    if args.emulate and args.endpoints:
+        raise PimdError("--emulate and --endpoints exclude each other")
+    sequence = Sequence.parse(args.sequence) if args.sequence else None
+    terrain = make_terrain(args.terrain) if args.emulate else None
     policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
     policy.contract.check_against(robot, str(policy.path))
+    if args.emulate:
+        from pimd.emulated_run import run_emulated
 
-    from pimd.emulated_run import run_emulated
+        status = StatusLine()
+        result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
+                              realtime=args.realtime, status=status, sequence=sequence)
+    else:
+        from pimd.hardware_run import run_hardware
 
-    status = StatusLine()
-    result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
-                          realtime=args.realtime, status=status)
+        status = StatusLine()
+        result = run_hardware(robot, policy, args.duration, endpoints=args.endpoints, transport=args.transport,
+                              velocity=(args.vx, args.vy, args.wz), sequence=sequence, status=status)
     if status.tty:
         print(file=sys.stderr)
     for k in ("robot", "terrain", "ticks", "overruns", "fell", "final_mode", "base_height_min", "distance_x"):

@@ -159,7 +159,7 @@ class PolicyContract:
         n = len(joints)
         src = robot.stand if gains == "stand" else pol
         terms = tuple(ObsTerm(name, TERM_DIMS[name](n), DEFAULT_TERM_SCALES[name]) for name in TERM_DIMS)
-        heights = None if kind == "him" else _grid(pol.heights)
+        heights = None if kind in ("him", "stand") else _grid(pol.heights)
         return cls(
             kind=kind,
             robot=robot.robot,

@@ -15,6 +15,7 @@ from pimd.loop import ControlLoop
 from pimd.modes import Mode
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
+from pimd.summary import summarize
 from pimd.terrain import Terrain
 
 PASSIVE_S = 0.5  # hang limp on the hoist this long before standing up
@@ -26,13 +27,13 @@ class Operator:
     """Scripted operator: stand after PASSIVE_S, walk once the hoist has let go."""
 
     emulator: Emulator
-    walk: bool = True
+    walk: bool = True  # False: only watch the hoist, a Sequence gives the requests
     released_at: float | None = None
 
     def __call__(self, loop: ControlLoop) -> None:
-        t = loop.clock.now()
+        t = loop.clock.now() - loop.started_at
         mode = loop.modes.mode
-        if mode == Mode.PASSIVE and t >= PASSIVE_S and not loop.modes.history:
+        if self.walk and mode == Mode.PASSIVE and t >= PASSIVE_S and not loop.modes.history:
             loop.request("stand")
         if self.released_at is None and not self.emulator.hoist.attached:
             self.released_at = t
@@ -73,14 +74,17 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
 
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
                  velocity: tuple[float, float, float] = (0.0, 0.0, 0.0), realtime: bool = False,
-                 status=None, emulator_cfg: EmulatorConfig | None = None) -> dict:
+                 status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None) -> dict:
+    """`sequence` (a pimd.sequence.Sequence) replaces the default operator script."""
     loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg)
     loop.set_velocity(*velocity)
-    operator = Operator(emu)
+    operator = Operator(emu, walk=sequence is None)
     truth = GroundTruthLog(emu, robot.safety.base_height_min, robot.safety.max_tilt_rad)
 
     def on_tick(lp: ControlLoop) -> None:
         operator(lp)
+        if sequence is not None:
+            sequence(lp)
         truth(lp)
         if status is not None:
             status(lp, emu)
@@ -91,22 +95,7 @@ def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_
 
 
 def summary(loop: ControlLoop, emu: Emulator, terrain: Terrain, truth: GroundTruthLog, operator: Operator) -> dict:
-    trips = [str(t) for t in loop.safety.trips]
-    fell = truth.fell or any(t.monitor == "fall_tilt" for t in loop.safety.trips)
-    return {
-        "robot": loop.robot.robot,
-        "variant": loop.robot.variant,
-        "terrain": terrain.name,
-        "policy": str(loop.policy.path),
-        "policy_kind": loop.contract.kind,
-        "backend": loop.policy.backend,
-        "ticks": loop.ticks,
-        "overruns": loop.clock.overruns,
-        "fell": bool(fell),
-        "final_mode": loop.modes.mode.value,
-        "base_height_min": None if np.isinf(truth.height_min) else round(truth.height_min, 4),
-        "distance_x": round(float(emu.base_pos[0]) - truth.start_x, 4),
-        "hoist_released_s": operator.released_at,
-        "modes": [{"t": round(t, 3), "mode": m, "why": w} for t, m, w in loop.modes.history],
-        "trips": trips,
-    }
+    return summarize(loop, terrain.name, fell=truth.fell,
+                     base_height_min=None if np.isinf(truth.height_min) else round(truth.height_min, 4),
+                     distance_x=round(float(emu.base_pos[0]) - truth.start_x, 4),
+                     hoist_released_s=operator.released_at)

@@ -62,7 +62,8 @@ class ControlLoop:
         self.ticks = 0
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
-        self._record_times = False
+        self.record_times = False  # benchmarks: keep per-tick compute times
+        self.started_at = 0.0
 
     # --- operator inputs --------------------------------------------------------
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
@@ -95,7 +96,7 @@ class ControlLoop:
         self.driver.write(cmd)
         self.last_command = cmd
         self.ticks += 1
-        if self._record_times:
+        if self.record_times:
             self.times.compute.append(time.perf_counter() - t0)
             self.times.inference.append(t_inf)
 
@@ -133,6 +134,7 @@ class ControlLoop:
         """Run `ticks` ticks; `on_tick(loop)` after each (scripts, status line). Never raises
         out of a tick: an unexpected error damps the robot and is logged."""
         self.driver.start()
+        self.started_at = self.clock.now()
         try:
             for _ in range(ticks):
                 try:

@@ -1,0 +1,73 @@
+"""`pimd-emulate`: the MuJoCo robot behind its own wire protocol on loopback, for the real drivers."""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+
+from pimd.argparse_oneline import OneLineParser
+from pimd.errors import PimdError
+from pimd.robot_config import ROBOTS, load_robot_config
+
+# robot -> transport -> "module:factory"; factory(robot_cfg, args) -> WireFace
+FACES = {
+    "h1": {"zenoh": "pimd.drivers.h1.emulator_face:make_face"},
+    "gr1": {"fsa-udp": "pimd.drivers.gr1.fsa_face:make_face", "can": "pimd.drivers.gr1.can_face:make_face"},
+}
+
+
+def parser() -> OneLineParser:
+    p = OneLineParser(prog="pimd-emulate", description="Serve an emulated robot over its wire protocol on loopback.")
+    p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or config .yaml")
+    p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
+    p.add_argument("--transport", help="h1: zenoh (default); gr1: fsa-udp (default) or can")
+    p.add_argument("--terrain", default="flat")
+    p.add_argument("--duration", type=float, default=3600.0, help="seconds to serve")
+    p.add_argument("--write-endpoints", metavar="FILE", help="write the connection settings served here")
+    p.add_argument("--summary", metavar="FILE", help="write ground truth and counters as JSON at exit")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import importlib
+
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        from pimd.drivers.emulator import Emulator
+        from pimd.drivers.wire_emulator import serve, write_endpoints
+        from pimd.terrain import make_terrain
+
+        robot = load_robot_config(args.robot, args.variant)
+        faces = FACES[robot.robot]
+        transport = args.transport or next(iter(faces))
+        if transport not in faces:
+            raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(faces)})")
+        terrain = make_terrain(args.terrain)
+        module, factory = faces[transport].split(":")
+        face = getattr(importlib.import_module(module), factory)(robot, args)
+        emulator = Emulator(robot, terrain)
+        endpoints = face.open()
+        if args.write_endpoints:
+            write_endpoints(args.write_endpoints, robot.robot, transport, endpoints)
+        print(f"pimd-emulate: {robot.robot} over {transport}: {json.dumps(endpoints)}", file=sys.stderr, flush=True)
+    except PimdError as e:
+        print(f"pimd-emulate: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    result = serve(emulator, face, args.duration, stop=stop)
+    if args.summary:
+        with open(args.summary, "w") as f:
+            json.dump(result, f)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

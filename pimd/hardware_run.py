@@ -1,0 +1,65 @@
+"""A daemon run against a robot over its wire protocol: the real robot, or pimd-emulate."""
+from __future__ import annotations
+
+import asyncio
+import importlib
+import json
+from pathlib import Path
+
+from pimd.clock import RealtimeClock
+from pimd.drivers.base import Driver
+from pimd.errors import PimdError
+from pimd.loop import ControlLoop
+from pimd.robot_config import RobotConfig
+from pimd.runtime import Policy
+from pimd.summary import summarize
+
+# robot -> transport -> "module:factory"; factory(robot_cfg, endpoints: dict | None) -> Driver.
+# endpoints None: the robot config's own transport settings (the real robot).
+DRIVERS = {
+    "h1": {"zenoh": "pimd.drivers.h1.driver:make_driver"},
+    "gr1": {"fsa-udp": "pimd.drivers.gr1.driver:make_fsa_driver", "can": "pimd.drivers.gr1.driver:make_can_driver"},
+}
+
+
+def read_endpoints(path: str | Path, robot: RobotConfig) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise PimdError(f"{path}: endpoints file not found") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise PimdError(f"{path}: endpoints file is not valid JSON: {e}") from None
+    if not isinstance(data, dict) or "transport" not in data:
+        raise PimdError(f"{path}: endpoints file has no field 'transport'")
+    if data.get("robot") != robot.robot:
+        raise PimdError(f"{path}: field 'robot': endpoints are for '{data.get('robot')}', not '{robot.robot}'")
+    return data
+
+
+def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | None) -> Driver:
+    known = DRIVERS[robot.robot]
+    transport = (endpoints or {}).get("transport") or transport or next(iter(known))
+    if transport not in known:
+        raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(known)})")
+    module, factory = known[transport].split(":")
+    return getattr(importlib.import_module(module), factory)(robot, endpoints)
+
+
+def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float, *, endpoints: str | None,
+                 transport: str | None, velocity=(0.0, 0.0, 0.0), sequence=None, status=None) -> dict:
+    if policy.contract.heights is not None:
+        raise PimdError(f"{policy.path}: the policy needs terrain heights, and this run has no perception pipeline")
+    eps = read_endpoints(endpoints, robot) if endpoints else None
+    driver = make_driver(robot, eps, transport)
+    loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt))
+    loop.set_velocity(*velocity)
+
+    def on_tick(lp: ControlLoop) -> None:
+        if sequence is not None:
+            sequence(lp)
+        if status is not None:
+            status(lp)
+
+    asyncio.run(loop.run(int(round(duration_s / policy.contract.dt)), on_tick))
+    return summarize(loop, None, transport=(eps or {}).get("transport") or transport)

@@ -1,0 +1,168 @@
+"""Robot-centred elevation map in the gravity-aligned map frame (the method of Miki et al.
+2022 on the CPU): per-cell 1-D Kalman fusion of height and variance, distance-dependent point
+noise, a Mahalanobis outlier gate, variance growth with time, shifts by whole cells as the
+robot moves, drift compensation, ground-point filtering. Every step is a vectorised numpy
+reduction over the points of one frame (np.bincount per cell); no per-point Python loop.
+
+Layers (n x n, row = x index, column = y index, cell (i, j) centred at
+origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ElevationMapConfig:
+    length_m: float = 4.0
+    resolution_m: float = 0.04
+    noise_const_m: float = 0.01  # point std = noise_const + noise_per_m * range
+    noise_per_m: float = 0.005
+    mahalanobis: float = 2.5  # outlier gate on the innovation
+    outlier_variance: float = 0.0025  # added to a cell per frame that brought it outliers
+    time_variance: float = 2e-4  # m^2 per second on every cell
+    max_variance: float = 0.01  # above: the cell is invalid
+    min_variance: float = 2.5e-5  # floor, so cells keep following the data
+    min_range_m: float = 0.3  # from the sensor
+    min_xy_distance_m: float = 0.3  # horizontal distance from the sensor (the robot's own body)
+    ground_below_sensor_m: float = 0.5  # ground points only: at least this far below the sensor
+    drift_min_cells: int = 100  # drift compensation needs this many confident inlier cells
+    drift_cell_variance: float = 0.001  # confident cells
+    drift_gate_m: float = 0.05  # per-cell |z - h| used for the drift estimate
+    drift_max_m: float = 0.1  # bound per frame
+
+    @property
+    def cells(self) -> int:
+        return int(round(self.length_m / self.resolution_m))
+
+
+@dataclass
+class MapUpdateStats:
+    points_in: int = 0
+    points_used: int = 0
+    cells_updated: int = 0
+    outlier_points: int = 0
+    drift_m: float = 0.0
+    nonfinite_points: int = 0
+
+
+@dataclass
+class ElevationMap:
+    cfg: ElevationMapConfig = field(default_factory=ElevationMapConfig)
+
+    def __post_init__(self) -> None:
+        n = self.cfg.cells
+        self.n = n
+        self.res = self.cfg.resolution_m
+        self.elevation = np.zeros((n, n), dtype=np.float64)
+        self.variance = np.full((n, n), np.inf)
+        self.time = np.full((n, n), -np.inf)
+        self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
+        self.t_last: float | None = None
+        self.drift_total_m = 0.0
+        self.frames = 0
+
+    # --- geometry -----------------------------------------------------------------
+    @property
+    def origin(self) -> np.ndarray:
+        """Map-frame xy of the corner of cell (0, 0)."""
+        return (self.centre - self.n // 2) * self.res
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.variance <= self.cfg.max_variance
+
+    def move_to(self, xy: np.ndarray) -> None:
+        """Re-centre on xy by whole cells; cells that leave the map are forgotten."""
+        c = np.floor(np.asarray(xy, dtype=float) / self.res).astype(np.int64)
+        d = c - self.centre
+        if not d.any():
+            return
+        self.centre = c
+        if (np.abs(d) >= self.n).any():
+            self.variance[:] = np.inf
+            return
+        for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf)):
+            shifted = np.roll(layer, (-int(d[0]), -int(d[1])), axis=(0, 1))
+            if d[0] > 0:
+                shifted[-d[0]:, :] = empty
+            elif d[0] < 0:
+                shifted[:-d[0], :] = empty
+            if d[1] > 0:
+                shifted[:, -d[1]:] = empty
+            elif d[1] < 0:
+                shifted[:, :-d[1]] = empty
+            layer[:] = shifted
+
+    # --- update --------------------------------------------------------------------
+    def age(self, t: float) -> None:
+        """Variance grows with time; cells beyond max_variance become invalid."""
+        if self.t_last is not None and t > self.t_last:
+            self.variance += self.cfg.time_variance * (t - self.t_last)
+        self.t_last = t if self.t_last is None else max(self.t_last, t)
+
+    def update(self, points_m: np.ndarray, sensor_m: np.ndarray, t: float) -> MapUpdateStats:
+        """Fuse one frame of points (map frame, n x 3) seen from sensor_m at time t (s)."""
+        c = self.cfg
+        st = MapUpdateStats(points_in=len(points_m))
+        self.age(t)
+        pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+        finite = np.isfinite(pts).all(axis=1)
+        st.nonfinite_points = int(len(pts) - np.count_nonzero(finite))
+        rel = pts - sensor_m
+        rng = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        ixy = np.floor((pts[:, :2] - self.origin) / self.res)
+        with np.errstate(invalid="ignore"):
+            keep = (finite & (rng >= c.min_range_m) & (np.hypot(rel[:, 0], rel[:, 1]) >= c.min_xy_distance_m)
+                    & (rel[:, 2] <= -c.ground_below_sensor_m)
+                    & (ixy >= 0).all(axis=1) & (ixy < self.n).all(axis=1))
+        if not keep.any():
+            return st
+        z = pts[keep, 2]
+        cell = (ixy[keep, 0] * self.n + ixy[keep, 1]).astype(np.int64)
+        vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
+        st.points_used = len(z)
+        nn = self.n * self.n
+        elev, var = self.elevation.ravel(), self.variance.ravel()
+
+        # drift: per-cell measurement means against confident cells, loosely gated
+        w = 1.0 / vp
+        wsum = np.bincount(cell, w, nn)
+        seen = wsum > 0
+        zmean = np.divide(np.bincount(cell, w * z, nn), wsum, out=np.zeros(nn), where=seen)
+        conf = seen & (var <= c.drift_cell_variance) & (np.abs(zmean - elev) <= c.drift_gate_m)
+        if np.count_nonzero(conf) >= c.drift_min_cells:
+            st.drift_m = float(np.clip(np.mean(zmean[conf] - elev[conf]), -c.drift_max_m, c.drift_max_m))
+            elev += st.drift_m
+            self.drift_total_m += st.drift_m
+
+        # outlier gate per point on the innovation, against the (drift-corrected) cell
+        h, v = elev[cell], var[cell]
+        known = np.isfinite(v)
+        with np.errstate(invalid="ignore"):
+            outlier = known & ((z - h) ** 2 > c.mahalanobis ** 2 * (v + vp))
+        st.outlier_points = int(np.count_nonzero(outlier))
+        if st.outlier_points:
+            hit = np.zeros(nn, dtype=bool)
+            hit[cell[outlier]] = True
+            var[hit] += c.outlier_variance
+        inl = ~outlier
+        wi = np.bincount(cell[inl], w[inl], nn)
+        upd = wi > 0
+        zm = np.bincount(cell[inl], (w * z)[inl], nn)[upd] / wi[upd]
+        vm = 1.0 / wi[upd]
+        vc = var[upd]
+        # invalid cells (too uncertain, or never seen) restart from the measurement
+        fresh = vc > c.max_variance
+        vc_f = np.where(fresh, np.inf, vc)
+        gain = np.where(fresh, 1.0, vc_f / (vc_f + vm))
+        elev[upd] = elev[upd] + gain * (zm - elev[upd])
+        var[upd] = np.maximum(np.where(fresh, vm, vc_f * vm / (vc_f + vm)), c.min_variance)
+        self.time.ravel()[upd] = t
+        st.cells_updated = int(np.count_nonzero(upd))
+        self.frames += 1
+        return st
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        return np.floor((np.asarray(xy) - self.origin) / self.res).astype(np.int64)

@@ -1,0 +1,276 @@
+"""LiDAR odometry with KISS-ICP, gravity-aligned, and the base pose between LiDAR poses.
+
+Frames: S0 is the sensor frame at the first registered scan (KISS-ICP's origin); the map frame
+M has the same origin, rotated once at start so that its z axis is opposite to the averaged
+accelerometer (gravity). KISS-ICP holds the GIL while it registers, so beside a control loop it
+runs in its own process (`OdometryProcess`, a bounded pipe); `InlineOdometry` runs it in the
+calling thread (lockstep emulation, tests). The `PoseTracker` keeps the latest LiDAR pose and
+propagates it to later times with the IMU gyro (rotation) and the LiDAR velocity (position)."""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from pimd.perception.frames import ImuSample
+from pimd.perception.geometry import align_to_z, inv_pose, pose, so3_exp
+
+log = logging.getLogger("pimd.perception.odometry")
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    voxel_size: float = 0.25  # m (KISS-ICP: the file loader would use max_range / 100)
+    max_range: float = 20.0
+    min_range: float = 0.3
+    max_points_per_voxel: int = 20
+    max_num_iterations: int = 100
+    convergence_criterion: float = 1e-4
+    max_num_threads: int = 1  # leave the other core to the control loop
+    gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
+    max_in_flight: int = 2  # frames queued to the odometry process; later ones are dropped
+    nice: int = 5  # the odometry process yields to the control loop
+
+
+def make_kiss(cfg: OdometryConfig):
+    from kiss_icp.config import KISSConfig
+    from kiss_icp.kiss_icp import KissICP
+
+    kc = KISSConfig()
+    kc.data.max_range, kc.data.min_range, kc.data.deskew = cfg.max_range, cfg.min_range, False
+    kc.mapping.voxel_size, kc.mapping.max_points_per_voxel = cfg.voxel_size, cfg.max_points_per_voxel
+    kc.registration.max_num_iterations = cfg.max_num_iterations
+    kc.registration.convergence_criterion = cfg.convergence_criterion
+    kc.registration.max_num_threads = cfg.max_num_threads
+    return KissICP(kc)
+
+
+_NO_STAMPS = np.zeros(0)
+
+
+def register(kiss, points: np.ndarray) -> np.ndarray:
+    """Register one (already deskewed) frame; the pose of the sensor in S0 (4x4)."""
+    kiss.register_frame(np.ascontiguousarray(points, dtype=np.float64), _NO_STAMPS)
+    return np.array(kiss.last_pose, dtype=np.float64)
+
+
+def deskew(points: np.ndarray, t_ns: np.ndarray, t_ref_ns: int, omega: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    """Points moved to the sensor frame at t_ref for a constant twist (omega, vel, sensor
+    frame) over the frame; first order in omega*dt (a few mrad over 0.1 s)."""
+    dt = ((t_ns - t_ref_ns) * 1e-9)[:, None]
+    return points + np.cross(omega, points) * dt + vel * dt
+
+
+class InlineOdometry:
+    """KISS-ICP in the calling thread: submit() registers at once; poll() hands the result."""
+
+    def __init__(self, cfg: OdometryConfig):
+        self.kiss = make_kiss(cfg)
+        self._done: list[tuple[int, np.ndarray, float]] = []
+        self.dropped = 0
+        self.failed = 0
+
+    def submit(self, seq: int, points: np.ndarray) -> bool:
+        t0 = time.perf_counter()
+        try:
+            t = register(self.kiss, points)
+        except (RuntimeError, ValueError) as e:
+            self.failed += 1
+            log.warning("odometry: frame %d not registered: %s", seq, e)
+            return False
+        self._done.append((seq, t, time.perf_counter() - t0))
+        return True
+
+    def poll(self) -> list[tuple[int, np.ndarray, float]]:
+        out, self._done = self._done, []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+_REQ = struct.Struct("<qI")  # seq, n points
+_RES = struct.Struct("<qd16d")  # seq, compute seconds (negative: failed), 4x4 pose
+
+
+def _odometry_main(conn, cfg: OdometryConfig) -> None:
+    try:
+        os.nice(cfg.nice)
+    except OSError:
+        pass
+    kiss = make_kiss(cfg)
+    while True:
+        try:
+            buf = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        if not buf:
+            return
+        seq, n = _REQ.unpack_from(buf)
+        pts = np.frombuffer(buf, dtype=np.float64, offset=_REQ.size, count=3 * n).reshape(n, 3)
+        t0 = time.perf_counter()
+        try:
+            t = register(kiss, pts)
+            took = time.perf_counter() - t0
+        except (RuntimeError, ValueError):
+            t, took = np.eye(4), -1.0
+        try:
+            conn.send_bytes(_RES.pack(seq, took, *t.ravel()))
+        except (BrokenPipeError, OSError):
+            return
+
+
+class OdometryProcess:
+    """KISS-ICP in a child process; at most `max_in_flight` frames queued, the rest dropped."""
+
+    def __init__(self, cfg: OdometryConfig):
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_odometry_main, args=(child, cfg), name="pimd-odometry", daemon=True)
+        self.proc.start()
+        child.close()
+        self.max_in_flight = cfg.max_in_flight
+        self.in_flight = 0
+        self.dropped = 0
+        self.failed = 0
+
+    def submit(self, seq: int, points: np.ndarray) -> bool:
+        if self.in_flight >= self.max_in_flight or not self.proc.is_alive():
+            self.dropped += 1
+            return False
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        self.conn.send_bytes(_REQ.pack(seq, len(pts)) + pts.tobytes())
+        self.in_flight += 1
+        return True
+
+    def poll(self) -> list[tuple[int, np.ndarray, float]]:
+        out = []
+        while self.in_flight and self.conn.poll():
+            try:
+                vals = _RES.unpack(self.conn.recv_bytes())
+            except (EOFError, OSError):
+                self.in_flight = 0
+                break
+            self.in_flight -= 1
+            if vals[1] < 0:
+                self.failed += 1
+                continue
+            out.append((int(vals[0]), np.array(vals[2:]).reshape(4, 4), float(vals[1])))
+        return out
+
+    def close(self) -> None:
+        try:
+            self.conn.send_bytes(b"")
+        except (BrokenPipeError, OSError):
+            pass
+        self.proc.join(timeout=2.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(timeout=1.0)
+        self.conn.close()
+
+
+class GravityAligner:
+    """Averages the first accelerometer (and gyro) samples of a robot standing still."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self._acc: list[np.ndarray] = []
+        self._gyro: list[np.ndarray] = []
+        self.r_map_s0: np.ndarray | None = None  # map <- S0
+        self.gyro_bias = np.zeros(3)
+
+    @property
+    def done(self) -> bool:
+        return self.r_map_s0 is not None
+
+    def add(self, s: ImuSample) -> None:
+        if self.done:
+            return
+        self._acc.append(s.acc)
+        self._gyro.append(s.gyro)
+        if len(self._acc) >= self.n:
+            acc = np.mean(self._acc, axis=0)
+            self.r_map_s0 = align_to_z(acc)  # specific force at rest points up
+            self.gyro_bias = np.mean(self._gyro, axis=0)
+
+
+@dataclass
+class PoseEstimate:
+    t_ns: int
+    r_mb: np.ndarray  # base orientation in the map (3x3)
+    p_mb: np.ndarray  # base position in the map
+    omega_b: np.ndarray  # base angular rate, base frame (rad/s)
+    v_m: np.ndarray  # base velocity, map frame (m/s)
+
+
+class PoseTracker:
+    """LiDAR poses (late, 10 Hz) + gyro (200 Hz) -> the base pose now.
+
+    `t_base_sensor` is the sensor pose in the base frame (4x4, from the model's kinematics)."""
+
+    def __init__(self, t_base_sensor: np.ndarray, gravity_samples: int = 100, history_s: float = 1.0):
+        self.aligner = GravityAligner(gravity_samples)
+        self.t_sb = inv_pose(t_base_sensor)  # base in the sensor frame
+        self.r_bs = t_base_sensor[:3, :3]
+        self._gyro: deque[ImuSample] = deque(maxlen=int(400 * history_s))
+        self.lidar: tuple[int, np.ndarray] | None = None  # t, T_map_sensor
+        self._prev_lidar: tuple[int, np.ndarray] | None = None
+        self.v_m = np.zeros(3)  # sensor velocity in the map frame
+        self._t_prop: int | None = None
+        self._r_prop = np.eye(3)
+        self._omega_s = np.zeros(3)
+
+    @property
+    def ready(self) -> bool:
+        return self.aligner.done and self.lidar is not None
+
+    def on_imu(self, s: ImuSample) -> None:
+        self.aligner.add(s)
+        self._gyro.append(s)
+        self._omega_s = s.gyro - self.aligner.gyro_bias
+        if self._t_prop is not None and s.t_ns > self._t_prop:
+            self._r_prop = self._r_prop @ so3_exp(self._omega_s * (s.t_ns - self._t_prop) * 1e-9)
+            self._t_prop = s.t_ns
+
+    def omega_sensor(self) -> np.ndarray:
+        return self._omega_s.copy()
+
+    def velocity_sensor(self) -> np.ndarray:
+        """Sensor velocity in its own frame (for deskewing the next frame)."""
+        if self.lidar is None:
+            return np.zeros(3)
+        return self.lidar[1][:3, :3].T @ self.v_m
+
+    def on_lidar(self, t_ns: int, t_s0_s: np.ndarray) -> None:
+        t_ms = pose(self.aligner.r_map_s0, np.zeros(3)) @ t_s0_s
+        self._prev_lidar, self.lidar = self.lidar, (t_ns, t_ms)
+        if self._prev_lidar is not None and t_ns > self._prev_lidar[0]:
+            self.v_m = (t_ms[:3, 3] - self._prev_lidar[1][:3, 3]) / ((t_ns - self._prev_lidar[0]) * 1e-9)
+        # re-propagate from the new LiDAR pose with the gyro samples after it
+        r, t_prev = t_ms[:3, :3].copy(), t_ns
+        for s in self._gyro:
+            if s.t_ns > t_prev:
+                r = r @ so3_exp((s.gyro - self.aligner.gyro_bias) * (s.t_ns - t_prev) * 1e-9)
+                t_prev = s.t_ns
+        self._r_prop, self._t_prop = r, t_prev
+
+    def estimate(self) -> PoseEstimate | None:
+        """The base pose at the newest IMU time after the latest LiDAR pose."""
+        if not self.ready:
+            return None
+        t_l, t_ms = self.lidar
+        p_s = t_ms[:3, 3] + self.v_m * (self._t_prop - t_l) * 1e-9
+        t_ms_now = pose(self._r_prop, p_s)
+        t_mb = t_ms_now @ self.t_sb
+        omega_b = self.r_bs @ self._omega_s
+        return PoseEstimate(self._t_prop, t_mb[:3, :3], t_mb[:3, 3], omega_b, self.v_m.copy())
+
+    def map_from_sensor_at(self, t_s0_s: np.ndarray) -> np.ndarray:
+        return pose(self.aligner.r_map_s0, np.zeros(3)) @ t_s0_s
