@@ -196,15 +196,12 @@ class H1Driver(Driver):
         if self._session is None:
             return
         cfg = self.config
+        sends = int(cfg.stop_damping_s / cfg.stop_period_s + 1e-9) + 1  # at t = 0, period, ..., stop_damping_s
         t0 = time.monotonic()
-        k = 0
-        while True:
+        for k in range(sends):
+            if k:
+                time.sleep(max(0.0, t0 + k * cfg.stop_period_s - time.monotonic()))
             self.write(self._damping)
-            k += 1
-            due = t0 + k * cfg.stop_period_s
-            if due > t0 + cfg.stop_damping_s:
-                break
-            time.sleep(max(0.0, due - time.monotonic()))
         session, self._session, self._sub, self._pub = self._session, None, None, None
         session.close()
 
@@ -254,7 +251,7 @@ class H1Driver(Driver):
                     return False
                 c["resyncs"] += 1
                 self._tick_step = None
-                self._note(STATE_SOURCE, "tick_resync", f"LowState_: tick went back to {tick} (last {self._last_tick}): counter restarted")
+                self._add_pending(STATE_SOURCE, "tick_resync", f"LowState_: tick went back to {tick} (last {self._last_tick}): counter restarted")
             else:
                 # the nominal step is the smallest advance seen; a larger one means lost samples
                 if self._tick_step is None or delta < self._tick_step:
@@ -266,11 +263,12 @@ class H1Driver(Driver):
 
     def _to_state(self, msg: LowState, stamp: float) -> RobotState:
         m = msg.motor
-        block = np.vstack((m.q, m.dq, m.tau_est))[:, self._idx].astype(np.float64)
-        if not np.isfinite(block).all():
+        block = np.vstack((m.q, m.dq, m.tau_est))[:, self._idx]
+        if not np.isfinite(block).all():  # checked in float32: casting a signalling NaN would warn
             row, col = np.argwhere(~np.isfinite(block))[0]
-            name = ("q", "dq", "tau_est")[row]
-            raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {block[row, col]}", f"motor.{name}", float(block[row, col]))
+            name, value = ("q", "dq", "tau_est")[row], block[row, col].item()
+            raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {value}", f"motor.{name}", value)
+        block = block.astype(np.float64)
         imu = msg.imu
         w, x, y, z = imu.quaternion.tolist()
         gx, gy, gz = imu.gyroscope.tolist()
@@ -350,11 +348,15 @@ class H1Driver(Driver):
             self._counts["sent"] += 1
 
     # ---------------------------------------------------------------- faults and counters
+    def _add_pending(self, source: str, kind: str, message: str) -> None:
+        # lock held by the caller
+        entry = self._pending.setdefault((source, kind), [0, ""])
+        entry[0] += 1
+        entry[1] = message
+
     def _note(self, source: str, kind: str, message: str) -> None:
         with self._lock:
-            entry = self._pending.setdefault((source, kind), [0, ""])
-            entry[0] += 1
-            entry[1] = message
+            self._add_pending(source, kind, message)
 
     def _reject(self, reason: str, message: str) -> None:
         with self._lock:
