@@ -11,9 +11,12 @@ else) naming the message, the field and the value. Message arrays keep their wir
 """
 from __future__ import annotations
 
+import array
 import struct
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -113,10 +116,15 @@ def crc32_mpeg2(data: bytes) -> int:
     return int.from_bytes(reg.to_bytes(4, "little").translate(_REV8), "big")
 
 
+_U32 = "I" if array.array("I").itemsize == 4 else "L"
+
+
 def crc32_words(le_words: bytes | bytearray) -> int:
     """Unitree's ``crc32_core`` over little-endian u32 words: each word MSB first, which is
-    CRC-32/MPEG-2 over the words written big endian."""
-    return crc32_mpeg2(np.frombuffer(le_words, "<u4").astype(">u4").tobytes())
+    CRC-32/MPEG-2 over the words written big endian (each word's 4 bytes reversed, on any host)."""
+    words = array.array(_U32, le_words)
+    words.byteswap()
+    return crc32_mpeg2(words.tobytes())
 
 
 def lowcmd_crc(wire: bytes | bytearray) -> int:
@@ -317,6 +325,41 @@ def decode_lowstate(data: bytes, check_crc: bool = False) -> LowState:
     )
 
 
+class LowStateCore(NamedTuple):
+    tick: int
+    motors: np.ndarray  # (3, k) float32: rows q, dq, tau_est of the requested slots
+    imu: tuple[float, ...]  # quaternion w x y z, gyroscope x y z, accelerometer x y z
+    wireless_remote: bytes
+
+
+_ST_IMU10 = struct.Struct("<10f")
+_ST_TICK = struct.Struct("<I")
+
+
+class LowStateCoreReader:
+    """What a control tick needs from a LowState_ sample, read straight off the wire with
+    the same checks as :func:`decode_lowstate` (a fraction of its cost)."""
+
+    def __init__(self, slots: Sequence[int]):
+        s = np.asarray(slots, dtype=np.intp)
+        # word indices in the 12-word motor blocks: 1 q, 2 dq, 4 tau_est
+        self._words = np.concatenate((s * 12 + 1, s * 12 + 2, s * 12 + 4))
+        self._k = len(s)
+
+    def read(self, data: bytes, check_crc: bool = False) -> LowStateCore:
+        data = _check_wire(data, LOWSTATE_SIZE, "LowState_")
+        if check_crc:
+            (crc,) = _ST_TICK.unpack_from(data, _ST_END_AT + 4)
+            computed = lowstate_crc(data)
+            if crc != computed:
+                raise CrcError(f"LowState_: field crc 0x{crc:08x}, computed 0x{computed:08x}", "crc", crc)
+        motors = np.frombuffer(data, "<f4", NUM_MOTORS * 12, _ST_MOTORS_AT)[self._words].reshape(3, self._k)
+        return LowStateCore(
+            _ST_TICK.unpack_from(data, _ST_TAIL_AT)[0], motors, _ST_IMU10.unpack_from(data, _ST_IMU_AT),
+            data[_ST_TAIL_AT + 4 : _ST_TAIL_AT + 44],
+        )
+
+
 # ----------------------------------------------------------------------------- encoding
 def _check_sizes(name: str, **fields: bytes) -> None:
     # struct's "Ns" would silently pad or cut a byte field of the wrong size
@@ -330,14 +373,25 @@ _BYTE_FIELDS = {"head": 2, "bms_reserve": 3, "wireless_remote": 40, "led": 12, "
 
 
 class LowCmdEncoder:
-    """Encodes LowCmd_ samples into one reused buffer (pad bytes stay zero), CRC included."""
+    """Encodes LowCmd_ samples into one reused buffer (pad bytes stay zero), CRC included.
+    ``encode_targets`` re-sends the last message with new motor targets only (the per-tick path)."""
 
-    def __init__(self) -> None:
+    def __init__(self, template: LowCmd | None = None) -> None:
         self._buf = bytearray(LOWCMD_SIZE)
         self._buf[:HEADER_SIZE] = _ENCAP_OUT
         self._u8 = np.frombuffer(self._buf, np.uint8)
         self._f32 = np.frombuffer(self._buf, "<f4", NUM_MOTORS * 9, _CMD_MOTORS_AT).reshape(NUM_MOTORS, 9)
         self._u32 = np.frombuffer(self._buf, "<u4", NUM_MOTORS * 9, _CMD_MOTORS_AT).reshape(NUM_MOTORS, 9)
+        self.encode(template if template is not None else LowCmd())
+
+    def encode_targets(self, targets: np.ndarray) -> bytes:
+        """``targets``: (5, 20) rows q, dq, tau, kp, kd; every other field as last encoded."""
+        try:
+            self._f32[:, 1:6] = targets.T
+        except (ValueError, TypeError, AttributeError) as e:
+            raise EncodeError(f"LowCmd_: targets must be (5, {NUM_MOTORS}) numbers: {e}", "targets", np.shape(targets)) from e
+        struct.pack_into("<I", self._buf, _CMD_CRC_AT, lowcmd_crc(self._buf))
+        return bytes(self._buf)
 
     def encode(self, msg: LowCmd) -> bytes:
         buf, f = self._buf, self._f32

@@ -1,9 +1,9 @@
 """Unitree H1 driver over zenoh: talks to zenoh-bridge-dds, which relays the robot's DDS
 topics ``rt/lowstate`` / ``rt/lowcmd`` as raw CDR samples (no CycloneDDS on this side).
 
-Samples are decoded on zenoh's callback thread as they arrive, so every one is validated
-and counted (rejected by reason, tick gaps, late ticks); ``read`` hands out the newest
-good state once. Nothing here raises inside the control loop: bad samples, bad commands,
+Samples are checked and converted on zenoh's callback thread as they arrive, so every one
+is validated and counted (rejected by reason, tick gaps, late ticks); ``read`` hands out the
+newest good state once; the full LowState_ is decoded only when ``lowstate()`` asks. Nothing here raises inside the control loop: bad samples, bad commands,
 publish failures and silence become :class:`Fault`s from ``poll_faults``.
 """
 from __future__ import annotations
@@ -15,15 +15,21 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import zenoh
 
 from pimd.drivers.base import Driver, Fault, ImuState, JointCommand, RobotState
-from pimd.drivers.h1.cdr import NUM_MOTORS, CodecError, DecodeError, LowCmd, LowCmdEncoder, LowState, decode_lowstate
+from pimd.drivers.h1.cdr import (
+    NUM_MOTORS, CodecError, DecodeError, LowCmd, LowCmdEncoder, LowState, LowStateCore, LowStateCoreReader, decode_lowstate,
+)
 from pimd.drivers.h1.remote import ModeRequest, RemoteMapping, RemoteState, decode_remote, mode_request, velocity
 from pimd.errors import ConfigError, PimdError
+from pimd.typed_config import from_dict
+
+if TYPE_CHECKING:
+    from pimd.robot_config import RobotConfig
 
 # Hardware slot of each joint (LowCmd/LowState motor index); slot 9 is not fitted.
 H1_MOTOR_SLOTS: tuple[str | None, ...] = (
@@ -129,13 +135,6 @@ def _check_slots(slots: Sequence[str | None]) -> tuple[str | None, ...]:
     return slots
 
 
-def _usable(parts: tuple, n: int) -> bool:
-    try:
-        return all(np.shape(a) == (n,) and bool(np.isfinite(a).all()) for a in parts)
-    except TypeError:  # not numbers at all
-        return False
-
-
 class H1Driver(Driver):
     """``slots``: joint name per hardware motor index (20 entries, None where unused).
     ``joint_names`` (and every RobotState/JointCommand array) is the used slots in order."""
@@ -148,12 +147,16 @@ class H1Driver(Driver):
         self.slots = slots
         self.joint_names = tuple(n for n in slots if n is not None)
         self._idx = np.array([i for i, n in enumerate(slots) if n is not None])
-        self._waist = slots.index(WAIST_JOINT)
+        self._waist = self.joint_names.index(WAIST_JOINT)
+        self._reader = LowStateCoreReader(self._idx)
         cmd = LowCmd.idle(self.config.motor_mode)
         cmd.mode[list(WEAK_MOTOR_SLOTS)] = self.config.weak_motor_mode
-        self._cmd = cmd  # unused slots keep the idle targets for good
-        self._encoder = LowCmdEncoder()
+        self._encoder = LowCmdEncoder(cmd)
+        # rows q, dq, tau, kp, kd per slot; unused slots keep the idle targets for good
+        self._targets = np.vstack((cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd))
         self._damping = JointCommand.damping(len(self.joint_names), self.config.damping_kd)
+        d = self._damping
+        self._damping_rows = np.vstack((d.q, d.dq, d.tau_ff, d.kp, d.kd))
 
         self._lock = threading.Lock()
         self._session: zenoh.Session | None = None
@@ -161,7 +164,8 @@ class H1Driver(Driver):
         self._pub: zenoh.Publisher | None = None
         self._started_at = 0.0
         self._latest: RobotState | None = None
-        self._latest_msg: LowState | None = None
+        self._latest_payload: bytes | None = None
+        self._latest_msg: LowState | None = None  # decoded from _latest_payload on demand
         self._fresh = False
         self._last_stamp: float | None = None
         self._last_tick: int | None = None
@@ -219,25 +223,26 @@ class H1Driver(Driver):
         with self._lock:
             self._counts["received"] += 1
         try:
-            msg = decode_lowstate(payload, self.config.check_state_crc)
-            if msg.tick == 0:  # robot not ready: Unitree's take-over rule waits for tick != 0
+            core = self._reader.read(payload, self.config.check_state_crc)
+            if core.tick == 0:  # robot not ready: Unitree's take-over rule waits for tick != 0
                 with self._lock:
                     self._counts["tick_zero"] += 1
                 return
-            state = self._to_state(msg, stamp)
+            state = self._to_state(core, stamp)
         except CodecError as e:
             self._reject(e.reason, str(e))
             return
-        remote = decode_remote(msg.wireless_remote)
+        remote = decode_remote(core.wireless_remote)
         with self._lock:
-            if not self._advance_tick(msg.tick):
+            if not self._advance_tick(core.tick):
                 return
             self._counts["accepted"] += 1
             request = mode_request(self._remote, remote)
             if request is not None and self._request is not ModeRequest.DAMP:
                 self._request = request
             self._remote = remote
-            self._latest, self._latest_msg, self._fresh, self._last_stamp = state, msg, True, stamp
+            self._latest, self._fresh, self._last_stamp = state, True, stamp
+            self._latest_payload, self._latest_msg = payload, None
 
     def _advance_tick(self, tick: int) -> bool:
         """Tick bookkeeping (lock held). False for a sample that is not newer than the last."""
@@ -261,18 +266,14 @@ class H1Driver(Driver):
         self._last_tick = tick
         return True
 
-    def _to_state(self, msg: LowState, stamp: float) -> RobotState:
-        m = msg.motor
-        block = np.vstack((m.q, m.dq, m.tau_est))[:, self._idx]
+    def _to_state(self, core: LowStateCore, stamp: float) -> RobotState:
+        block = core.motors
         if not np.isfinite(block).all():  # checked in float32: casting a signalling NaN would warn
             row, col = np.argwhere(~np.isfinite(block))[0]
             name, value = ("q", "dq", "tau_est")[row], block[row, col].item()
             raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {value}", f"motor.{name}", value)
         block = block.astype(np.float64)
-        imu = msg.imu
-        w, x, y, z = imu.quaternion.tolist()
-        gx, gy, gz = imu.gyroscope.tolist()
-        ax, ay, az = imu.accelerometer.tolist()
+        w, x, y, z, gx, gy, gz, ax, ay, az = core.imu
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if not abs(norm - 1.0) < 0.1:  # also catches NaN
             raise DecodeError(f"LowState_: field imu.quaternion has norm {norm} ({[w, x, y, z]})", "imu.quaternion", norm)
@@ -282,7 +283,7 @@ class H1Driver(Driver):
         # Torso -> pelvis: R_pelvis = R_torso * Rz(q)^T, omega_p = Rz(q) omega_t - (0, 0, dq),
         # acc_p = Rz(q) acc_t (lever-arm terms of the IMU offset are left in: they need
         # the angular acceleration, which is not measured).
-        qw, dqw = float(m.q[self._waist]), float(m.dq[self._waist])
+        qw, dqw = float(block[0, self._waist]), float(block[1, self._waist])
         hc, hs = math.cos(0.5 * qw), math.sin(0.5 * qw)
         c, s = math.cos(qw), math.sin(qw)
         pelvis = ImuState(
@@ -290,7 +291,7 @@ class H1Driver(Driver):
             gyro=np.array((c * gx - s * gy, s * gx + c * gy, gz - dqw)),
             acc=np.array((c * ax - s * ay, s * ax + c * ay, az)),
         )
-        return RobotState(stamp=stamp, q=block[0], dq=block[1], tau=block[2], imu=pelvis, seq=msg.tick)
+        return RobotState(stamp=stamp, q=block[0], dq=block[1], tau=block[2], imu=pelvis, seq=core.tick)
 
     def read(self) -> RobotState | None:
         with self._lock:
@@ -300,8 +301,15 @@ class H1Driver(Driver):
             return self._latest
 
     def lowstate(self) -> LowState | None:
-        """The full newest decoded LowState_ (foot force, battery, temperatures...)."""
-        return self._latest_msg
+        """The newest accepted sample, fully decoded (foot force, battery, temperatures...)."""
+        with self._lock:
+            payload, msg = self._latest_payload, self._latest_msg
+        if msg is None and payload is not None:
+            msg = decode_lowstate(payload)  # passed the same checks already: cannot fail
+            with self._lock:
+                if self._latest_payload is payload:
+                    self._latest_msg = msg
+        return msg
 
     # ---------------------------------------------------------------- operator input
     def remote(self) -> RemoteState | None:
@@ -325,15 +333,19 @@ class H1Driver(Driver):
     def write(self, cmd: JointCommand) -> None:
         n = len(self.joint_names)
         parts = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
-        if not _usable(parts, n):
-            shapes = [np.shape(a) for a in parts]
+        try:
+            rows = np.array(parts, dtype=np.float64)
+            ok = rows.shape == (5, n) and bool(np.isfinite(rows).all())
+        except (ValueError, TypeError):  # ragged or not numbers
+            ok = False
+        if not ok:
+            shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
             self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite numbers of shape ({n},), got shapes {shapes}: sent damping")
             with self._lock:
                 self._counts["bad_commands"] += 1
-            parts = (self._damping.q, self._damping.dq, self._damping.tau_ff, self._damping.kp, self._damping.kd)
-        msg, idx = self._cmd, self._idx
-        msg.q[idx], msg.dq[idx], msg.tau[idx], msg.kp[idx], msg.kd[idx] = parts
-        payload = self._encoder.encode(msg)
+            rows = self._damping_rows
+        self._targets[:, self._idx] = rows
+        payload = self._encoder.encode_targets(self._targets)
         pub = self._pub
         try:
             if pub is None:
@@ -381,3 +393,14 @@ class H1Driver(Driver):
     def stats(self) -> dict:
         with self._lock:
             return {**self._counts, "rejected": dict(self._rejected), "tick_step": self._tick_step, "last_tick": self._last_tick}
+
+
+def make_driver(robot: RobotConfig, endpoints: dict | None = None) -> H1Driver:
+    """The daemon's factory: ``transports.zenoh`` of the robot config, with the keys of an
+    endpoints file (``pimd-emulate --write-endpoints``) on top; damping from ``stand``."""
+    data = {"damping_kd": robot.stand.damping_kd, **robot.transports.get("zenoh", {})}
+    where, path = robot.source or f"{robot.robot} robot config", "transports.zenoh"
+    if endpoints:
+        data.update({k: v for k, v in endpoints.items() if k not in ("robot", "transport")})
+        where, path = f"{where} + endpoints file", ""
+    return H1Driver(robot.hardware_joints, from_dict(H1ZenohConfig, data, where, path))

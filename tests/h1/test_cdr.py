@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from pimd.drivers.h1 import cdr
 from pimd.drivers.h1.cdr import (
-    LOWCMD_SIZE, LOWSTATE_SIZE, CodecError, CrcError, DecodeError, EncodeError, HeaderError, LengthError, LowCmd, LowState,
-    crc32_mpeg2, decode_lowcmd, decode_lowstate, encode_lowcmd, encode_lowstate, lowcmd_crc, lowstate_crc,
+    LOWCMD_SIZE, LOWSTATE_SIZE, CodecError, CrcError, DecodeError, EncodeError, HeaderError, LengthError, LowCmd, LowCmdEncoder,
+    LowState, LowStateCoreReader, crc32_mpeg2, decode_lowcmd, decode_lowstate, encode_lowcmd, encode_lowstate, lowcmd_crc, lowstate_crc,
 )
 
 
@@ -235,6 +235,44 @@ def test_lowstate_round_trip():
     s.crc = back.crc
     assert_same(back, s)
     assert encode_lowstate(back) == wire
+
+
+def test_encode_targets_is_a_full_encode_with_new_targets():
+    m = sample_lowcmd()
+    enc = LowCmdEncoder(m)
+    targets = np.arange(100, dtype=np.float32).reshape(5, 20) * 0.5
+    wire = enc.encode_targets(targets)
+    m.q, m.dq, m.tau, m.kp, m.kd = targets
+    assert wire == encode_lowcmd(m)
+    assert decode_lowcmd(wire).sn == (0x11223344, 0x55667788)
+    with pytest.raises(EncodeError, match="targets must be"):
+        enc.encode_targets(np.zeros((5, 19)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(min_size=LOWSTATE_SIZE - 4, max_size=LOWSTATE_SIZE - 4), st.lists(st.integers(0, 19), min_size=1, max_size=20, unique=True))
+def test_core_reader_agrees_with_full_decode(body, slots):
+    wire = b"\x00\x01\x00\x00" + body
+    full, core = decode_lowstate(wire), LowStateCoreReader(slots).read(wire)
+    assert core.tick == full.tick and core.wireless_remote == full.wireless_remote
+    expect = np.vstack((full.motor.q, full.motor.dq, full.motor.tau_est))[:, slots]
+    assert core.motors.tobytes() == expect.tobytes()
+    imu = np.concatenate((full.imu.quaternion, full.imu.gyroscope, full.imu.accelerometer))
+    assert np.array(core.imu, np.float32).tobytes() == imu.tobytes()
+
+
+def test_core_reader_checks_like_decode():
+    reader = LowStateCoreReader(range(20))
+    wire = encode_lowstate(sample_lowstate())
+    with pytest.raises(LengthError):
+        reader.read(wire[:-4])
+    with pytest.raises(HeaderError):
+        reader.read(b"\x00\x02" + wire[2:])
+    bad = bytearray(wire)
+    bad[200] ^= 1
+    assert reader.read(bytes(bad)).tick == 123456
+    with pytest.raises(CrcError):
+        reader.read(bytes(bad), check_crc=True)
 
 
 def test_lowcmd_matches_independent_packer_and_offsets():

@@ -136,6 +136,8 @@ def test_mapping_by_name_take_over_and_read_once():
         assert s.tau[j] == pytest.approx(0.5 * slot)
     assert s.q.dtype == np.float64 and s.q.shape == (19,)
     assert d.read() is None  # nothing new since
+    full = d.lowstate()  # decoded on demand, once
+    assert full.tick == 7 and full.motor.q[10] == np.float32(0.101) and d.lowstate() is full
 
 
 def test_custom_slot_list():
@@ -384,7 +386,8 @@ def test_loopback_bad_command_becomes_damping(robot, driver_for):
     assert (m.kp[used] == 0).all() and (m.kd[used] == 8.0).all()
     assert any(f.kind == "bad_command" and f.source == "h1:lowcmd" for f in d.poll_faults())
     d.write(JointCommand(q=np.zeros(3), dq=np.zeros(3), kp=np.zeros(3), kd=np.zeros(3), tau_ff=np.zeros(3)))
-    assert d.stats()["bad_commands"] >= 2
+    d.write(JointCommand(q=[0.0] * n, dq=[[1.0, 2.0]] * n, kp=8.0, kd=None, tau_ff="x"))  # ragged, not numbers
+    assert d.stats()["bad_commands"] >= 3
 
 
 def test_stop_keeps_damping_up_then_closes(robot):
