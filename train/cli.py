@@ -1,0 +1,71 @@
+"""pimd-train: train a PIM policy for H1 or GR-1 on MuJoCo; writes OUT/log.csv and checkpoints
+OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
+
+  pimd-train --robot h1|gr1 [--iterations N] [--num-envs N] [--out DIR] [--resume CKPT]
+             [--terrain flat|curriculum] [--seed S] [--threads N]
+Exit 0 on success, 2 on bad input (one line on stderr)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from pimd.errors import PimdError
+
+EXIT_BAD_INPUT = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pimd-train", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robot", choices=("h1", "gr1"), help="robot to train (not needed with --resume)")
+    p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
+    p.add_argument("--iterations", type=int, default=1500, help="PPO iterations to run (default 1500; with --resume: more)")
+    p.add_argument("--num-envs", type=int, default=64, help="parallel environments (default 64)")
+    p.add_argument("--out", default="runs/pim", help="output folder (default runs/pim)")
+    p.add_argument("--resume", metavar="CKPT", help="continue a run exactly from its checkpoint")
+    p.add_argument("--terrain", choices=("flat", "curriculum"), default="flat", help="terrain (default flat)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="physics threads and torch threads (default 2)")
+    p.add_argument("--save-interval", type=int, default=100, help="iterations between checkpoints (default 100)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def run(args: argparse.Namespace) -> None:
+    from pimd.train.config import EnvConfig, TrainConfig
+    from pimd.train.runner import Runner
+
+    if args.iterations < 1:
+        raise PimdError(f"--iterations {args.iterations}: needs at least 1")
+    if args.resume:
+        runner = Runner.resume(args.resume, args.out, log=not args.quiet)
+    else:
+        if args.robot is None:
+            raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")
+        if args.num_envs < 4:
+            raise PimdError(f"--num-envs {args.num_envs}: needs at least 4 (PPO splits the batch into 4 minibatches)")
+        cfg = TrainConfig(robot=args.robot, variant=args.variant, iterations=args.iterations, seed=args.seed,
+                          save_interval=args.save_interval, torch_threads=args.threads,
+                          env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
+                                                  nthread=args.threads))
+        runner = Runner(cfg, args.out, log=not args.quiet)
+    try:
+        path = runner.learn(args.iterations)
+    finally:
+        runner.close()
+    print(f"wrote {path} (iteration {runner.iteration}, log {runner.out / 'log.csv'})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        run(args)
+    except PimdError as e:
+        print(f"pimd-train: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

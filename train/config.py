@@ -1,0 +1,123 @@
+"""Every knob of a training run, with the seed's (or HIMLoco's) value as the default."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pimd.train.rewards import REWARD_WEIGHTS
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    resample_s: float = 10.0
+    lin_x: Range = (-0.5, 1.0)  # m/s
+    lin_y: Range = (-0.4, 0.4)
+    yaw: Range = (-1.0, 1.0)  # rad/s
+    standing_fraction: float = 0.1  # share of commands that are exactly zero
+    min_speed: float = 0.1  # smaller planar commands become zero (legged_gym)
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    friction: Range = (0.4, 1.25)
+    added_mass: Range = (-1.0, 3.0)  # kg on the base
+    motor_strength: Range = (0.9, 1.1)  # scales kp and kd per joint
+    push_interval_s: Range = (4.0, 10.0)
+    push_force: float = 150.0  # N, horizontal, on the base
+    push_duration_s: Range = (0.1, 0.3)
+    delay_substeps: tuple[int, int] = (0, 5)  # physics steps (2 ms) the new targets wait
+    joint_noise: float = 0.05  # rad, initial pose spread
+
+
+@dataclass(frozen=True)
+class ObsNoiseConfig:
+    """Uniform noise in physical units (HIMLoco's levels), scaled like the observation."""
+
+    ang_vel: float = 0.2
+    gravity: float = 0.05
+    joint_pos: float = 0.01
+    joint_vel: float = 1.5
+
+
+@dataclass(frozen=True)
+class HeightNoiseConfig:
+    """Elevation-map errors: a per-episode z offset and xy drift of the map, per-step jitter,
+    edge dilation (the max over a random radius, as map inflation does at steps) and holes
+    (cells the map misses, filled with the mean of the rest)."""
+
+    z_offset: float = 0.03
+    xy_offset: float = 0.03
+    jitter: float = 0.01
+    dilation_radius: float = 0.04
+    dilation_fraction: float = 0.5  # share of episodes with dilation
+    hole_probability: float = 0.03  # per cell and step
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 64
+    terrain: str = "flat"  # "flat" | "curriculum"
+    terrain_levels: int = 10
+    init_level_max: int = 2
+    episode_s: float = 20.0
+    physics_dt: float = 0.002
+    nthread: int = 2
+    only_positive_rewards: bool = True
+    feet_contact_threshold: float = 1.0  # N
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    obs_noise: ObsNoiseConfig = field(default_factory=ObsNoiseConfig)
+    height_noise: HeightNoiseConfig = field(default_factory=HeightNoiseConfig)
+    reward_weights: dict[str, float] = field(default_factory=lambda: dict(REWARD_WEIGHTS))
+    soft_pos_limit: float = 0.9  # share of the joint range outside which the limit term counts
+
+
+@dataclass(frozen=True)
+class PpoConfig:
+    """rsl_rl / HIMLoco PPO."""
+
+    steps_per_env: int = 24
+    epochs: int = 5
+    minibatches: int = 4
+    gamma: float = 0.99
+    lam: float = 0.95
+    learning_rate: float = 1e-3
+    desired_kl: float = 0.01
+    clip: float = 0.2
+    entropy_coef: float = 0.01
+    value_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    init_std: float = 0.3  # HIMLoco uses 1.0; with the humanoid penalties that clips every early reward to 0
+    min_std: float = 0.05
+    sym_policy_coef: float = 1.0
+    sym_value_coef: float = 1.0
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """HIMLoco's estimator training; `mirror` adds the mirrored copy of every sample."""
+
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 10.0
+    epochs: int = 5
+    minibatches: int = 4
+    temperature: float = 3.0
+    sinkhorn_eps: float = 0.05
+    sinkhorn_iters: int = 3
+    mirror: bool = True
+    shadow_him: bool = False  # also train a blind HIM estimator on the same data (comparison)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    robot: str = "gr1"
+    variant: str | None = None
+    iterations: int = 1500
+    seed: int = 0
+    action_curriculum_iters: int = 500  # arm and waist ranges widen from 0 to full over these
+    save_interval: int = 100
+    torch_threads: int = 2
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PpoConfig = field(default_factory=PpoConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)

@@ -1,0 +1,224 @@
+"""The training loop: collect T steps from N envs, PPO update (estimator frozen), then the
+estimator update on the same trajectories; action curriculum, CSV log, progress line,
+checkpoints that pimd-export reads and that resume a run exactly."""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pimd.contract import PolicyContract
+from pimd.errors import PimdError
+from pimd.export.checkpoint import make_checkpoint
+from pimd.export.networks import HimEstimator, PimActorCritic, PimDims
+from pimd.robot_config import load_robot_config
+from pimd.train.config import TrainConfig
+from pimd.train.env import Obs, TrainEnv
+from pimd.train.estimator import EstimatorTrainer
+from pimd.train.ppo import PPO, Storage
+from pimd.train.tiles import build_terrain_world
+from pimd.train.world import build_train_world
+from pimd.typed_config import from_dict, to_dict
+
+TRAIN_STATE_KEY = "pimd_train_state"
+LOG_COLUMNS = ("iteration", "wall_s", "samples", "iters_per_s", "samples_per_s", "mean_reward", "mean_episode_length",
+               "terrain_level", "action_range", "estimator_vel_loss", "estimator_swap_loss", "him_vel_loss",
+               "surrogate", "value", "entropy", "sym_policy", "sym_value", "kl", "learning_rate", "action_std",
+               "collect_s", "learn_s")
+
+
+def _t(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+def _to_torch(tree):
+    if isinstance(tree, dict):
+        return {k: _to_torch(v) for k, v in tree.items()}
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(tree.copy())
+    return tree
+
+
+def _to_numpy(tree):
+    if isinstance(tree, dict):
+        return {k: _to_numpy(v) for k, v in tree.items()}
+    if isinstance(tree, torch.Tensor):
+        return tree.numpy()
+    return tree
+
+
+class Runner:
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path, *, log: bool = True):
+        self.cfg, self.out = cfg, Path(out_dir)
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        robot = load_robot_config(cfg.robot, cfg.variant)
+        self.contract = PolicyContract.for_robot(robot, "pim")
+        terrain = build_terrain_world(cfg.env.terrain, levels=cfg.env.terrain_levels)
+        self.world = build_train_world(robot, terrain, self.contract, timestep=cfg.env.physics_dt)
+        self.env = TrainEnv(self.world, cfg.env, seed=cfg.seed)
+        c, e = self.contract, self.env
+        self.dims = PimDims(one_step=c.one_step_dim, history_length=c.history_length, n_actions=c.n_actions,
+                            critic_obs=e.critic_dim, n_heights=c.n_heights)
+        self.model = PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std)
+        self.ppo = PPO(self.model, cfg.ppo, e.mirror)
+        self.est = EstimatorTrainer(self.model.estimator, cfg.estimator, e.mirror, uses_heights=True)
+        self.him = None
+        if cfg.estimator.shadow_him:
+            blind = HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim, n_heights=0))
+            self.him = EstimatorTrainer(blind, cfg.estimator, e.mirror, uses_heights=False)
+        T, N = cfg.ppo.steps_per_env, cfg.env.num_envs
+        self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim)
+        self.iteration = 0
+        self.samples = 0
+        self.wall = 0.0
+        self.rewards: deque[float] = deque(maxlen=100)
+        self.lengths: deque[float] = deque(maxlen=100)
+        self.obs: Obs = e.reset_all()
+        self.log = log
+        self.last: dict[str, float] = {}
+
+    # --- one iteration -------------------------------------------------------------------
+    def _action_range(self) -> float:
+        n = self.cfg.action_curriculum_iters
+        return 1.0 if n <= 0 else min(1.0, self.iteration / n)
+
+    def collect(self) -> None:
+        s, e = self.storage, self.env
+        gamma = self.cfg.ppo.gamma
+        for t in range(s.history.shape[0]):
+            o = self.obs
+            h, hts, cr = _t(o.history), _t(o.heights), _t(o.critic)
+            a, v, lp, mu, sigma = self.ppo.act(h, hts, cr)
+            st = e.step(a.numpy().astype(np.float64))
+            r = torch.from_numpy(st.reward.astype(np.float32))
+            r += gamma * v * torch.from_numpy(st.timeout.astype(np.float32))  # bootstrap time-outs
+            s.history[t], s.heights[t], s.critic[t], s.actions[t] = h, hts, cr, a
+            s.rewards[t], s.dones[t], s.values[t], s.log_probs[t] = r, torch.from_numpy(st.done.astype(np.float32)), v, lp
+            s.mu[t], s.sigma[t] = mu, sigma
+            s.next_vel[t], s.next_target[t] = _t(st.next_vel), torch.from_numpy(st.next_target)
+            self.obs = st.obs
+        with torch.no_grad():
+            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
+        self.ppo.returns(s, last)
+
+    def iterate(self) -> dict[str, float]:
+        t0 = time.perf_counter()
+        self.env.action_range = self._action_range()
+        self.collect()
+        t1 = time.perf_counter()
+        stats = self.ppo.update(self.storage)
+        s = self.storage
+        args = (s.flat("history"), s.flat("heights"), s.flat("next_vel"), s.flat("next_target"))
+        est = self.est.update(*args)
+        him = self.him.update(*args) if self.him is not None else {"vel_loss": float("nan")}
+        t2 = time.perf_counter()
+        finished, _ = self.env.pop_finished()
+        for ret, ln in finished:
+            self.rewards.append(ret)
+            self.lengths.append(ln)
+        n = s.rewards.numel()
+        self.iteration += 1
+        self.samples += n
+        self.wall += t2 - t0
+        row = {
+            "iteration": self.iteration, "wall_s": round(self.wall, 3), "samples": self.samples,
+            "iters_per_s": 1.0 / (t2 - t0), "samples_per_s": n / (t2 - t0),
+            "mean_reward": float(np.mean(self.rewards)) if self.rewards else float("nan"),
+            "mean_episode_length": float(np.mean(self.lengths)) if self.lengths else float("nan"),
+            "terrain_level": self.env.mean_level(), "action_range": self.env.action_range,
+            "estimator_vel_loss": est["vel_loss"], "estimator_swap_loss": est["swap_loss"], "him_vel_loss": him["vel_loss"],
+            **stats, "learning_rate": self.ppo.lr, "action_std": float(self.ppo.std().mean()),
+            "collect_s": t1 - t0, "learn_s": t2 - t1,
+        }
+        self.last = row
+        return row
+
+    # --- the loop, logs, checkpoints --------------------------------------------------------
+    def learn(self, iterations: int) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        log_path = self.out / "log.csv"
+        new = not log_path.exists() or self.iteration == 0
+        with open(log_path, "w" if new else "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=LOG_COLUMNS, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            end = self.iteration + iterations
+            while self.iteration < end:
+                row = self.iterate()
+                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+                f.flush()
+                if self.log:
+                    self._progress(row, end)
+                if self.cfg.save_interval > 0 and self.iteration % self.cfg.save_interval == 0:
+                    self.save(self.out / f"model_{self.iteration}.pt")
+        return self.save(self.out / "model_last.pt")
+
+    def _progress(self, r: dict, end: int) -> None:
+        print(f"it {r['iteration']}/{end} | {r['iters_per_s']:.2f} it/s | {r['samples_per_s']:.0f} samples/s | "
+              f"reward {r['mean_reward']:.3f} | ep len {r['mean_episode_length']:.0f} | level {r['terrain_level']:.2f} | "
+              f"est loss {r['estimator_vel_loss']:.4f} | arm/waist range {r['action_range']:.2f}", file=sys.stdout, flush=True)
+
+    def checkpoint(self) -> dict:
+        ck = make_checkpoint(self.model, self.contract, iteration=self.iteration,
+                             optimizer_state=self.ppo.opt.state_dict(),
+                             estimator_optimizer_state=self.est.opt.state_dict())
+        state = {
+            "config": json.dumps(to_dict(self.cfg)),
+            "env": _to_torch(self.env.get_state()),
+            "obs": {"history": torch.from_numpy(self.obs.history), "heights": torch.from_numpy(self.obs.heights),
+                    "critic": torch.from_numpy(self.obs.critic)},
+            "torch_rng": torch.get_rng_state(),
+            "ppo_lr": self.ppo.lr,
+            "samples": self.samples, "wall_s": self.wall,
+            "rewards": list(self.rewards), "lengths": list(self.lengths),
+        }
+        if self.him is not None:
+            state["him"] = {"model": self.him.est.state_dict(), "optimizer": self.him.opt.state_dict()}
+        ck[TRAIN_STATE_KEY] = state
+        return ck
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.checkpoint(), tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def resume(cls, path: str | Path, out_dir: str | Path, *, log: bool = True) -> "Runner":
+        path = Path(path)
+        try:
+            ck = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:
+            raise PimdError(f"{path}: cannot read the checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+        if not isinstance(ck, dict) or TRAIN_STATE_KEY not in ck:
+            raise PimdError(f"{path}: has no key '{TRAIN_STATE_KEY}': not a pimd-train checkpoint, cannot resume")
+        st = ck[TRAIN_STATE_KEY]
+        cfg = from_dict(TrainConfig, json.loads(st["config"]), f"{path}: training config")
+        r = cls(cfg, out_dir, log=log)
+        r.model.load_state_dict(ck["model_state_dict"])
+        r.ppo.opt.load_state_dict(ck["optimizer_state_dict"])
+        r.est.opt.load_state_dict(ck["estimator_optimizer_state_dict"])
+        r.ppo.lr = float(st["ppo_lr"])
+        r.iteration = int(ck["iter"])
+        r.samples, r.wall = int(st["samples"]), float(st["wall_s"])
+        r.rewards.extend(st["rewards"])
+        r.lengths.extend(st["lengths"])
+        r.env.set_state(_to_numpy(st["env"]))
+        o = st["obs"]
+        r.obs = Obs(o["history"].numpy().copy(), o["heights"].numpy().copy(), o["critic"].numpy().copy())
+        if r.him is not None and "him" in st:
+            r.him.est.load_state_dict(st["him"]["model"])
+            r.him.opt.load_state_dict(st["him"]["optimizer"])
+        torch.set_rng_state(st["torch_rng"])
+        return r
+
+    def close(self) -> None:
+        self.env.close()

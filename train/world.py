@@ -1,0 +1,180 @@
+"""The training model: the robot's MJCF, the floor and terrain tiles, PD position actuators and
+the sensors the rewards read.
+
+The motors become PD actuators (gain kp, bias [0, -kp, -kd], force clamped at the effort limit),
+so MuJoCo applies the emulator's law tau = clip(kp (q* - q) - kd dq, +-effort) at every physics
+step while ctrl holds the targets q*. The integrator is Euler: joint damping implicit, the PD
+terms explicit, as in the emulator (implicitfast there, with torque motors: the same split)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from pimd.contract import PolicyContract
+from pimd.drivers.mujoco_world import TERRAIN_FRICTION, TERRAIN_GROUP, TERRAIN_PREFIX, add_terrain, load_spec, spawn_height
+from pimd.errors import ConfigError
+from pimd.robot_config import RobotConfig
+from pimd.terrain import make_terrain
+from pimd.train.tiles import TerrainWorld
+
+FOOT_POINTS = ("front", "middle", "hind", "left", "right")
+_STATE = mujoco.mjtState
+
+
+@dataclass
+class SensorLayout:
+    """Column slices of one physics step's sensordata."""
+
+    torque: slice  # actuator forces, actuator order
+    foot_points: slice  # feet x FOOT_POINTS x 3, world frame
+    foot_vel: slice  # feet x 3, world frame, sole middle
+    contact: slice  # feet x 3: net contact force the foot exerts (the force on it is minus this)
+    size: int
+
+
+@dataclass
+class TrainWorld:
+    model: mujoco.MjModel
+    robot: RobotConfig
+    contract: PolicyContract
+    terrain: TerrainWorld
+    joint_names: tuple[str, ...]  # actuated joints, in the model's actuator order
+    policy_act: np.ndarray  # actuator index of each policy joint
+    qpos_adr: np.ndarray  # qpos index of each actuator's joint
+    dof_adr: np.ndarray
+    kp: np.ndarray  # per actuator (policy gains for policy joints, stand gains for held ones)
+    kd: np.ndarray
+    effort: np.ndarray
+    default_q: np.ndarray  # per actuator
+    base_body: int
+    foot_bodies: np.ndarray
+    robot_geoms: np.ndarray
+    terrain_geoms: np.ndarray
+    sensors: SensorLayout
+    spawn_z: float  # root height for the default pose on flat ground
+    qpos0: np.ndarray  # default-pose qpos at the origin
+
+    @property
+    def n_policy(self) -> int:
+        return len(self.policy_act)
+
+    def state_slices(self) -> tuple[slice, slice]:
+        """qpos and qvel inside a mjSTATE_FULLPHYSICS vector."""
+        m = self.model
+        t = mujoco.mj_stateSize(m, _STATE.mjSTATE_TIME)
+        nq, nv = mujoco.mj_stateSize(m, _STATE.mjSTATE_QPOS), mujoco.mj_stateSize(m, _STATE.mjSTATE_QVEL)
+        return slice(t, t + nq), slice(t + nq, t + nq + nv)
+
+
+def _sole_geom(spec: mujoco.MjSpec, body_name: str) -> mujoco.MjsGeom:
+    body = spec.body(body_name)
+    if body is None:
+        raise ConfigError(f"model has no foot body '{body_name}'")
+    boxes = [g for g in body.geoms if g.type == mujoco.mjtGeom.mjGEOM_BOX]
+    if not boxes:
+        raise ConfigError(f"foot body '{body_name}' has no box sole geom")
+    return max(boxes, key=lambda g: g.size[0] * g.size[1])
+
+
+def _add_foot_sensors(spec: mujoco.MjSpec, feet: tuple[str, ...]) -> None:
+    for f in feet:
+        sole = _sole_geom(spec, f)
+        hx, hy, hz = sole.size[:3]
+        px, py, pz = sole.pos
+        offsets = {"front": (hx, 0), "middle": (0, 0), "hind": (-hx, 0), "left": (0, hy), "right": (0, -hy)}
+        body = spec.body(f)
+        for name in FOOT_POINTS:
+            dx, dy = offsets[name]
+            body.add_site(name=f"{f}_{name}", pos=[px + dx, py + dy, pz - hz])
+    for f in feet:
+        for name in FOOT_POINTS:
+            spec.add_sensor(name=f"{f}_{name}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{f}_{name}")
+    for f in feet:
+        spec.add_sensor(name=f"{f}_vel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{f}_middle")
+    for f in feet:
+        s = spec.add_sensor(name=f"{f}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_BODY, objname=f)
+        s.intprm[0], s.intprm[1], s.intprm[2] = 2, 3, 1  # data: force; reduce: net force; one slot
+
+
+def build_train_world(robot: RobotConfig, terrain: TerrainWorld, contract: PolicyContract | None = None,
+                      timestep: float = 0.002) -> TrainWorld:
+    contract = contract or PolicyContract.for_robot(robot, "pim")
+    spec = load_spec(robot.model_path)
+    add_terrain(spec, make_terrain("flat"))
+    for i, b in enumerate(terrain.boxes):
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, b.rotation().ravel())
+        spec.worldbody.add_geom(name=f"{TERRAIN_PREFIX}_tile_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(b.center),
+                                quat=list(q), size=list(b.half), group=TERRAIN_GROUP,
+                                friction=[TERRAIN_FRICTION, 0.005, 0.0001], contype=1, conaffinity=1,
+                                rgba=[0.6, 0.55, 0.45, 1])
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    names = robot.joint_names
+    stand_kp, stand_kd = robot.stand.kp, robot.stand.kd
+    pol_kp = dict(zip(contract.joint_names, contract.kp))
+    pol_kd = dict(zip(contract.joint_names, contract.kd))
+    by_joint = {a.target: a for a in spec.actuators}
+    for j in names:
+        a = by_joint.get(j)
+        if a is None:
+            raise ConfigError(f"{robot.model_path}: no actuator drives joint '{j}'")
+        kp, kd, eff = pol_kp.get(j, stand_kp[j]), pol_kd.get(j, stand_kd[j]), robot.limits[j].effort
+        a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        a.gainprm[0] = kp
+        a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        a.biasprm[0], a.biasprm[1], a.biasprm[2] = 0.0, -kp, -kd
+        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a.forcerange = [-eff, eff]
+    for j in names:
+        spec.add_sensor(name=f"{j}_torque", type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
+                        objtype=mujoco.mjtObj.mjOBJ_ACTUATOR, objname=by_joint[j].name)
+    _add_foot_sensors(spec, robot.model.foot_bodies)
+    try:
+        m = spec.compile()
+    except ValueError as e:
+        raise ConfigError(f"{robot.model_path}: cannot compile the training world: {e}") from None
+    return _layout(m, robot, contract, terrain)
+
+
+def _layout(m: mujoco.MjModel, robot: RobotConfig, contract: PolicyContract, terrain: TerrainWorld) -> TrainWorld:
+    act_of = {}
+    for i in range(m.nu):
+        act_of[mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[i, 0])] = i
+    missing = sorted(set(robot.joint_names) - set(act_of))
+    if missing or m.nu != len(robot.joint_names):
+        raise ConfigError(f"{robot.model_path}: actuated joints differ from the config's ({missing[:3] or 'extra actuators'})")
+    names = tuple(act_of)
+    jid = m.actuator_trnid[:, 0]
+    policy_act = np.array([act_of[j] for j in contract.joint_names])
+    nf, nu = len(robot.model.foot_bodies), m.nu
+    sensors = SensorLayout(torque=slice(0, nu), foot_points=slice(nu, nu + 15 * nf),
+                           foot_vel=slice(nu + 15 * nf, nu + 18 * nf), contact=slice(nu + 18 * nf, nu + 21 * nf),
+                           size=nu + 21 * nf)
+    if m.nsensordata != sensors.size:
+        raise ConfigError(f"{robot.model_path}: the model has its own sensors ({m.nsensordata - sensors.size} values); "
+                          f"the trainer expects none")
+    base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
+    feet = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f) for f in robot.model.foot_bodies])
+    geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
+    terrain_geoms = np.array([g for g, n in enumerate(geom_names) if n.startswith(TERRAIN_PREFIX + "_")])
+    robot_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] != 0])
+    flat = make_terrain("flat")
+    z = spawn_height(m, flat, robot.model.base_body, robot.default_pose, clearance=0.002)
+    qpos0 = m.qpos0.copy()
+    qpos0[0:7] = (0.0, 0.0, z, 1.0, 0.0, 0.0, 0.0)
+    for j in robot.joint_names:
+        qpos0[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]] = robot.default_pose[j]
+    return TrainWorld(
+        model=m, robot=robot, contract=contract, terrain=terrain, joint_names=names, policy_act=policy_act,
+        qpos_adr=m.jnt_qposadr[jid].copy(), dof_adr=m.jnt_dofadr[jid].copy(),
+        kp=m.actuator_gainprm[:, 0].copy(), kd=-m.actuator_biasprm[:, 2].copy(),
+        effort=m.actuator_forcerange[:, 1].copy(), default_q=np.array([robot.default_pose[j] for j in names]),
+        base_body=base, foot_bodies=feet, robot_geoms=robot_geoms, terrain_geoms=terrain_geoms,
+        sensors=sensors, spawn_z=z, qpos0=qpos0)
