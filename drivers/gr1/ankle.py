@@ -44,7 +44,8 @@ _MIN_TRANSMISSION = 0.02  # |cos| margin from a rod collinear with its crank (in
 _MIN_DET = 0.05  # |det J| floor over the workspace (forward singularity)
 _GRID = 13  # workspace check: points per axis
 
-# Left leg, millimetres / degrees (facts: fourier-gr1.md, "Parallel ankle").
+# Left leg, millimetres / degrees (facts: fourier-gr1.md, "Parallel ankle"). The joint limits
+# (AnkleGeometry defaults) are the facts' T1/T2 ones, assumed for T3 too.
 _VARIANTS_MM = {
     "T1": dict(pivots=((0.0, 13.5, 260.0), (0.0, -13.5, 205.0)),
                rod_ends=((-48.6, 13.5, 11.75), (-48.6, -13.5, 11.75)),
@@ -473,8 +474,8 @@ class ParallelAnkle:
 
     def forward(self, upper: float, lower: float) -> AnkleSolution:
         """Pose for motor angles (loop closure by Newton, warm-started from the last call).
-        Unreachable motor angles give the nearest pose inside the workspace (least closure
-        error), flagged, with the motor angles that pose really has."""
+        Unreachable motor angles give the workspace pose whose motor angles are nearest
+        (least squares), flagged, with the motor angles that pose really has."""
         return self._one(self._chain.forward((upper, lower)))
 
     def jacobian(self, pitch: float, roll: float) -> np.ndarray:

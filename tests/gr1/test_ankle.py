@@ -20,7 +20,8 @@ PITCH = (-1.05, 0.52)
 ROLL = (-0.44, 0.44)
 GRID = [(p, r) for p in np.linspace(*PITCH, 15) for r in np.linspace(*ROLL, 11)]
 # For the costlier checks, and differences that must not cross the limits (clamped there).
-SPARSE = [(p, r) for p in np.linspace(PITCH[0] + 1e-3, PITCH[1] - 1e-3, 7) for r in np.linspace(ROLL[0] + 1e-3, ROLL[1] - 1e-3, 5)]
+SPARSE = [(p, r) for p in np.linspace(PITCH[0] + 1e-3, PITCH[1] - 1e-3, 7)
+          for r in np.linspace(ROLL[0] + 1e-3, ROLL[1] - 1e-3, 5)]
 
 # The facts' table again, in its own units (mm, degrees), left leg: independent of the module.
 FACTS_MM = {
