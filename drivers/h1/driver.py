@@ -117,7 +117,7 @@ class H1ZenohConfig:
         return conf
 
 
-def _check_slots(slots: Sequence[str | None]) -> tuple[str | None, ...]:
+def check_slots(slots: Sequence[str | None]) -> tuple[str | None, ...]:
     slots = tuple(slots)
     if len(slots) != NUM_MOTORS:
         raise ConfigError(f"H1Driver: motor slots: expected {NUM_MOTORS} entries (null for an unused slot), got {len(slots)}")
@@ -140,7 +140,7 @@ class H1Driver(Driver):
     ``joint_names`` (and every RobotState/JointCommand array) is the used slots in order."""
 
     def __init__(self, slots: Sequence[str | None] = H1_MOTOR_SLOTS, config: H1ZenohConfig | None = None):
-        slots = _check_slots(slots)
+        slots = check_slots(slots)
         self.config = config if config is not None else H1ZenohConfig()
         self.config.validate("H1Driver config")  # from_dict did this already; direct construction did not
         self.config.remote.validate("H1Driver config", "remote")

@@ -63,6 +63,11 @@ def decode_remote(data: bytes) -> RemoteState:
     return RemoteState(buttons, lx, rx, ry, ly)
 
 
+def encode_remote(state: RemoteState) -> bytes:
+    """The 40 bytes a robot would carry for ``state`` (other bytes zero); for emulators and tests."""
+    return _REMOTE.pack(state.buttons, state.lx, state.rx, state.ry, state.ly)
+
+
 class ModeRequest(str, Enum):
     DAMP = "damp"
     STAND = "stand"

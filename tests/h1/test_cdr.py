@@ -249,7 +249,7 @@ def test_encode_targets_is_a_full_encode_with_new_targets():
         enc.encode_targets(np.zeros((5, 19)))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, database=None)
 @given(st.binary(min_size=LOWSTATE_SIZE - 4, max_size=LOWSTATE_SIZE - 4), st.lists(st.integers(0, 19), min_size=1, max_size=20, unique=True))
 def test_core_reader_agrees_with_full_decode(body, slots):
     wire = b"\x00\x01\x00\x00" + body
@@ -258,7 +258,7 @@ def test_core_reader_agrees_with_full_decode(body, slots):
     expect = np.vstack((full.motor.q, full.motor.dq, full.motor.tau_est))[:, slots]
     assert core.motors.tobytes() == expect.tobytes()
     imu = np.concatenate((full.imu.quaternion, full.imu.gyroscope, full.imu.accelerometer))
-    assert np.array(core.imu, np.float32).tobytes() == imu.tobytes()
+    np.testing.assert_array_equal(np.array(core.imu, np.float32), imu)  # as floats: NaNs come back quiet
 
 
 def test_core_reader_checks_like_decode():
@@ -332,7 +332,7 @@ def test_crc_check_value():
     assert crc32_mpeg2(b"123456789") == 0x0376E6E7 == crc_mpeg2_bitwise(b"123456789")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, database=None)
 @given(st.binary(max_size=64))
 def test_crc_mpeg2_matches_bitwise(data):
     assert crc32_mpeg2(data) == crc_mpeg2_bitwise(data)
@@ -360,7 +360,7 @@ def test_lowstate_crc_over_c_struct():
     assert struct.unpack_from("<I", wire, 4 + 1172) == (expected,) and lowstate_crc(wire) == expected
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, database=None)
 @given(st.binary(min_size=LOWCMD_SIZE - 4, max_size=LOWCMD_SIZE - 4))
 def test_lowcmd_crc_matches_bitwise_on_random_bodies(body):
     wire = b"\x00\x01\x00\x00" + body
@@ -429,14 +429,14 @@ def _only_codec_errors(fn, data):
         pass
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, database=None)
 @given(st.binary(max_size=1300))
 def test_fuzz_arbitrary_bytes(data):
     for fn in (decode_lowcmd, decode_lowstate, lambda d: decode_lowstate(d, check_crc=True)):
         _only_codec_errors(fn, data)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, database=None)
 @given(st.sampled_from([b"\x00\x01", b"\x00\x07"]), st.binary(min_size=2, max_size=2), st.binary(min_size=LOWSTATE_SIZE - 4, max_size=LOWSTATE_SIZE - 4))
 def test_fuzz_well_framed_lowstate_always_decodes(encap, options, body):
     s = decode_lowstate(encap + options + body)
@@ -445,7 +445,7 @@ def test_fuzz_well_framed_lowstate_always_decodes(encap, options, body):
     assert again.tick == s.tick and again.wireless_remote == s.wireless_remote
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, database=None)
 @given(st.binary(min_size=LOWCMD_SIZE - 4, max_size=LOWCMD_SIZE - 4))
 def test_fuzz_well_framed_lowcmd(body):
     wire = b"\x00\x01\x00\x00" + body
@@ -457,7 +457,7 @@ def test_fuzz_well_framed_lowcmd(body):
 finite32 = st.floats(width=32, allow_nan=False)
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, database=None)
 @given(st.lists(finite32, min_size=100, max_size=100), st.lists(st.integers(0, 255), min_size=20, max_size=20), st.integers(0, 2**32 - 1))
 def test_fuzz_lowcmd_round_trip(floats, modes, sn):
     m = LowCmd()

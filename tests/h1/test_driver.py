@@ -219,7 +219,7 @@ def test_rejections_counted_by_reason_and_reported():
     assert [f for f in d.poll_faults() if f.kind != "stale"] == []  # drained
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, database=None)
 @given(st.one_of(st.binary(max_size=1300), st.binary(min_size=LOWSTATE_SIZE - 4, max_size=LOWSTATE_SIZE - 4).map(lambda b: b"\x00\x01\x00\x00" + b)))
 def test_fuzz_ingest_never_raises(payload):
     d = H1Driver()
@@ -409,3 +409,17 @@ def test_stop_keeps_damping_up_then_closes(robot):
     assert decode_lowcmd(robot.commands()[-1]).kd[0] == 8.0  # nothing but damping after it
     d.write(walk)  # session closed: a fault, not an exception
     assert any(f.kind == "publish" for f in d.poll_faults())
+
+
+def test_make_driver_from_robot_config():
+    from pimd.drivers.h1.driver import make_driver
+    from pimd.robot_config import load_robot_config
+
+    robot = load_robot_config("h1")
+    d = make_driver(robot)
+    assert d.joint_names == robot.joint_names and d.config.damping_kd == robot.stand.damping_kd
+    assert d.config.connect == ("tcp/127.0.0.1:7447",) and d.config.multicast_scouting is False
+    d = make_driver(robot, {"robot": "h1", "transport": "zenoh", "connect": ["tcp/127.0.0.1:9"], "key_prefix": "s/"})
+    assert d.config.lowcmd_key == "s/rt/lowcmd"
+    with pytest.raises(ConfigError, match="endpoints file: field 'key_prefix'"):
+        make_driver(robot, {"key_prefix": "no-slash"})

@@ -45,7 +45,7 @@ def test_bad_length():
         decode_remote(bytes(39))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, database=None)
 @given(st.binary(max_size=64))
 def test_fuzz_decode_and_map(data):
     try:
