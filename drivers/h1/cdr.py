@@ -8,6 +8,8 @@ here because no field is 8 bytes wide) and then the body. Offsets follow
 Decoders take bytes-like input and raise a :class:`CodecError` subclass (never anything
 else) naming the message, the field and the value. Message arrays keep their wire dtypes
 (float32 motor fields, uint8 modes, ...); encoders accept anything numpy can cast.
+The per-tick paths are :class:`LowStateCoreReader` (only what a control tick reads) and
+:meth:`LowCmdEncoder.encode_targets` (only the motor targets change between ticks).
 """
 from __future__ import annotations
 

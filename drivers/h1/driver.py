@@ -242,7 +242,7 @@ class H1Driver(Driver):
                 self._request = request
             self._remote = remote
             self._latest, self._fresh, self._last_stamp = state, True, stamp
-            self._latest_payload, self._latest_msg = payload, None
+            self._latest_payload, self._latest_msg = bytes(payload), None  # no-op for zenoh's bytes
 
     def _advance_tick(self, tick: int) -> bool:
         """Tick bookkeeping (lock held). False for a sample that is not newer than the last."""
