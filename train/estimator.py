@@ -78,7 +78,7 @@ class EstimatorTrainer:
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.est.parameters(), self.cfg.max_grad_norm)
                 self.opt.step()
-                vel_sum, swap_sum, count = vel_sum + float(vel_loss), swap_sum + float(sw), count + 1
+                vel_sum, swap_sum, count = vel_sum + float(vel_loss.detach()), swap_sum + float(sw.detach()), count + 1
         return {"vel_loss": vel_sum / count, "swap_loss": swap_sum / count}
 
     @torch.no_grad()

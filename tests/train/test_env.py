@@ -1,0 +1,130 @@
+"""The batched environment: shapes, the emulator's PD law, observations as the daemon builds
+them, terrain tiles and their height map."""
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from pimd.drivers.base import JointCommand
+from pimd.drivers.emulator import Emulator, EmulatorConfig
+from pimd.observation import Observer
+from pimd.robot_config import load_robot_config
+from pimd.terrain import make_terrain
+from pimd.train.config import EnvConfig
+from pimd.train.env import TrainEnv
+from pimd.train.physics import MujocoRollout
+from pimd.train.tiles import TileParams, build_terrain_world
+from pimd.train.world import build_train_world
+
+
+@pytest.fixture(scope="module")
+def gr1_env():
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("flat"))
+    env = TrainEnv(w, EnvConfig(num_envs=6, nthread=2), seed=1)
+    yield env
+    env.close()
+
+
+def test_step_shapes(gr1_env):
+    env = gr1_env
+    o = env.reset_all()
+    c = env.contract
+    assert o.history.shape == (6, c.obs_history_dim) and o.history.dtype == np.float32
+    assert o.heights.shape == (6, 96) and o.critic.shape == (6, env.critic_dim)
+    st = env.step(np.zeros((6, env.n)))
+    assert st.reward.shape == (6,) and st.done.dtype == bool and st.next_vel.shape == (6, 3)
+    assert st.next_target.shape == (6, c.one_step_dim)
+    assert np.all(np.isfinite(st.obs.history)) and np.all(st.reward >= 0)
+    # newest first: the previous newest step moved one slot back
+    assert np.array_equal(st.obs.history[:, c.one_step_dim:2 * c.one_step_dim], o.history[:, :c.one_step_dim])
+
+
+@pytest.mark.parametrize("robot", ["h1", "gr1"])
+def test_pd_actuators_follow_the_emulator(robot):
+    """Same start, same targets and gains: the training physics and the emulator agree."""
+    cfg = load_robot_config(robot)
+    w = build_train_world(cfg, build_terrain_world("flat"))
+    emu = Emulator(cfg, make_terrain("flat"), EmulatorConfig(hoist=False))
+    b = MujocoRollout(w, 1, 10, nthread=0)
+    b.reset(np.arange(1), emu.data.qpos[None].copy(), emu.data.qvel[None].copy())
+    rng = np.random.default_rng(0)
+    target = {j: cfg.default_pose[j] + rng.uniform(-0.1, 0.1) for j in cfg.joint_names}
+    gains = {j: (w.kp[k], w.kd[k]) for k, j in enumerate(w.joint_names)}
+    names = cfg.joint_names
+    cmd = JointCommand(q=np.array([target[j] for j in names]), dq=np.zeros(len(names)),
+                       kp=np.array([gains[j][0] for j in names]), kd=np.array([gains[j][1] for j in names]),
+                       tau_ff=np.zeros(len(names)))
+    ctrl = np.array([target[j] for j in w.joint_names])[None, None, :].repeat(10, 1)
+    for _ in range(10):
+        emu.apply(cmd)
+        emu.step_tick()
+        b.step(ctrl, np.zeros((1, 6)))
+    assert np.abs(b.qpos()[0] - emu.data.qpos).max() < 1e-9
+    # and the torque law itself, at a random state: clip(kp (q* - q) - kd dq, +-effort)
+    m, d = w.model, mujoco.MjData(w.model)
+    d.qpos[:] = w.qpos0
+    d.qpos[w.qpos_adr] += rng.uniform(-0.3, 0.3, m.nu)
+    d.qvel[w.dof_adr] = rng.uniform(-3, 3, m.nu)
+    d.ctrl[:] = w.default_q
+    mujoco.mj_forward(m, d)
+    want = np.clip(w.kp * (w.default_q - d.qpos[w.qpos_adr]) - w.kd * d.qvel[w.dof_adr], -w.effort, w.effort)
+    assert np.allclose(d.actuator_force, want, atol=1e-9)
+    assert np.allclose(w.effort, [cfg.limits[j].effort for j in w.joint_names])
+    b.close()
+
+
+def test_observation_matches_the_daemons_observer(gr1_env):
+    env = gr1_env
+    env.reset_all()
+    env.step(np.full((6, env.n), 0.1))
+    kin = env._kinematics()
+    obs = Observer(env.contract)
+    obs.last_action[:] = env.actions[0]
+    want = obs.one_step_obs(env.commands[0], kin["ang_vel"][0], kin["gravity"][0], kin["q"][0], kin["dq"][0])
+    got = env._one_step(kin, noise=False)[0]
+    assert np.allclose(got, want, atol=1e-6)
+    z = env.terrain_heights(kin, noisy=False)[0]
+    assert np.allclose(env._encode(z[None], kin["pos"][:1, 2])[0], env.grid.encode(z, kin["pos"][0, 2]), atol=1e-6)
+
+
+def test_targets_respect_limits_and_action_curriculum(gr1_env):
+    env = gr1_env
+    env.action_range = 0.0
+    q = env.targets(np.full((1, env.n), 50.0))[0]
+    j = env.curriculum_joints
+    names = env.contract.joint_names
+    assert {names[k] for k in j} >= {"waist_yaw", "l_shoulder_pitch", "r_elbow_pitch"}
+    assert np.allclose(q[j], env.default[j])  # arm and waist held at zero range
+    legs = np.setdiff1d(np.arange(env.n), j)
+    assert np.all(q[legs] <= env.target_hi[legs] + 1e-12) and np.any(q[legs] > env.default[legs])
+    env.action_range = 1.0
+    assert np.all(env.targets(np.full((1, env.n), 50.0))[0] == env.target_hi)
+
+
+def test_curriculum_tiles_and_heightmap():
+    p = TileParams()
+    tw = build_terrain_world("curriculum", levels=3, params=p)
+    hm = tw.heightmap
+    k = tw.kinds.index("stairs_up")
+    cx, cy = (k + 0.5) * p.size, (2 + 0.5) * p.size  # hardest level: rise 0.23 m
+    x = cx + p.centre_half + p.stair_tread * np.array([0.5, 1.5, 2.5])
+    assert np.allclose(hm.height(x, np.full(3, cy)), [0.23, 0.46, 0.69], atol=1e-6)
+    k = tw.kinds.index("slope_up")
+    cx = (k + 0.5) * p.size
+    xs = cx + p.centre_half + np.array([0.5, 1.5])
+    want = np.array([0.5, 1.5]) * math.tan(math.radians(25.0))
+    assert np.allclose(hm.height(xs, np.full(2, cy)), want, atol=0.02)
+    k = tw.kinds.index("gap")
+    cx = (k + 0.5) * p.size
+    assert hm.height(np.array([cx]), np.array([cy]))[0] == pytest.approx(p.gap_depth)
+    assert hm.height(np.array([cx + p.centre_half + 0.3]), np.array([cy]))[0] == 0.0  # inside the 0.6 m gap
+    # the compiled world's geoms agree with the raster: a ray down at a stair tread hits its top
+    w = build_train_world(load_robot_config("h1"), tw)
+    d = mujoco.MjData(w.model)
+    mujoco.mj_forward(w.model, d)
+    k = tw.kinds.index("stairs_up")
+    pt = np.array([(k + 0.5) * p.size + p.centre_half + 0.45, cy, 5.0])
+    gid = np.array([-1], dtype=np.int32)
+    dist = mujoco.mj_ray(w.model, d, pt, np.array([0.0, 0.0, -1.0]), np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8), 1, -1, gid)
+    assert 5.0 - dist == pytest.approx(float(hm.height(pt[:1], pt[1:2])[0]), abs=1e-6)
