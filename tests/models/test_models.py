@@ -9,7 +9,7 @@ import pytest
 
 from pimd.drivers.models import gr1, h1
 from pimd.drivers.models.mjcf import models_dir, to_mjcf
-from pimd.drivers.mujoco_world import build_world, bundled_model
+from pimd.drivers.mujoco_world import build_world, bundled_model, spawn_height, spawn_qpos
 from pimd.errors import ConfigError
 from pimd.terrain import make_terrain
 
@@ -156,3 +156,24 @@ def test_world_has_terrain_geoms_and_timestep() -> None:
     names = [m.geom(i).name for i in range(m.ngeom)]
     assert "terrain_floor" in names and sum(n.startswith("terrain_stairs_up_") for n in names) == len(terrain.boxes)
     assert m.opt.timestep == 0.001
+
+
+def test_spawn_puts_the_soles_on_the_ground() -> None:
+    pose = {"left_hip_pitch_joint": -0.4, "left_knee_joint": 0.8, "left_ankle_joint": -0.4,
+            "right_hip_pitch_joint": -0.4, "right_knee_joint": 0.8, "right_ankle_joint": -0.4}
+    flat, raised = make_terrain("flat"), make_terrain("stairs_down")
+    m = build_world(bundled_model("h1"), raised)
+    z_flat = spawn_height(m, flat, "pelvis", pose, clearance=0.0)
+    assert spawn_height(m, raised, "pelvis", pose, clearance=0.0) == pytest.approx(z_flat + 1.2)
+    d = mujoco.MjData(m)
+    d.qpos[:] = spawn_qpos(m, raised, "pelvis", pose, yaw=0.3)
+    mujoco.mj_forward(m, d)
+    sole = m.geom("left_sole").id
+    corners = d.geom_xpos[sole] + (np.array([[sx, sy, -1] for sx in (-1, 1) for sy in (-1, 1)])
+                                   * m.geom_size[sole]) @ d.geom_xmat[sole].reshape(3, 3).T
+    assert np.allclose(corners[:, 2], 1.201, atol=1e-6)  # flat on the slab, 1 mm clearance
+    assert d.qpos[m.joint("left_knee_joint").qposadr[0]] == 0.8
+    with pytest.raises(ConfigError, match="no joint 'knee'"):
+        spawn_qpos(m, flat, "pelvis", {"knee": 0.1})
+    with pytest.raises(ConfigError, match="no body 'torso'"):
+        spawn_qpos(m, flat, "torso", pose)
