@@ -5,7 +5,8 @@ Command path: ``H1Driver.write`` (map by name, encode LowCmd_, CRC, publish) vs 
 State path: robot-side put of a LowState_ sample -> the driver has decoded, validated and
 converted it (IMU to the pelvis frame), vs put -> a bare subscriber holds the 1180 bytes.
 Each sample is waited for before the next (no queueing), both paths interleaved.
-Codec-only figures (no zenoh) are printed too.
+Codec-only figures (no zenoh) are printed too: the full message codecs and the tick paths
+the driver uses (targets-only LowCmd_ encode, LowState_ core read inside ``ingest``).
 
     python bench/h1_driver.py [--ticks N] [--json]
 
@@ -147,12 +148,16 @@ def measure(ticks: int) -> dict:
     # codec only, no transport
     enc = LowCmdEncoder()
     msg = LowCmd.idle()
-    codec_enc, codec_dec, ingest = [], [], []
+    targets = np.vstack((msg.q, msg.dq, msg.tau, msg.kp, msg.kd))
+    codec_enc, codec_tgt, codec_dec, ingest = [], [], [], []
     probe = H1Driver(H1_MOTOR_SLOTS, H1ZenohConfig())
     for k in range(ticks):
         t0 = time.perf_counter()
         enc.encode(msg)
         codec_enc.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        enc.encode_targets(targets)
+        codec_tgt.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         decode_lowstate(states[k])
         codec_dec.append(time.perf_counter() - t0)
@@ -163,7 +168,7 @@ def measure(ticks: int) -> dict:
     out = {"ticks": ticks, "state_samples": len(rx_t), "accepted": stats["accepted"], "rejected": sum(stats["rejected"].values())}
     for name, values in (
         ("encode", write_t), ("put_baseline", put_t), ("decode", rx_t), ("rx_baseline", bare_rx_t),
-        ("codec_encode", codec_enc), ("codec_decode", codec_dec), ("ingest", ingest),
+        ("codec_encode", codec_enc), ("codec_targets", codec_tgt), ("codec_decode", codec_dec), ("ingest", ingest),
     ):
         p50, p99 = us(values)
         out[f"{name}_p50_us"], out[f"{name}_p99_us"] = round(p50, 1), round(p99, 1)
@@ -179,14 +184,14 @@ def main() -> None:
     rows = (
         ("command: write (map + encode + CRC + put)", "encode", "bare put, 812 B", "put_baseline"),
         ("state: put -> decoded state", "decode", "put -> bare callback, 1180 B", "rx_baseline"),
-        ("codec: LowCmd_ encode + CRC", "codec_encode", "", ""),
-        ("codec: LowState_ decode", "codec_decode", "driver ingest (decode+checks+IMU)", "ingest"),
+        ("codec: LowCmd_ full encode + CRC", "codec_encode", "targets-only encode + CRC (tick path)", "codec_targets"),
+        ("codec: LowState_ full decode", "codec_decode", "driver ingest (core read+checks+IMU)", "ingest"),
     )
     print(f"H1 zenoh driver over loopback, {r['ticks']} ticks (p50 / p99 in us)")
     for label, key, base_label, base in rows:
         line = f"  {label:44s} {r[key + '_p50_us']:8.1f} / {r[key + '_p99_us']:8.1f}"
         if base:
-            line += f"    {base_label:34s} {r[base + '_p50_us']:8.1f} / {r[base + '_p99_us']:8.1f}"
+            line += f"    {base_label:38s} {r[base + '_p50_us']:8.1f} / {r[base + '_p99_us']:8.1f}"
         print(line)
     if args.json:
         print(json.dumps(r))
