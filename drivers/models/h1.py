@@ -5,7 +5,6 @@ Figures: /work/shared/facts/unitree-h1.md (older 51.5 kg URDF masses).
 """
 from __future__ import annotations
 
-
 from pimd.drivers.models.mjcf import Geom, Joint, Link, Robot, Site, mirror_range, write
 
 HIP_R = (-0.43, 0.43)
