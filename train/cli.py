@@ -2,7 +2,7 @@
 OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
 
   pimd-train --robot h1|gr1 [--iterations N] [--num-envs N] [--out DIR] [--resume CKPT]
-             [--terrain flat|curriculum] [--seed S] [--threads N]
+             [--terrain flat|curriculum] [--seed S] [--threads N] [--shadow-him]
 Exit 0 on success, 2 on bad input (one line on stderr)."""
 from __future__ import annotations
 
@@ -28,12 +28,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="physics threads and torch threads (default 2)")
     p.add_argument("--save-interval", type=int, default=100, help="iterations between checkpoints (default 100)")
+    p.add_argument("--shadow-him", action="store_true",
+                   help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
 
 def run(args: argparse.Namespace) -> None:
-    from pimd.train.config import EnvConfig, TrainConfig
+    from pimd.train.config import EnvConfig, EstimatorConfig, TrainConfig
     from pimd.train.runner import Runner
 
     if args.iterations < 1:
@@ -47,6 +49,7 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError(f"--num-envs {args.num_envs}: needs at least 4 (PPO splits the batch into 4 minibatches)")
         cfg = TrainConfig(robot=args.robot, variant=args.variant, iterations=args.iterations, seed=args.seed,
                           save_interval=args.save_interval, torch_threads=args.threads,
+                          estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),
                           env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
                                                   nthread=args.threads))
         runner = Runner(cfg, args.out, log=not args.quiet)

@@ -134,7 +134,7 @@ class Runner:
             "mean_episode_length": float(np.mean(self.lengths)) if self.lengths else float("nan"),
             "terrain_level": self.env.mean_level(), "action_range": self.env.action_range,
             "estimator_vel_loss": est["vel_loss"], "estimator_swap_loss": est["swap_loss"], "him_vel_loss": him["vel_loss"],
-            **stats, "learning_rate": self.ppo.lr, "action_std": float(self.ppo.std().mean()),
+            **stats, "learning_rate": self.ppo.lr, "action_std": float(self.ppo.std().mean().detach()),
             "collect_s": t1 - t0, "learn_s": t2 - t1,
         }
         self.last = row

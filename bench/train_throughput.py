@@ -1,0 +1,97 @@
+"""Training samples/s (collection + PPO + estimator updates) next to bare batched MuJoCo stepping
+of the same model, the same batch and the same states, measured in the same run.
+
+bare: the physics backend alone replaying the timed iterations' physics: every control period
+is stepped again from the state it started from, with the targets and pushes it had (one
+rollout call per period, the same per-env models), so the bare run does exactly the physics work
+of the training run and nothing else. It is replayed twice, before and after (the mean evens out
+the load of a shared machine). ratio = train / bare; collect_ratio leaves the learning out
+(physics + observations + rewards + policy inference).
+
+    python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+
+from pimd.train.config import EnvConfig, TrainConfig
+from pimd.train.runner import Runner
+
+
+class Recorder:
+    """Wraps the backend's step to keep (state before, targets, pushes) of every period."""
+
+    def __init__(self, backend):
+        self.backend, self.periods, self.on = backend, [], False
+        self._step = backend.step
+        backend.step = self.step
+
+    def step(self, ctrl, xfrc):
+        if self.on:
+            self.periods.append((self.backend.get_state(), ctrl.copy(), xfrc.copy()))
+        self._step(ctrl, xfrc)
+
+    def replay(self) -> float:
+        """env-steps/s of the backend alone over the recorded periods."""
+        b, saved, dt = self.backend, self.backend.get_state(), 0.0
+        for state, ctrl, xfrc in self.periods:
+            b.set_state(state)
+            t0 = time.perf_counter()
+            self._step(ctrl, xfrc)
+            dt += time.perf_counter() - t0
+        b.set_state(saved)
+        return b.num_envs * len(self.periods) / dt
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="gr1", choices=("h1", "gr1"))
+    p.add_argument("--num-envs", type=int, default=128)
+    p.add_argument("--iterations", type=int, default=3, help="timed iterations (after one warm-up)")
+    p.add_argument("--terrain", default="flat", choices=("flat", "curriculum"))
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    cfg = TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,
+                      env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain=a.terrain, nthread=a.threads))
+    with tempfile.TemporaryDirectory() as tmp:
+        r = Runner(cfg, tmp, log=False)
+        r.iterate()  # warm-up: first allocations, robots off their spawn
+        steps = cfg.ppo.steps_per_env * a.iterations
+        rec = Recorder(r.env.backend)
+        collect = learn = 0.0
+        for _ in range(a.iterations):
+            rec.on = True
+            row = r.iterate()
+            rec.on = False
+            collect += row["collect_s"]
+            learn += row["learn_s"]
+        bare_before = rec.replay()
+        bare_after = rec.replay()
+        r.close()
+    samples = a.num_envs * steps
+    bare_rate = (bare_before + bare_after) / 2
+    res = {
+        "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
+        "train_samples_per_s": round(samples / (collect + learn), 1),
+        "collect_samples_per_s": round(samples / collect, 1),
+        "bare_steps_per_s": round(bare_rate, 1),
+        "ratio": round(samples / (collect + learn) / bare_rate, 3),
+        "collect_ratio": round(samples / collect / bare_rate, 3),
+        "learn_share": round(learn / (collect + learn), 3),
+    }
+    print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed")
+    print(f"  bare MuJoCo stepping : {bare_rate:9.0f} env-steps/s (replays {bare_before:.0f}, {bare_after:.0f})")
+    print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
+    print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
+          f"(learning {100 * res['learn_share']:.0f} % of the time)")
+    if a.json:
+        print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
