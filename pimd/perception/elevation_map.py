@@ -155,10 +155,10 @@ class ElevationMap:
         vc = var[upd]
         # invalid cells (too uncertain, or never seen) restart from the measurement
         fresh = vc > c.max_variance
-        vc_f = np.where(fresh, np.inf, vc)
-        gain = np.where(fresh, 1.0, vc_f / (vc_f + vm))
-        elev[upd] = elev[upd] + gain * (zm - elev[upd])
-        var[upd] = np.maximum(np.where(fresh, vm, vc_f * vm / (vc_f + vm)), c.min_variance)
+        vk = np.where(fresh, 1.0, vc)
+        gain = np.where(fresh, 1.0, vk / (vk + vm))
+        elev[upd] += gain * (zm - elev[upd])
+        var[upd] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
         self.time.ravel()[upd] = t
         st.cells_updated = int(np.count_nonzero(upd))
         self.frames += 1

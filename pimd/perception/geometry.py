@@ -69,16 +69,15 @@ def inv_pose(t: np.ndarray) -> np.ndarray:
     return out
 
 
-def align_to_z(v: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking the direction v onto +z (keeps heading where it can)."""
-    a = np.asarray(v, dtype=float) / np.linalg.norm(v)
-    z = np.array([0.0, 0.0, 1.0])
-    c = float(a @ z)
-    axis = np.cross(a, z)
-    s = float(np.linalg.norm(axis))
-    if s < 1e-9:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    return so3_exp(axis / s * math.atan2(s, c))
+def gravity_frame(up: np.ndarray) -> np.ndarray:
+    """Rotation R (map <- sensor) whose map z is the direction `up` (sensor frame) and whose
+    map x is the sensor x axis projected on the horizontal plane (the sensor y axis if x is
+    near vertical): gravity aligned, heading kept, whatever way up the sensor is mounted."""
+    z = np.asarray(up, dtype=float) / np.linalg.norm(up)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - (ref @ z) * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
 
 
 def yaw_of_rot(r: np.ndarray) -> float:

@@ -137,6 +137,25 @@ def build_point_packet(xyz: np.ndarray, *, timestamp: int, time_interval: int, u
     return _seal(buf + payload)
 
 
+def build_point_packets(xyz: np.ndarray, t_ns: np.ndarray, *, points_per_packet: int, udp_cnt: int,
+                        frame_period_ns: int = 100_000_000, data_type: int = TYPE_CART_HIGH,
+                        time_type: int = TIME_UNSYNCED, version: int = 0) -> list[bytes]:
+    """A scan (points with their times) cut into packets of points_per_packet; the points are
+    encoded once, headers per packet. udp_cnt counts up from the given value."""
+    payload = encode_points(xyz, data_type)
+    size = POINT_DTYPES[data_type].itemsize
+    n = len(t_ns)
+    out = []
+    for k, i in enumerate(range(0, n, points_per_packet)):
+        m = min(points_per_packet, n - i)
+        t0 = int(t_ns[i])
+        t_next = int(t_ns[i + m]) if i + m < n else int(t_ns[i + m - 1]) + 1
+        buf = _header_bytes(data_type, m, m * size, t0, max(0, (t_next - t0) // 100), udp_cnt + k,
+                            (t0 // frame_period_ns) & 0xFF, time_type, version)
+        out.append(_seal(buf + payload[i * size:(i + m) * size]))
+    return out
+
+
 def build_imu_packet(gyro: np.ndarray, acc_g: np.ndarray, *, timestamp: int, udp_cnt: int,
                      time_type: int = TIME_UNSYNCED, version: int = 0) -> bytes:
     payload = IMU_PAYLOAD.pack(*(float(v) for v in gyro), *(float(v) for v in acc_g))
@@ -155,9 +174,7 @@ def parse_header(buf: bytes | memoryview) -> DataHeader:
 
 
 def parse_packet(buf: bytes | memoryview) -> PointPacket | ImuPacket:
-    h = parse_header(buf)
-    if h.crc32 != 0 and zlib.crc32(memoryview(buf)[CRC_FROM:]) != h.crc32:
-        raise LivoxDecodeError("crc", f"crc32 mismatch (udp_cnt {h.udp_cnt})")
+    h = _check(buf)
     payload = memoryview(buf)[HEADER_SIZE:]
     if h.data_type == TYPE_IMU:
         if len(payload) != IMU_PAYLOAD.size:
@@ -166,22 +183,86 @@ def parse_packet(buf: bytes | memoryview) -> PointPacket | ImuPacket:
         if not np.isfinite(vals).all():
             raise LivoxDecodeError("nan_imu", f"non-finite IMU values {vals.tolist()}")
         return ImuPacket(h, vals[:3], vals[3:])
-    dt = POINT_DTYPES.get(h.data_type)
-    if dt is None:
-        raise LivoxDecodeError("unknown_data_type", f"data_type {h.data_type}")
-    if h.dot_num * dt.itemsize != len(payload):
-        raise LivoxDecodeError("dot_num_mismatch", f"dot_num {h.dot_num} x {dt.itemsize} bytes != payload {len(payload)}")
-    rec = np.frombuffer(payload, dtype=dt)
-    if h.data_type == TYPE_SPHERICAL:
+    rec = np.frombuffer(payload, dtype=POINT_DTYPES[h.data_type])
+    return PointPacket(h, _xyz(rec, h.data_type), rec["refl"].copy(), rec["tag"].copy(),
+                       point_times(h.timestamp, h.time_interval, h.dot_num))
+
+
+@dataclass
+class PointBatch:
+    """Points of many packets decoded together (the driver's fast path), in packet order."""
+
+    headers: list[DataHeader]
+    xyz: np.ndarray  # (n, 3)
+    t_ns: np.ndarray  # (n,)
+    imu: list[ImuPacket]
+    errors: list[LivoxDecodeError]
+
+
+def _check(buf: bytes | memoryview) -> DataHeader:
+    h = parse_header(buf)
+    if h.crc32 != 0 and zlib.crc32(memoryview(buf)[CRC_FROM:]) != h.crc32:
+        raise LivoxDecodeError("crc", f"crc32 mismatch (udp_cnt {h.udp_cnt})")
+    if h.data_type != TYPE_IMU:
+        dt = POINT_DTYPES.get(h.data_type)
+        if dt is None:
+            raise LivoxDecodeError("unknown_data_type", f"data_type {h.data_type}")
+        if h.dot_num * dt.itemsize != len(buf) - HEADER_SIZE:
+            raise LivoxDecodeError("dot_num_mismatch",
+                                   f"dot_num {h.dot_num} x {dt.itemsize} bytes != payload {len(buf) - HEADER_SIZE}")
+    return h
+
+
+def decode_batch(bufs: list[bytes]) -> PointBatch:
+    """Decode many datagrams at once: headers checked one by one (cheap), point payloads of
+    each data type decoded in one numpy pass. Bad datagrams are returned as errors."""
+    headers: list[DataHeader] = []
+    errors: list[LivoxDecodeError] = []
+    imu: list[ImuPacket] = []
+    by_type: dict[int, list[int]] = {}
+    payloads: list[bytes] = []
+    for buf in bufs:
+        try:
+            h = _check(buf)
+            if h.data_type == TYPE_IMU:
+                pkt = parse_packet(buf)
+                imu.append(pkt)
+                continue
+        except LivoxDecodeError as e:
+            errors.append(e)
+            continue
+        by_type.setdefault(h.data_type, []).append(len(headers))
+        headers.append(h)
+        payloads.append(bytes(memoryview(buf)[HEADER_SIZE:]))
+    if not headers:
+        return PointBatch(headers, np.zeros((0, 3)), np.zeros(0, dtype=np.int64), imu, errors)
+    counts = np.array([h.dot_num for h in headers], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    if len(by_type) == 1:
+        (dtype_id,) = by_type
+        xyz = _xyz(np.frombuffer(b"".join(payloads), dtype=POINT_DTYPES[dtype_id]), dtype_id)
+    else:  # a sensor switching data types mid-stream: decode each type, put points back in packet order
+        xyz = np.empty((int(counts.sum()), 3))
+        for dtype_id, idx in by_type.items():
+            rec = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=POINT_DTYPES[dtype_id])
+            dst = np.concatenate([np.arange(starts[i], starts[i] + counts[i]) for i in idx])
+            xyz[dst] = _xyz(rec, dtype_id)
+    ts = np.repeat(np.array([h.timestamp for h in headers], dtype=np.int64), counts)
+    span = np.repeat(np.array([h.time_interval for h in headers], dtype=np.int64) * 100, counts)
+    within = np.arange(len(ts), dtype=np.int64) - np.repeat(starts, counts)
+    t_ns = ts + within * span // np.repeat(np.maximum(counts, 1), counts)
+    return PointBatch(headers, xyz, t_ns, imu, errors)
+
+
+def _xyz(rec: np.ndarray, data_type: int) -> np.ndarray:
+    if data_type == TYPE_SPHERICAL:
         r = rec["depth"] * 1e-3
         th = np.radians(rec["theta"] * 0.01)
         ph = np.radians(rec["phi"] * 0.01)
         st = np.sin(th)
-        xyz = np.stack([r * st * np.cos(ph), r * st * np.sin(ph), r * np.cos(th)], axis=1)
-    else:
-        unit = 1e-3 if h.data_type == TYPE_CART_HIGH else 1e-2
-        xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1) * unit
-    return PointPacket(h, xyz, rec["refl"].copy(), rec["tag"].copy(), point_times(h.timestamp, h.time_interval, h.dot_num))
+        return np.stack([r * st * np.cos(ph), r * st * np.sin(ph), r * np.cos(th)], axis=1)
+    unit = 1e-3 if data_type == TYPE_CART_HIGH else 1e-2
+    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1) * unit
 
 
 # --- control protocol -------------------------------------------------------------------

@@ -19,20 +19,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from pimd.perception.frames import ImuSample
-from pimd.perception.geometry import align_to_z, inv_pose, pose, so3_exp
+from pimd.perception.geometry import gravity_frame, inv_pose, pose, so3_exp
 
 log = logging.getLogger("pimd.perception.odometry")
 
 
 @dataclass(frozen=True)
 class OdometryConfig:
-    voxel_size: float = 0.25  # m (KISS-ICP: the file loader would use max_range / 100)
+    voxel_size: float = 0.5  # m (KISS-ICP: the file loader would use max_range / 100)
     max_range: float = 20.0
     min_range: float = 0.3
-    max_points_per_voxel: int = 20
-    max_num_iterations: int = 100
+    max_points_per_voxel: int = 5  # few: the correspondence search dominates the time
+    max_num_iterations: int = 30
     convergence_criterion: float = 1e-4
     max_num_threads: int = 1  # leave the other core to the control loop
+    initial_threshold: float = 0.5  # m; KISS-ICP's 2.0 keeps ICP slow and loose while the robot stands
+    min_motion_th: float = 0.05
+    fixed_threshold: float | None = None
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
     max_in_flight: int = 2  # frames queued to the odometry process; later ones are dropped
     nice: int = 5  # the odometry process yields to the control loop
@@ -48,6 +51,9 @@ def make_kiss(cfg: OdometryConfig):
     kc.registration.max_num_iterations = cfg.max_num_iterations
     kc.registration.convergence_criterion = cfg.convergence_criterion
     kc.registration.max_num_threads = cfg.max_num_threads
+    kc.adaptive_threshold.initial_threshold = cfg.initial_threshold
+    kc.adaptive_threshold.min_motion_th = cfg.min_motion_th
+    kc.adaptive_threshold.fixed_threshold = cfg.fixed_threshold
     return KissICP(kc)
 
 
@@ -113,12 +119,13 @@ def _odometry_main(conn, cfg: OdometryConfig) -> None:
         if not buf:
             return
         seq, n = _REQ.unpack_from(buf)
-        pts = np.frombuffer(buf, dtype=np.float64, offset=_REQ.size, count=3 * n).reshape(n, 3)
+        pts = np.frombuffer(buf, dtype=np.float64, offset=_REQ.size, count=3 * n).reshape(n, 3).copy()
         t0 = time.perf_counter()
         try:
             t = register(kiss, pts)
             took = time.perf_counter() - t0
-        except (RuntimeError, ValueError):
+        except (RuntimeError, ValueError, TypeError) as e:
+            log.warning("odometry: frame %d not registered: %s", seq, e)
             t, took = np.eye(4), -1.0
         try:
             conn.send_bytes(_RES.pack(seq, took, *t.ravel()))
@@ -197,7 +204,7 @@ class GravityAligner:
         self._gyro.append(s.gyro)
         if len(self._acc) >= self.n:
             acc = np.mean(self._acc, axis=0)
-            self.r_map_s0 = align_to_z(acc)  # specific force at rest points up
+            self.r_map_s0 = gravity_frame(acc)  # specific force at rest points up
             self.gyro_bias = np.mean(self._gyro, axis=0)
 
 

@@ -38,6 +38,7 @@ class SimulatedMid360Config:
     max_range_m: float = 40.0
     range_noise_m: float = 0.02  # std of the range error
     imu_rate_hz: float = 200.0
+    max_span_s: float = 0.1  # a longer gap between advance() calls is skipped, not scanned
     gyro_noise: float = 0.002  # rad/s, std
     acc_noise: float = 0.002  # g, std
     seed: int = 0
@@ -89,6 +90,8 @@ class SimulatedMid360:
 
     def advance(self, t_ns: int) -> Scan:
         """Points and IMU samples of (last call, t_ns], all cast from the current pose."""
+        self._t_ns = max(self._t_ns, t_ns - int(self.cfg.max_span_s * 1e9))
+        self._imu_next = max(self._imu_next, self._t_ns)
         dt_ns = t_ns - self._t_ns
         r, p = self.pose()
         self._motion(t_ns, r, p)
@@ -238,13 +241,10 @@ class Mid360Emulator:
         self.poll_control()
         if not self.streaming or self.point_dst is None:
             return
-        k = self.points_per_packet
-        for i in range(0, len(scan.xyz), k):
-            xyz, ts = scan.xyz[i:i + k], scan.t_ns[i:i + k]
-            t_next = int(scan.t_ns[i + k]) if i + k < len(scan.t_ns) else int(ts[-1]) + 1
-            pkt = livox.build_point_packet(
-                xyz, timestamp=int(ts[0]), time_interval=max(0, (t_next - int(ts[0])) // 100), udp_cnt=self.udp_cnt,
-                frame_cnt=int(ts[0] // self.frame_period_ns), data_type=self.data_type)
+        pkts = livox.build_point_packets(scan.xyz, scan.t_ns, points_per_packet=self.points_per_packet,
+                                         udp_cnt=self.udp_cnt, frame_period_ns=self.frame_period_ns,
+                                         data_type=self.data_type)
+        for pkt in pkts:
             self.udp_cnt = (self.udp_cnt + 1) & 0xFFFF
             if self.drop_every and self.udp_cnt % self.drop_every == 0:
                 continue

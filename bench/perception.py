@@ -1,0 +1,274 @@
+"""Perception figures per 20k-point frame (a Mid-360 at 200,000 points/s, 10 Hz).
+
+1. Accuracy (lockstep emulation, simulated Mid-360 with range noise, KISS-ICP odometry, not
+   ground truth): the H1 is moved kinematically (its root qpos set each tick, joints at the
+   default pose, a walking sway added) along a scripted path toward, up and down 15 cm stairs
+   and onto a 0.4 m platform; every tick the 96 sampled heights (relative to the estimated
+   base) are compared with the exact terrain heights (relative to the true base), stair edges
+   included. Map update and sampling times come from the same run; odometry drift is the
+   final base position error against ground truth.
+2. Wire run (real time): the same robot and sensor in a separate process sending SDK2 packets
+   to 127.0.0.1, the perception worker and the KISS-ICP process running, and a light 50 Hz
+   control loop on a RealtimeClock in this process calling sample() every tick: its period
+   jitter p99, and frame -> heights end-to-end p95 (KISS-ICP included) from the worker.
+   Baseline in the same run: the same light loop with perception not running.
+
+    python bench/perception.py [--seconds-wire 12] [--fill nearest|min|max] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import multiprocessing as mp
+import time
+
+import mujoco
+import numpy as np
+
+from pimd.clock import RealtimeClock
+from pimd.contract import PolicyContract
+from pimd.drivers.mujoco_world import build_world
+from pimd.heights import GroundTruthHeights
+from pimd.perception.mid360 import Mid360Config
+from pimd.perception.pipeline import PerceptionConfig, PerceptionPipeline
+from pimd.perception.sampler import FillConfig
+from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
+from pimd.robot_config import load_robot_config
+from pimd.terrain import Box, Terrain
+
+DT = 0.02
+STAND_S = 1.0  # standing still first: gravity alignment, first frames
+SPEED = 0.5  # m/s along x
+GOAL_X = 7.2  # the middle of the platform
+WIDTH = 3.0
+
+
+def course(walls: bool = True) -> Terrain:
+    """Floor, 4 risers of 0.15 m up (0.3 m treads) to a 1.2 m landing at 0.6 m, 4 risers down,
+    1.2 m of floor, then a 0.4 m platform 2 m long; all 3 m wide. With `walls`, a 5 m wide
+    hall of 3 m high walls around it: LiDAR odometry needs structure, and a bare floor plane
+    with a few boxes leaves KISS-ICP blind along the path (see the module notes)."""
+    def slab(x0: float, x1: float, top: float) -> Box:
+        return Box(((x0 + x1) / 2, 0.0, top / 2), ((x1 - x0) / 2, WIDTH / 2, top / 2))
+
+    boxes = [slab(2.0 + 0.3 * i, 2.3 + 0.3 * i, 0.15 * (i + 1)) for i in range(3)]
+    boxes.append(slab(2.9, 4.1, 0.6))
+    boxes += [slab(4.1 + 0.3 * i, 4.4 + 0.3 * i, 0.45 - 0.15 * i) for i in range(3)]
+    boxes.append(slab(6.2, 8.2, 0.4))
+    if walls:
+        boxes += [Box((5.0, 2.6, 1.5), (10.0, 0.1, 1.5)), Box((5.0, -2.6, 1.5), (10.0, 0.1, 1.5)),
+                  Box((15.1, 0.0, 1.5), (0.1, 2.7, 1.5)), Box((-5.1, 0.0, 1.5), (0.1, 2.7, 1.5))]
+    return Terrain("stairs_platform_hall" if walls else "stairs_platform", tuple(boxes))
+
+
+class KinematicRobot:
+    """The robot model on the course, its root moved along the path (no physics)."""
+
+    def __init__(self, robot, terrain: Terrain):
+        self.model = build_world(robot.model_path, terrain)
+        self.data = mujoco.MjData(self.model)
+        self.terrain = terrain
+        self.time = 0.0
+        self.height = robot.nominal_base_height
+        for name, q in robot.default_pose.items():
+            jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            self.data.qpos[self.model.jnt_qposadr[jid]] = q
+        self.set_time(0.0)
+
+    def path(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        walk = max(0.0, t - STAND_S)
+        x = min(SPEED * walk, GOAL_X)
+        moving = 0.0 < SPEED * walk < GOAL_X
+        sway = 1.0 if moving else 0.0
+        y = 0.04 * math.sin(2 * math.pi * 0.9 * walk) * sway
+        xs = x + np.linspace(-0.15, 0.15, 13)
+        support = float(np.mean(self.terrain.height(xs, np.zeros_like(xs))))
+        z = support + self.height + 0.01 * math.sin(2 * math.pi * 1.8 * walk) * sway
+        roll = 0.03 * math.sin(2 * math.pi * 0.9 * walk) * sway
+        pitch = 0.02 * math.sin(2 * math.pi * 1.8 * walk) * sway
+        yaw = 0.1 * math.sin(2 * math.pi * 0.1 * walk)
+        cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
+                                  math.cos(yaw / 2), math.sin(yaw / 2))
+        quat = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+        return np.array([x, y, z]), quat
+
+    def set_time(self, t: float) -> None:
+        self.time = t
+        pos, quat = self.path(t)
+        self.data.qpos[0:3], self.data.qpos[3:7] = pos, quat
+        mujoco.mj_kinematics(self.model, self.data)
+
+    @property
+    def base_pos(self) -> np.ndarray:
+        return self.data.qpos[0:3].copy()
+
+    @property
+    def base_quat(self) -> np.ndarray:
+        return self.data.qpos[3:7].copy()
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(np.asarray(a), q)) if len(a) else float("nan")
+
+
+def accuracy(fill: str) -> dict:
+    robot = load_robot_config("h1")
+    grid = PolicyContract.for_robot(robot, "pim").heights
+    terrain = course()
+    bot = KinematicRobot(robot, terrain)
+    cfg = PerceptionConfig(fill=FillConfig(rule=fill))
+    pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
+    truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
+    errs, sample_s, edge_errs = [], [], []
+    world_from_map = None
+    t_end = STAND_S + GOAL_X / SPEED + 1.0
+    ticks = int(t_end / DT)
+    for k in range(1, ticks + 1):
+        bot.set_time(k * DT)
+        pipe.step()
+        t0 = time.perf_counter()
+        h = pipe.sample()
+        sample_s.append(time.perf_counter() - t0)
+        if h.valid_fraction == 0.0 or not math.isfinite(h.age_s):
+            continue
+        snap = pipe.snapshot()
+        if world_from_map is None:  # anchor the map frame on the truth at the first pose
+            world_from_map = bot.base_pos - snap.p_mb
+        g = truth.sample()
+        e = (h.z - h.base_z) - (g.z - g.base_z)
+        if bot.time > STAND_S:
+            errs.append(e)
+            pts = grid.points()
+            yaw = math.atan2(2 * (bot.base_quat[0] * bot.base_quat[3]), 1 - 2 * bot.base_quat[3] ** 2)
+            x = bot.base_pos[0] + math.cos(yaw) * pts[:, 0] - math.sin(yaw) * pts[:, 1]
+            near_edge = np.abs(terrain.height(x + 0.03, 0 * x) - terrain.height(x - 0.03, 0 * x)) > 0.05
+            edge_errs.append(e[near_edge])
+    errs_a = np.abs(np.concatenate(errs))
+    edge_a = np.abs(np.concatenate(edge_errs)) if edge_errs else np.zeros(0)
+    st = pipe.stats()
+    final_err = bot.base_pos - (pipe.snapshot().p_mb + world_from_map)
+    return {
+        "height_rmse_m": float(np.sqrt(np.mean(errs_a ** 2))),
+        "height_p95_abs_err_m": pct(errs_a, 95),
+        "height_max_abs_err_m": float(errs_a.max()),
+        "edge_samples": int(len(edge_a)),
+        "edge_rmse_m": float(np.sqrt(np.mean(edge_a ** 2))) if len(edge_a) else float("nan"),
+        "samples_compared": int(len(errs_a)),
+        "sample_p50_ms": pct(sample_s, 50) * 1e3,
+        "sample_p99_ms": pct(sample_s, 99) * 1e3,
+        "map_update_p50_ms": st["map_update"].get("p50_ms"),
+        "map_update_p99_ms": st["map_update"].get("p99_ms"),
+        "fill_p99_ms": st["fill"].get("p99_ms"),
+        "odometry_inline_p50_ms": st["odometry"].get("p50_ms"),
+        "odometry_drift_m": [round(float(v), 4) for v in final_err],
+        "path_length_m": GOAL_X,
+        "frames_mapped": st["frames_mapped"],
+        "drift_compensation_total_m": st["drift_compensation_total_m"],
+    }
+
+
+# --- wire run ---------------------------------------------------------------------------
+def _sensor_process(ports: EmulatorPorts, seconds: float, ready) -> None:
+    """The robot side: kinematic robot + simulated Mid-360 sending SDK2 packets, real time."""
+    robot = load_robot_config("h1")
+    bot = KinematicRobot(robot, course())
+    sim = SimulatedMid360(bot.model, bot.data, robot.lidar, SimulatedMid360Config(seed=2), t0_ns=time.monotonic_ns())
+    tx = Mid360Emulator(ports)
+    ready.set()
+    t_start = time.monotonic()
+    next_t = t_start
+    while (now := time.monotonic()) < t_start + seconds:
+        tx.poll_control()
+        if now >= next_t:
+            bot.set_time(now - t_start)
+            tx.send(sim.advance(time.monotonic_ns()))
+            next_t += DT
+        time.sleep(max(0.0, min(0.005, next_t - time.monotonic())))
+    tx.close()
+
+
+async def _light_loop(seconds: float, pipe: PerceptionPipeline | None) -> list[float]:
+    clock = RealtimeClock(DT)
+    stamps = []
+    for _ in range(int(seconds / DT)):
+        if pipe is not None:
+            pipe.sample()
+        await clock.wait()
+        stamps.append(time.monotonic())
+    return list(np.diff(stamps[5:]) - DT)  # the first ticks include the loop's start
+
+
+def wire(seconds: float) -> dict:
+    robot = load_robot_config("h1")
+    grid = PolicyContract.for_robot(robot, "pim").heights
+    baseline = asyncio.run(_light_loop(min(5.0, seconds), None))
+    ports = EmulatorPorts("127.0.0.1", 57000, 57100, 57300, 57400)
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    sensor = ctx.Process(target=_sensor_process, args=(ports, seconds + 8.0, ready), daemon=True)
+    sensor.start()
+    ready.wait(20.0)
+    dcfg = Mid360Config(discovery_addr=("127.0.0.1", ports.discovery), host_cmd_port=57101, host_point_port=57301,
+                        host_imu_port=57401, host_push_port=57201)
+    pipe = PerceptionPipeline.wire(robot, grid, PerceptionConfig(), dcfg)
+    try:
+        deadline = time.monotonic() + 20.0
+        while pipe.stats().get("frames_mapped", 0) < 5 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        jitter = asyncio.run(_light_loop(seconds, pipe))
+        st = pipe.stats()
+    finally:
+        pipe.close()
+        sensor.join(timeout=15.0)
+        if sensor.is_alive():
+            sensor.terminate()
+    return {
+        "tick_jitter_p99_ms": pct(np.abs(jitter), 99) * 1e3,
+        "tick_jitter_baseline_p99_ms": pct(np.abs(baseline), 99) * 1e3,
+        "end_to_end_p95_ms": st.get("end_to_end", {}).get("p95_ms"),
+        "end_to_end_p50_ms": st.get("end_to_end", {}).get("p50_ms"),
+        "odometry_process_p50_ms": st.get("odometry", {}).get("p50_ms"),
+        "wire_map_update_p99_ms": st.get("map_update", {}).get("p99_ms"),
+        "wire_frames_mapped": st.get("frames_mapped"),
+        "wire_frames_dropped": st.get("frames_dropped"),
+        "wire_point_lost": st.get("driver", {}).get("point_lost"),
+        "wire_bad_packets": st.get("driver", {}).get("bad_packets"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds-wire", type=float, default=12.0)
+    ap.add_argument("--fill", default="nearest", choices=("nearest", "min", "max"))
+    ap.add_argument("--skip-wire", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    out = accuracy(args.fill)
+    print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}): "
+          f"RMSE {out['height_rmse_m'] * 100:.2f} cm (target <= 2), p95 |err| {out['height_p95_abs_err_m'] * 100:.2f} cm "
+          f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
+          f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
+    print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
+          f"map drift compensation applied {out['drift_compensation_total_m']} m")
+    print(f"map update p50 {out['map_update_p50_ms']} ms, p99 {out['map_update_p99_ms']} ms (target <= 5); "
+          f"hole fill p99 {out['fill_p99_ms']} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
+          f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1); KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
+    if not args.skip_wire:
+        w = wire(args.seconds_wire)
+        out.update(w)
+        print(f"wire: end-to-end frame -> heights p50 {w['end_to_end_p50_ms']} ms, p95 {w['end_to_end_p95_ms']} ms "
+              f"(target <= 60; KISS-ICP process p50 {w['odometry_process_p50_ms']} ms); frames mapped "
+              f"{w['wire_frames_mapped']}, dropped {w['wire_frames_dropped']}, packets lost {w['wire_point_lost']}")
+        print(f"control tick jitter p99 {w['tick_jitter_p99_ms']:.3f} ms with perception (target <= 1), "
+              f"baseline without {w['tick_jitter_baseline_p99_ms']:.3f} ms")
+    if args.json:
+        keys = ("map_update_p50_ms", "map_update_p99_ms", "sample_p99_ms", "end_to_end_p95_ms", "height_rmse_m",
+                "height_p95_abs_err_m", "tick_jitter_p99_ms")
+        print(json.dumps({**{k: out.get(k) for k in keys}, **{k: v for k, v in out.items() if k not in keys}}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,260 @@
+"""Host side of a Livox Mid-360 over UDP: discovery, configuration (host IP and ports, data
+type, IMU, work mode) and streaming. Point packets are assembled into frames by time; packet
+loss is counted from udp_cnt gaps; bad datagrams are counted (by reason) and logged, never
+raised out of the receive path; a sensor that stops sending is reported stale.
+
+Sensor timestamps are mapped to this host's monotonic clock with an offset tracked as the
+minimum of (arrival - stamp), which holds for unsynced, PTP and GPS time alike."""
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from pimd.perception import livox
+from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
+
+log = logging.getLogger("pimd.perception.mid360")
+RESYNC_NS = 1_000_000_000  # an offset this much above the tracked one means the sensor clock jumped
+
+
+@dataclass(frozen=True)
+class Mid360Config:
+    host_ip: str = "127.0.0.1"
+    lidar_ip: str | None = None  # None: take it from the discovery ack
+    discovery_addr: tuple[str, int] = ("127.0.0.1", livox.DISCOVERY_PORT)  # a real network: its broadcast address
+    host_cmd_port: int = livox.HOST_CMD_PORT
+    host_point_port: int = livox.HOST_POINT_PORT
+    host_imu_port: int = livox.HOST_IMU_PORT
+    host_push_port: int = livox.HOST_PUSH_PORT
+    data_type: int = livox.TYPE_CART_HIGH
+    imu: bool = True
+    frame_period_s: float = 0.1
+    stale_after_s: float = 0.3
+    control_timeout_s: float = 0.5
+    control_retries: int = 3
+    rcvbuf_bytes: int = 4 << 20
+
+
+@dataclass
+class StreamStats:
+    packets: int = 0
+    lost: int = 0
+    reordered: int = 0
+    last_cnt: int | None = None
+    last_arrival: float | None = None
+
+    def count(self, udp_cnt: int, arrival: float) -> int:
+        """Packets missing before this one (udp_cnt is 16 bits and wraps)."""
+        self.packets += 1
+        self.last_arrival = arrival
+        gap = 0
+        if self.last_cnt is not None:
+            d = (udp_cnt - self.last_cnt - 1) & 0xFFFF
+            if d < 0x8000:
+                gap = d
+                self.lost += d
+            else:
+                self.reordered += 1
+                return 0
+        self.last_cnt = udp_cnt
+        return gap
+
+
+@dataclass
+class DriverStats:
+    points: StreamStats = field(default_factory=StreamStats)
+    imu: StreamStats = field(default_factory=StreamStats)
+    bad: Counter = field(default_factory=Counter)  # reason -> datagrams
+    frames: int = 0
+    empty_frames: int = 0
+    dropped_points: int = 0
+    time_resyncs: int = 0
+
+    def as_dict(self) -> dict:
+        return {"point_packets": self.points.packets, "point_lost": self.points.lost,
+                "point_reordered": self.points.reordered, "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
+                "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
+                "dropped_points": self.dropped_points, "time_resyncs": self.time_resyncs}
+
+
+class Mid360Driver:
+    def __init__(self, cfg: Mid360Config = Mid360Config()):
+        self.cfg = cfg
+        self.cmd = self._socket(cfg.host_cmd_port)
+        self.point = self._socket(cfg.host_point_port)
+        self.imu = self._socket(cfg.host_imu_port)
+        self.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
+        self.stats = DriverStats()
+        self.lidar: livox.DiscoveryAck | None = None
+        self.lidar_addr: tuple[str, int] | None = None
+        self._seq = 0
+        self._offset: dict[str, int] = {}
+        self._logged: Counter = Counter()
+
+    def _socket(self, port: int) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.cfg.rcvbuf_bytes)
+        s.bind((self.cfg.host_ip, port))
+        s.setblocking(False)
+        return s
+
+    @property
+    def ports(self) -> tuple[int, int, int]:
+        """Bound (cmd, point, imu) ports: port 0 in the config picks free ones."""
+        return self.cmd.getsockname()[1], self.point.getsockname()[1], self.imu.getsockname()[1]
+
+    def fileno_list(self) -> list[socket.socket]:
+        return [self.point, self.imu]
+
+    # --- control ----------------------------------------------------------------------
+    def _request(self, cmd_id: int, data: bytes, addr: tuple[str, int]) -> livox.ControlFrame | None:
+        c = self.cfg
+        for _ in range(c.control_retries):
+            self._seq += 1
+            self.cmd.sendto(livox.ControlFrame(cmd_id, livox.CMD_TYPE_CMD, self._seq, data).encode(), addr)
+            deadline = time.monotonic() + c.control_timeout_s
+            while (left := deadline - time.monotonic()) > 0:
+                self.cmd.settimeout(left)
+                try:
+                    buf, src = self.cmd.recvfrom(2048)
+                except (TimeoutError, socket.timeout):
+                    break
+                except ConnectionRefusedError:
+                    continue
+                finally:
+                    self.cmd.setblocking(False)
+                try:
+                    ack = livox.parse_control(buf)
+                except livox.LivoxDecodeError as e:
+                    self._bad(e)
+                    continue
+                if ack.cmd_type == livox.CMD_TYPE_ACK and ack.cmd_id == cmd_id and ack.seq == self._seq:
+                    if cmd_id == livox.CMD_DISCOVERY:
+                        self.lidar_addr = src
+                    return ack
+        return None
+
+    def discover(self) -> livox.DiscoveryAck | None:
+        ack = self._request(livox.CMD_DISCOVERY, b"", self.cfg.discovery_addr)
+        if ack is None:
+            return None
+        try:
+            self.lidar = livox.parse_discovery_ack(ack.data)
+        except livox.LivoxDecodeError as e:
+            self._bad(e)
+            return None
+        if self.lidar.dev_type != livox.DEV_TYPE_MID360:
+            log.warning("discovered device type %d, not a Mid-360 (%d)", self.lidar.dev_type, livox.DEV_TYPE_MID360)
+        return self.lidar
+
+    def configure(self) -> bool:
+        """Send host ports, data type, IMU and normal work mode; True when acknowledged."""
+        if self.lidar is None:
+            return False
+        c = self.cfg
+        ip = self.cfg.lidar_ip or self.lidar.ip
+        _, point_port, imu_port = self.ports
+        items = [
+            (livox.KEY_HOST_PUSH, livox.host_address_value(c.host_ip, c.host_push_port, livox.PUSH_PORT)),
+            (livox.KEY_HOST_POINT, livox.host_address_value(c.host_ip, point_port, livox.POINT_PORT)),
+            (livox.KEY_HOST_IMU, livox.host_address_value(c.host_ip, imu_port, livox.IMU_PORT)),
+            (livox.KEY_PCL_DATA_TYPE, bytes([c.data_type])),
+            (livox.KEY_IMU_ENABLE, bytes([1 if c.imu else 0])),
+            (livox.KEY_WORK_MODE, bytes([livox.WORK_MODE_NORMAL])),
+        ]
+        ack = self._request(livox.CMD_CONFIG, livox.encode_key_values(items), (ip, self.lidar.cmd_port))
+        if ack is None:
+            log.warning("Mid-360 %s: configuration not acknowledged", self.lidar.sn)
+            return False
+        try:
+            ret, key = livox.parse_config_ack(ack.data)
+        except livox.LivoxDecodeError as e:
+            self._bad(e)
+            return False
+        if ret != 0:
+            log.warning("Mid-360 %s refused configuration key 0x%04x (ret %d)", self.lidar.sn, key, ret)
+        return ret == 0
+
+    def connect(self) -> bool:
+        return self.discover() is not None and self.configure()
+
+    # --- streaming --------------------------------------------------------------------
+    def _bad(self, e: livox.LivoxDecodeError) -> None:
+        self.stats.bad[e.reason] += 1
+        n = self._logged[e.reason] = self._logged[e.reason] + 1
+        if n == 1 or n % 1000 == 0:  # first of a kind, then every 1000th: a flood must not flood the log
+            log.warning("%s (%d so far)", e, self.stats.bad[e.reason])
+
+    def _host_ns(self, stream: str, stamp: int, arrival_ns: int) -> int:
+        d = arrival_ns - stamp
+        off = self._offset.get(stream)
+        if off is None or d < off:
+            off = d
+        elif d > off + RESYNC_NS:
+            off = d
+            self.stats.time_resyncs += 1
+        self._offset[stream] = off
+        return off
+
+    def handle(self, bufs: list[bytes], stream: str, arrival_ns: int) -> tuple[list[LidarFrame], list[ImuSample]]:
+        """Decode datagrams of one stream ('points' or 'imu') read at arrival_ns. Never
+        raises: bad input is counted."""
+        batch = livox.decode_batch(bufs)
+        for e in batch.errors:
+            self._bad(e)
+        arrival = arrival_ns * 1e-9
+        imu: list[ImuSample] = []
+        if batch.imu and stream != "imu":
+            self._bad(livox.LivoxDecodeError("wrong_port", f"{len(batch.imu)} IMU packets on the point port"))
+        elif batch.imu:
+            off = self._host_ns("imu", min(p.header.timestamp for p in batch.imu), arrival_ns)
+            for p in batch.imu:
+                self.stats.imu.count(p.header.udp_cnt, arrival)
+                imu.append(ImuSample(p.header.timestamp + off, p.gyro, p.acc))
+        if not batch.headers:
+            return [], imu
+        if stream != "points":
+            self._bad(livox.LivoxDecodeError("wrong_port", f"{len(batch.headers)} point packets on the IMU port"))
+            return [], imu
+        lost = sum(self.stats.points.count(h.udp_cnt, arrival) for h in batch.headers)
+        off = self._host_ns("points", max(h.timestamp for h in batch.headers), arrival_ns)
+        frames = self.assembler.add(batch.xyz, batch.t_ns + off, lost)
+        for f in frames:
+            self.stats.frames += 1
+            self.stats.dropped_points += f.dropped_points
+            if len(f.points) == 0:
+                self.stats.empty_frames += 1
+        return frames, imu
+
+    def receive(self, max_datagrams: int = 4096) -> tuple[list[LidarFrame], list[ImuSample]]:
+        """Drain both data sockets (non-blocking) and decode what came, in one batch each."""
+        frames: list[LidarFrame] = []
+        imu: list[ImuSample] = []
+        for sock, stream in ((self.imu, "imu"), (self.point, "points")):
+            bufs = []
+            for _ in range(max_datagrams):
+                try:
+                    bufs.append(sock.recv(livox.MAX_DATAGRAM))
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as e:
+                    self._bad(livox.LivoxDecodeError("socket", str(e)))
+                    break
+            if bufs:
+                f, s = self.handle(bufs, stream, time.monotonic_ns())
+                frames += f
+                imu += s
+        return frames, imu
+
+    def stale(self, now: float | None = None) -> bool:
+        """No point packet for stale_after_s (or never)."""
+        last = self.stats.points.last_arrival
+        now = time.monotonic() if now is None else now
+        return last is None or now - last > self.cfg.stale_after_s
+
+    def close(self) -> None:
+        for s in (self.cmd, self.point, self.imu):
+            s.close()

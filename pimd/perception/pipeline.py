@@ -1,0 +1,357 @@
+"""The perception pipeline beside the control loop: Mid-360 frames and IMU -> KISS-ICP
+odometry (gravity aligned) -> elevation map -> hole filling -> a snapshot that the loop's
+height source samples at tick time (`sample() -> HeightSample`, the same interface as
+GroundTruthHeights).
+
+Two faces, as for the robot emulator:
+- `PerceptionPipeline.wire(...)`: a worker process owns the Mid-360 driver (UDP), the map and
+  the hole filling, with KISS-ICP in a process of its own; it publishes into shared memory.
+  The control process only reads that memory in `sample()`: it never waits on perception.
+- `PerceptionPipeline.lockstep(...)`: a simulated Mid-360 on an in-process Emulator, all
+  stages run in `step()`, which the lockstep clock calls after each physics tick (outside
+  the control tick): deterministic and faster than real time.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from pimd.contract import HeightGrid
+from pimd.heights import HeightSample
+from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
+from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
+from pimd.perception.geometry import inv_pose, pose, rot_rpy
+from pimd.perception.mid360 import Mid360Config, Mid360Driver
+from pimd.perception.odometry import InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, deskew
+from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, fill_holes
+from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
+from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
+from pimd.robot_config import RobotConfig
+
+log = logging.getLogger("pimd.perception")
+# What safety should treat as unusable heights (stepit disables heights beyond 0.5 s).
+MAX_HEIGHTS_AGE_S = 0.5
+MIN_VALID_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    map: ElevationMapConfig = field(default_factory=ElevationMapConfig)
+    fill: FillConfig = field(default_factory=FillConfig)
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    frame_period_s: float = 0.1
+    min_frame_points: int = 500  # fewer points: the frame is skipped (counted as empty)
+    max_pending_frames: int = 4
+    nice: int = 5  # the worker process yields to the control loop
+
+
+def base_from_sensor(robot: RobotConfig) -> np.ndarray:
+    """The LiDAR pose in the base frame (4x4) with the joints at the default pose; the
+    mount body may sit behind joints (torso, head) that are assumed to hold that pose."""
+    if robot.lidar is None:
+        raise ValueError(f"{robot.source}: robot config has no 'lidar' mount")
+    model = mujoco.MjModel.from_xml_path(str(robot.model_path))
+    data = mujoco.MjData(model)
+    for name, q in robot.default_pose.items():
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid >= 0:
+            data.qpos[model.jnt_qposadr[jid]] = q
+    mujoco.mj_kinematics(model, data)
+
+    def body_pose(name: str) -> np.ndarray:
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            raise ValueError(f"{robot.model_path}: model has no body '{name}'")
+        return pose(data.xmat[bid].reshape(3, 3), data.xpos[bid])
+
+    mount = pose(rot_rpy(*robot.lidar.rpy), np.asarray(robot.lidar.pos, dtype=float))
+    return inv_pose(body_pose(robot.model.base_body)) @ body_pose(robot.lidar.body) @ mount
+
+
+class Percentiles:
+    """The last `n` values of a timing, for p50 / p95 / p99 in stats."""
+
+    def __init__(self, n: int = 2000):
+        self.values: deque[float] = deque(maxlen=n)
+
+    def add(self, v: float) -> None:
+        self.values.append(v)
+
+    def summary(self) -> dict:
+        if not self.values:
+            return {"n": 0}
+        a = np.fromiter(self.values, dtype=float)
+        return {"n": len(a), "p50_ms": round(float(np.percentile(a, 50)) * 1e3, 3),
+                "p95_ms": round(float(np.percentile(a, 95)) * 1e3, 3), "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 3)}
+
+
+class PerceptionCore:
+    """Frames and IMU samples in, snapshots out. Odometry is InlineOdometry or
+    OdometryProcess (same submit/poll interface). Times are ns on one clock (host monotonic
+    on the wire, emulator time in lockstep)."""
+
+    def __init__(self, cfg: PerceptionConfig, t_base_sensor: np.ndarray, odometry):
+        self.cfg = cfg
+        self.tracker = PoseTracker(t_base_sensor, cfg.odometry.gravity_samples)
+        self.map = ElevationMap(cfg.map)
+        self.odometry = odometry
+        self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
+        self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
+        self.counts = {"frames": 0, "frames_mapped": 0, "frames_before_gravity": 0, "frames_empty": 0,
+                       "frames_dropped": 0, "nonfinite_points": 0, "outlier_points": 0}
+        self.t_map_update = Percentiles()
+        self.t_fill = Percentiles()
+        self.t_odometry = Percentiles()
+        self.t_end_to_end = Percentiles()
+        self.last_map_stats = None
+
+    def on_imu(self, s: ImuSample) -> None:
+        self.tracker.on_imu(s)
+
+    def on_frame(self, f: LidarFrame, ready_wall: float) -> None:
+        """A complete frame; `ready_wall` is when it was complete (time.monotonic())."""
+        self.counts["frames"] += 1
+        if not self.tracker.aligner.done:
+            self.counts["frames_before_gravity"] += 1
+            return
+        finite = np.isfinite(f.points).all(axis=1)
+        if not finite.all():
+            self.counts["nonfinite_points"] += int(len(finite) - np.count_nonzero(finite))
+        pts, ts = f.points[finite], f.t_ns[finite]
+        if len(pts) < self.cfg.min_frame_points:
+            self.counts["frames_empty"] += 1
+            return
+        pts = deskew(pts, ts, f.t1_ns, self.tracker.omega_sensor(), self.tracker.velocity_sensor())
+        if len(self.pending) >= self.cfg.max_pending_frames or not self.odometry.submit(f.seq, pts):
+            self.counts["frames_dropped"] += 1
+            return
+        self.pending[f.seq] = (f.t1_ns, pts, ready_wall)
+
+    def poll(self) -> bool:
+        """Fold in finished registrations; True when the map (and snapshot) changed."""
+        changed = False
+        for seq, t_s0_s, took in self.odometry.poll():
+            item = self.pending.pop(seq, None)
+            if item is None:
+                continue
+            t1_ns, pts, ready_wall = item
+            self.t_odometry.add(took)
+            self.tracker.on_lidar(t1_ns, t_s0_s)
+            self._map(t1_ns, pts, self.tracker.map_from_sensor_at(t_s0_s))
+            self.t_end_to_end.add(time.monotonic() - ready_wall)
+            changed = True
+        self._pose()
+        return changed
+
+    def _map(self, t1_ns: int, pts_s: np.ndarray, t_ms: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        est = self.tracker.estimate()
+        pts_m = pts_s @ t_ms[:3, :3].T + t_ms[:3, 3]
+        self.map.move_to(est.p_mb[:2])
+        st = self.map.update(pts_m, t_ms[:3, 3], t1_ns * 1e-9)
+        t1 = time.perf_counter()
+        self.last_map_stats = st
+        self.counts["frames_mapped"] += 1
+        self.counts["outlier_points"] += st.outlier_points
+        centre = tuple(int(v) for v in self.map.cell_of(est.p_mb[:2]))
+        s = self.snapshot
+        s.elevation = fill_holes(self.map.elevation, self.map.valid, centre, self.cfg.fill, self.map.res)
+        s.measured = self.map.valid.copy()
+        s.origin = self.map.origin.astype(float)
+        s.map_t = t1_ns * 1e-9
+        s.frames += 1
+        self.t_map_update.add(t1 - t0)
+        self.t_fill.add(time.perf_counter() - t1)
+
+    def _pose(self) -> None:
+        est = self.tracker.estimate()
+        if est is None:
+            return
+        s = self.snapshot
+        s.pose_t, s.r_mb, s.p_mb, s.omega_b, s.v_m = est.t_ns * 1e-9, est.r_mb, est.p_mb, est.omega_b, est.v_m
+
+    def stats(self) -> dict:
+        return {**self.counts, "map_update": self.t_map_update.summary(), "fill": self.t_fill.summary(),
+                "odometry": self.t_odometry.summary(), "end_to_end": self.t_end_to_end.summary(),
+                "odometry_dropped": self.odometry.dropped, "odometry_failed": self.odometry.failed,
+                "drift_compensation_total_m": round(self.map.drift_total_m, 4)}
+
+
+def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor: np.ndarray, n: int,
+                 shm_name: str, stats_name: str, stop) -> None:
+    """The wire face's perception process: driver, map and publishing."""
+    from multiprocessing.connection import wait
+
+    try:
+        os.nice(cfg.nice)
+    except OSError:
+        pass
+    shared = SharedSnapshot(n, name=shm_name)
+    stats_out = SharedText(name=stats_name)
+    driver = Mid360Driver(driver_cfg)
+    odometry = OdometryProcess(cfg.odometry)
+    core = PerceptionCore(cfg, t_base_sensor, odometry)
+    connected, next_try, next_stats = False, 0.0, 0.0
+    parent = os.getppid()
+    try:
+        while not stop.is_set() and os.getppid() == parent:
+            now = time.monotonic()
+            if not connected and now >= next_try:
+                connected = driver.connect()
+                next_try = now + 1.0
+            wait([driver.point, driver.imu, odometry.conn], timeout=0.02)
+            frames, imu = driver.receive()
+            for s in imu:
+                core.on_imu(s)
+            for f in frames:
+                core.on_frame(f, f.t1_ns * 1e-9)
+            if core.poll():
+                shared.write_map(core.snapshot)
+            elif imu:
+                shared.write_pose(core.snapshot)
+            if now >= next_stats:
+                next_stats = now + 0.2
+                stats_out.write(json.dumps({**core.stats(), "driver": driver.stats.as_dict(),
+                                            "connected": connected, "sensor_stale": driver.stale(now),
+                                            "torn_reads": shared.torn_reads}))
+    finally:
+        odometry.close()
+        driver.close()
+        shared.close()
+        stats_out.close()
+
+
+class PerceptionPipeline:
+    """The control loop's height source when the robot has a LiDAR. Build with `wire()` or
+    `lockstep()`; `sample()` is cheap and never blocks; `close()` when done."""
+
+    def __init__(self, grid: HeightGrid, cfg: PerceptionConfig, now: Callable[[], float]):
+        self.grid = grid
+        self.cfg = cfg
+        self.now = now
+        self.sampler = HeightSampler(grid, cfg.sampler)
+        self.last: HeightSample | None = None
+        self.samples = 0
+        # lockstep face
+        self.core: PerceptionCore | None = None
+        self.sensor: SimulatedMid360 | None = None
+        self.assembler: FrameAssembler | None = None
+        self._emu = None
+        # wire face
+        self._shared: SharedSnapshot | None = None
+        self._stats: SharedText | None = None
+        self._proc = None
+        self._stop = None
+
+    # --- faces ----------------------------------------------------------------------
+    @classmethod
+    def lockstep(cls, robot: RobotConfig, grid: HeightGrid, emulator, cfg: PerceptionConfig | None = None,
+                 sensor_cfg: SimulatedMid360Config | None = None) -> "PerceptionPipeline":
+        """Simulated Mid-360 on `emulator` (pimd.drivers.emulator.Emulator or anything with
+        .model, .data and .time); call step() after each emulator tick."""
+        cfg = cfg or PerceptionConfig()
+        p = cls(grid, cfg, lambda: emulator.time)
+        p._emu = emulator
+        p.sensor = SimulatedMid360(emulator.model, emulator.data, robot.lidar, sensor_cfg, t0_ns=_ns(emulator.time))
+        p.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
+        p.core = PerceptionCore(cfg, base_from_sensor(robot), InlineOdometry(cfg.odometry))
+        return p
+
+    @classmethod
+    def wire(cls, robot: RobotConfig, grid: HeightGrid, cfg: PerceptionConfig | None = None,
+             driver_cfg: Mid360Config | None = None) -> "PerceptionPipeline":
+        """Start the perception process against a Mid-360 (real, or the wire emulator)."""
+        cfg = cfg or PerceptionConfig()
+        driver_cfg = driver_cfg or Mid360Config(frame_period_s=cfg.frame_period_s)
+        p = cls(grid, cfg, time.monotonic)
+        n = cfg.map.cells
+        p._shared = SharedSnapshot(n, create=True)
+        p._stats = SharedText(create=True)
+        ctx = mp.get_context("spawn")
+        p._stop = ctx.Event()
+        # not a daemon: it has a child of its own (KISS-ICP); it exits when its parent does
+        p._proc = ctx.Process(target=_worker_main, name="pimd-perception",
+                              args=(cfg, driver_cfg, base_from_sensor(robot), n, p._shared.name, p._stats.name, p._stop))
+        p._proc.start()
+        return p
+
+    # --- running ----------------------------------------------------------------------
+    def step(self) -> None:
+        """Lockstep face: scan the emulator's current state and run every stage."""
+        if self.core is None:
+            raise RuntimeError("step() is for the lockstep face; the wire face runs by itself")
+        scan = self.sensor.advance(_ns(self._emu.time))
+        for s in scan.imu:
+            self.core.on_imu(s)
+        wall = time.monotonic()
+        for f in self.assembler.add(scan.xyz, scan.t_ns):
+            self.core.on_frame(f, wall)
+        self.core.poll()
+
+    def snapshot(self) -> MapSnapshot | None:
+        if self.core is not None:
+            return self.core.snapshot
+        return self._shared.read() if self._shared is not None else None
+
+    def sample(self) -> HeightSample:
+        """The 96 heights for the base pose now. Never blocks, never raises on bad data: an
+        unusable map shows as a large age_s and a low valid_fraction."""
+        self.last = self.sampler.sample(self.snapshot(), self.now())
+        self.samples += 1
+        return self.last
+
+    def healthy(self, h: HeightSample) -> str | None:
+        """Why these heights should not be trusted (for safety), or None."""
+        if not math.isfinite(h.age_s) or h.age_s > MAX_HEIGHTS_AGE_S:
+            return f"heights_stale:{h.age_s:.3g}s"
+        if h.valid_fraction < MIN_VALID_FRACTION:
+            return f"heights_invalid:{h.valid_fraction:.2f}"
+        return None
+
+    def stats(self) -> dict:
+        out: dict = {"samples": self.samples}
+        if self.core is not None:
+            out.update(self.core.stats())
+            out["assembler_empty_frames"] = self.assembler.empty_frames
+        elif self._stats is not None:
+            text = self._stats.read()
+            out.update(json.loads(text) if text else {})
+            out["worker_alive"] = self._proc.is_alive()
+        if self.last is not None:
+            out["age_s"] = round(self.last.age_s, 4) if math.isfinite(self.last.age_s) else None
+            out["valid_fraction"] = round(self.last.valid_fraction, 3)
+        return out
+
+    def close(self) -> None:
+        if self._proc is not None:
+            self._stop.set()
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=2.0)
+            self._proc = None
+        if self._shared is not None:
+            self._shared.close(unlink=True)
+            self._stats.close(unlink=True)
+            self._shared = self._stats = None
+
+    def __enter__(self) -> "PerceptionPipeline":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))

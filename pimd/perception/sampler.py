@@ -1,0 +1,163 @@
+"""The policy's 96 heights from the elevation map, for the base pose at tick time.
+
+Points: the contract's grid (HeightGrid.points(), x-major) in the gravity- and yaw-aligned
+base frame; the map is gravity aligned, so a point's map xy is the base xy plus the grid
+offset rotated by the base yaw. The value is the cell's terrain z in the map frame; the
+sample also carries the base z in that frame, so `HeightGrid.encode(z, base_z)` gives z
+relative to the base link with the contract's offset, scale and clip.
+
+Holes are filled on the producer side (`fill_holes`, once per map update, never in the tick)
+by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
+minimum / maximum of the measured cells in a neighbourhood (falling back to the nearest).
+A sample that still finds nothing takes the median of the others, or the nominal ground
+(base z + offset) when none has a value; valid_fraction counts the samples whose own cell
+was measured."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pimd.contract import HeightGrid
+from pimd.heights import HeightSample
+from pimd.perception.snapshot import MapSnapshot
+
+_BIG = 1 << 20
+
+
+@dataclass(frozen=True)
+class FillConfig:
+    rule: Literal["nearest", "min", "max"] = "nearest"
+    radius_m: float = 1.5  # nearest: farthest measured cell used
+    neighbourhood_m: float = 0.2  # min / max: half-width of the square neighbourhood
+    window_m: float = 2.4  # only the square of this side around the base is filled (the sampler's reach)
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    max_extrapolation_s: float = 0.1  # pose propagated from its stamp to the tick by at most this
+    pose_timeout_s: float = 0.1  # an older pose makes the sample invalid (valid_fraction 0)
+
+
+def nearest_fill(elev: np.ndarray, measured: np.ndarray, radius_cells: int,
+                 rows: slice, cols: slice) -> np.ndarray:
+    """Each cell of elev[rows, cols] set to its nearest measured cell's value (exact
+    Euclidean distance, seeds anywhere in the map), NaN beyond radius_cells. Separable: the
+    nearest measured column per row first, then a minimum over row offsets."""
+    n0, n1 = elev.shape
+    j = np.arange(n1)
+    last = np.maximum.accumulate(np.where(measured, j, -_BIG), axis=1)
+    nxt = np.minimum.accumulate(np.where(measured, j, _BIG)[:, ::-1], axis=1)[:, ::-1]
+    col = np.where(j - last <= nxt - j, last, nxt)
+    g2 = (np.minimum(np.abs(col - j), _BIG >> 8) ** 2)[:, cols]  # squared row distance
+    colw = col[:, cols]
+    r0, r1 = rows.start, rows.stop
+    best = np.full((r1 - r0, g2.shape[1]), np.iinfo(np.int64).max, dtype=np.int64)
+    src_i = np.zeros(best.shape, dtype=np.int64)
+    src_j = np.zeros(best.shape, dtype=np.int64)
+    i_win = np.arange(r0, r1)[:, None]
+    for k in range(-radius_cells, radius_cells + 1):
+        a0, a1 = max(r0, -k), min(r1, n0 - k)  # rows i of the window whose row i + k exists
+        if a1 <= a0:
+            continue
+        cand = g2[a0 + k:a1 + k] + k * k
+        sub = best[a0 - r0:a1 - r0]
+        better = cand < sub
+        np.copyto(sub, cand, where=better)
+        np.copyto(src_i[a0 - r0:a1 - r0], i_win[a0 - r0:a1 - r0] + k, where=better)
+        np.copyto(src_j[a0 - r0:a1 - r0], colw[a0 + k:a1 + k], where=better)
+    ok = best <= radius_cells * radius_cells
+    out = np.full(best.shape, np.nan, dtype=np.float32)
+    out[ok] = elev[src_i[ok], src_j[ok]]
+    return out
+
+
+def _box_reduce(a: np.ndarray, w: int, op) -> np.ndarray:
+    """op (np.minimum / np.maximum) over the (2w+1)^2 square around each cell, separably."""
+    fill = np.inf if op is np.minimum else -np.inf
+    for axis in (0, 1):
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (w, w)
+        p = np.pad(a, pad, constant_values=fill)
+        out = p.take(range(0, a.shape[axis]), axis=axis).copy()
+        for k in range(1, 2 * w + 1):
+            op(out, p.take(range(k, k + a.shape[axis]), axis=axis), out=out)
+        a = out
+    return a
+
+
+def fill_holes(elevation: np.ndarray, measured: np.ndarray, centre_cell: tuple[int, int], cfg: FillConfig,
+               resolution: float) -> np.ndarray:
+    """The map as float32 with measured cells as they are and holes filled in the window
+    around centre_cell; cells outside the window and holes nothing fills are NaN."""
+    n0, n1 = elevation.shape
+    half = int(math.ceil(cfg.window_m / 2 / resolution))
+    ci, cj = centre_cell
+    rows = slice(max(0, ci - half), max(min(n0, ci + half), max(0, ci - half)))
+    cols = slice(max(0, cj - half), max(min(n1, cj + half), max(0, cj - half)))
+    out = np.full((n0, n1), np.nan, dtype=np.float32)
+    if rows.stop <= rows.start or cols.stop <= cols.start or not measured.any():
+        return out
+    win_e = elevation[rows, cols]
+    win_m = measured[rows, cols]
+    filled = np.where(win_m, win_e, np.nan).astype(np.float32)
+    holes = ~win_m
+    if holes.any() and cfg.rule in ("min", "max"):
+        op = np.minimum if cfg.rule == "min" else np.maximum
+        fill = np.inf if cfg.rule == "min" else -np.inf
+        w = max(1, int(round(cfg.neighbourhood_m / resolution)))
+        red = _box_reduce(np.where(win_m, win_e, fill), w, op)
+        use = holes & np.isfinite(red)
+        filled[use] = red[use]
+        holes &= ~use
+    if holes.any():
+        near = nearest_fill(elevation, measured, max(1, int(cfg.radius_m / resolution)), rows, cols)
+        filled[holes] = near[holes]
+    out[rows, cols] = filled
+    return out
+
+
+class HeightSampler:
+    """`sample(snapshot, now)` -> HeightSample for the pose propagated to `now`."""
+
+    def __init__(self, grid: HeightGrid, cfg: SamplerConfig | None = None):
+        self.grid = grid
+        self.cfg = cfg or SamplerConfig()
+        pts = grid.points()
+        self.px, self.py = pts[:, 0].copy(), pts[:, 1].copy()
+        self.n = len(pts)
+        self.nominal = np.zeros(self.n)
+
+    def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
+        c = self.cfg
+        if s is None or not math.isfinite(s.pose_t):
+            return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
+        dt = min(max(now - s.pose_t, 0.0), c.max_extrapolation_s)
+        r = s.r_mb
+        # yaw after propagating with the gyro: d(yaw)/dt = z row of R applied to omega
+        yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2] @ s.omega_b) * dt
+        pos = s.p_mb + s.v_m * dt
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        x = pos[0] + cy * self.px - sy * self.py
+        y = pos[1] + sy * self.px + cy * self.py
+        n = s.elevation.shape[0]
+        i = np.floor((x - s.origin[0]) / s.resolution).astype(np.intp)
+        j = np.floor((y - s.origin[1]) / s.resolution).astype(np.intp)
+        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        if inside.all():
+            z = s.elevation[i, j].astype(np.float64)
+            measured = s.measured[i, j]
+        else:
+            ic, jc = np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)
+            z = np.where(inside, s.elevation[ic, jc], np.nan).astype(np.float64)
+            measured = inside & s.measured[ic, jc]
+        hole = np.isnan(z)
+        if hole.any():
+            z[hole] = np.median(z[~hole]) if not hole.all() else pos[2] + self.grid.offset
+        age = now - min(s.map_t, s.pose_t)
+        valid = float(np.count_nonzero(measured)) / self.n
+        if now - s.pose_t > c.pose_timeout_s:
+            valid = 0.0
+        return HeightSample(z=z, base_z=float(pos[2]), age_s=age, valid_fraction=valid)

@@ -1,0 +1,157 @@
+"""What the perception side publishes for the sampler: the hole-filled map window, which
+cells were really measured, the map's time and the latest base pose estimate; in process
+memory (lockstep) or in shared memory under a seqlock (the control process reads it without
+ever waiting: a read that overlaps a write is retried a few times, then the previous copy is
+used)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+
+import numpy as np
+
+# header doubles: seq, n, resolution, origin x, y, map_t, pose_t, r_mb (9), p_mb (3), omega_b (3), v_m (3),
+# frames, valid_cells
+_H = 32
+_SEQ, _N, _RES, _OX, _OY, _MAPT, _POSET = range(7)
+_R, _P, _W, _V = slice(7, 16), slice(16, 19), slice(19, 22), slice(22, 25)
+_FRAMES, _VALID = 25, 26
+
+
+@dataclass
+class MapSnapshot:
+    elevation: np.ndarray  # (n, n) float32, map-frame z; hole-filled, NaN where nothing could fill
+    measured: np.ndarray  # (n, n) bool: cell holds fused measurements (before filling)
+    origin: np.ndarray  # (2,) map xy of cell (0, 0)'s corner
+    resolution: float
+    map_t: float  # s, time of the newest fused frame (-inf: none yet)
+    pose_t: float  # s, time of the pose estimate (-inf: none yet)
+    r_mb: np.ndarray  # (3, 3)
+    p_mb: np.ndarray  # (3,)
+    omega_b: np.ndarray  # (3,) rad/s, base frame
+    v_m: np.ndarray  # (3,) m/s, map frame
+    frames: int = 0
+
+    @classmethod
+    def empty(cls, n: int, resolution: float) -> "MapSnapshot":
+        return cls(np.full((n, n), np.nan, dtype=np.float32), np.zeros((n, n), dtype=bool), np.zeros(2), resolution,
+                   -np.inf, -np.inf, np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+class SharedSnapshot:
+    """A MapSnapshot in shared memory. One writer process, any number of readers."""
+
+    def __init__(self, n: int, name: str | None = None, create: bool = False):
+        self.n = n
+        size = _H * 8 + n * n * 4 + n * n
+        self.shm = shared_memory.SharedMemory(name=name, create=create, size=size if create else 0)
+        buf = self.shm.buf
+        self.header = np.ndarray((_H,), dtype=np.float64, buffer=buf)
+        self.elevation = np.ndarray((n, n), dtype=np.float32, buffer=buf, offset=_H * 8)
+        self.measured = np.ndarray((n, n), dtype=np.bool_, buffer=buf, offset=_H * 8 + n * n * 4)
+        if create:
+            self.header[:] = 0.0
+            self.header[_N] = n
+            self.header[_MAPT] = self.header[_POSET] = -np.inf
+            self.elevation[:] = np.nan
+        self._last: MapSnapshot | None = None
+        self.torn_reads = 0
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    def _begin(self) -> None:
+        self.header[_SEQ] += 1.0  # odd: writing
+
+    def _end(self) -> None:
+        self.header[_SEQ] += 1.0
+
+    def write_map(self, s: MapSnapshot) -> None:
+        self._begin()
+        self.elevation[:] = s.elevation
+        self.measured[:] = s.measured
+        h = self.header
+        h[_RES], h[_OX], h[_OY], h[_MAPT], h[_FRAMES] = s.resolution, s.origin[0], s.origin[1], s.map_t, s.frames
+        self._write_pose(s)
+        self._end()
+
+    def write_pose(self, s: MapSnapshot) -> None:
+        self._begin()
+        self._write_pose(s)
+        self._end()
+
+    def _write_pose(self, s: MapSnapshot) -> None:
+        h = self.header
+        h[_POSET] = s.pose_t
+        h[_R] = s.r_mb.ravel()
+        h[_P], h[_W], h[_V] = s.p_mb, s.omega_b, s.v_m
+
+    def read(self, tries: int = 4) -> MapSnapshot | None:
+        """A consistent copy (the map arrays only when a new map was written), or the previous
+        copy if the writer kept overlapping."""
+        h = self.header
+        last = self._last
+        for _ in range(tries):
+            s0 = h[_SEQ]
+            if int(s0) % 2:
+                continue
+            frames = int(h[_FRAMES])
+            if last is not None and last.frames == frames:
+                elev, meas = last.elevation, last.measured
+            else:
+                elev, meas = self.elevation.copy(), self.measured.copy()
+            snap = MapSnapshot(elev, meas, h[_OX:_OY + 1].copy(), float(h[_RES]), float(h[_MAPT]), float(h[_POSET]),
+                               h[_R].reshape(3, 3).copy(), h[_P].copy(), h[_W].copy(), h[_V].copy(), frames)
+            if h[_SEQ] == s0:
+                self._last = snap
+                return snap
+        self.torn_reads += 1
+        return last
+
+    def close(self, unlink: bool = False) -> None:
+        # drop the numpy views first: shared memory cannot close while they are exported
+        del self.header, self.elevation, self.measured
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
+
+
+class SharedText:
+    """A small text slot (stats as JSON) in shared memory, same seqlock discipline."""
+
+    def __init__(self, size: int = 1 << 16, name: str | None = None, create: bool = False):
+        self.shm = shared_memory.SharedMemory(name=name, create=create, size=size if create else 0)
+        self.head = np.ndarray((2,), dtype=np.int64, buffer=self.shm.buf)  # seq, length
+        self.body = np.ndarray((self.shm.size - 16,), dtype=np.uint8, buffer=self.shm.buf, offset=16)
+        if create:
+            self.head[:] = 0
+        self._last = ""
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    def write(self, text: str) -> None:
+        raw = np.frombuffer(text.encode()[:len(self.body)], dtype=np.uint8)
+        self.head[0] += 1
+        self.body[:len(raw)] = raw
+        self.head[1] = len(raw)
+        self.head[0] += 1
+
+    def read(self, tries: int = 4) -> str:
+        for _ in range(tries):
+            s0 = int(self.head[0])
+            if s0 % 2:
+                continue
+            text = self.body[:int(self.head[1])].tobytes().decode(errors="replace")
+            if int(self.head[0]) == s0:
+                self._last = text
+                return text
+        return self._last
+
+    def close(self, unlink: bool = False) -> None:
+        del self.head, self.body
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
