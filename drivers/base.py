@@ -88,6 +88,12 @@ class Driver(ABC):
         """Faults seen since the last call (drained)."""
         return []
 
+    def poll_operator(self) -> list[tuple[str, object]]:
+        """Operator input the robot itself carries (a wireless remote), since the last call:
+        ``("request", "stand")`` for a mode request, ``("velocity", (vx, vy, wz))`` for a new
+        velocity command."""
+        return []
+
     def stats(self) -> dict:
         """Counters for the summary (rejected packets, timeouts...)."""
         return {}

@@ -79,6 +79,8 @@ class ControlLoop:
         t0 = time.perf_counter()
         now = self.clock.now()
         state = self.driver.read()
+        for fault in self.driver.poll_faults():
+            self.safety.driver_fault(fault, self.ticks)
         if state is not None and self._state_ok(state):
             self.state, self.state_time = state, now
         self.safety.check_state_age(now, self.state_time, self.ticks)
@@ -96,6 +98,12 @@ class ControlLoop:
         self.driver.write(cmd)
         self.last_command = cmd
         self.ticks += 1
+        # after the write, like a scripted request: a new mode starts from this tick's pose
+        for kind, value in self.driver.poll_operator():
+            if kind == "request":
+                self.request(value)
+            elif kind == "velocity":
+                self.set_velocity(*value)
         if self.record_times:
             self.times.compute.append(time.perf_counter() - t0)
             self.times.inference.append(t_inf)

@@ -8,9 +8,16 @@ from enum import IntEnum
 
 import numpy as np
 
+from pimd.drivers.base import Fault
 from pimd.robot_config import RobotConfig
 
 log = logging.getLogger("pimd.safety")
+
+# Driver fault kinds after which the robot no longer follows commands: damp at once. Any other
+# kind (one bad packet, one lost reply) is a warning. "stale" is not here: the loop's own
+# state-age check trips on it, and only once a state has arrived (take-over waits for one).
+UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak"})
+FAULT_WARN_EVERY_TICKS = 50  # a repeating fault is logged at most this often per source and kind
 
 
 class Reaction(IntEnum):
@@ -38,6 +45,7 @@ class Safety:
         self.latched: Trip | None = None
         self.trips: list[Trip] = []
         self._last_state_stamp: float | None = None
+        self._fault_log: dict[tuple[str, str], list[int]] = {}  # (source, kind) -> [tick logged, not logged since]
 
     # --- checks -----------------------------------------------------------------
     def check_state_age(self, now: float, stamp: float | None, tick: int) -> None:
@@ -60,6 +68,19 @@ class Safety:
         if tilt > self.cfg.max_tilt_rad:
             self.trip("fall_tilt", tilt, self.cfg.max_tilt_rad, Reaction.DAMP, tick)
         return tilt
+
+    def driver_fault(self, fault: Fault, tick: int) -> None:
+        """A fault the driver reported: damp for UNCONTROLLED_FAULT_KINDS, else a warning."""
+        if fault.kind in UNCONTROLLED_FAULT_KINDS:
+            self.trip(f"driver_{fault.kind}:{fault.source}", fault.value, 0, Reaction.DAMP, tick)
+        entry = self._fault_log.setdefault((fault.source, fault.kind), [tick - FAULT_WARN_EVERY_TICKS, 0])
+        if tick - entry[0] < FAULT_WARN_EVERY_TICKS:
+            entry[1] += 1
+            return
+        more = f" ({entry[1]} more since tick {entry[0]})" if entry[1] else ""
+        log.warning("driver fault %s/%s value %.4g at tick %d: %s%s", fault.source, fault.kind, fault.value, tick,
+                    fault.message, more)
+        entry[0], entry[1] = tick, 0
 
     # --- latching ---------------------------------------------------------------
     def trip(self, monitor: str, value: float, threshold: float, reaction: Reaction, tick: int) -> None:

@@ -173,6 +173,7 @@ class H1Driver(Driver):
         self._late_run = 0
         self._remote: RemoteState | None = None
         self._request: ModeRequest | None = None
+        self._operator_velocity = (0.0, 0.0, 0.0)  # last one handed out by poll_operator
         self._counts = dict.fromkeys(
             ("received", "accepted", "tick_zero", "dropped", "late", "resyncs", "sent", "publish_errors", "bad_commands"), 0
         )
@@ -237,7 +238,8 @@ class H1Driver(Driver):
             if not self._advance_tick(core.tick):
                 return
             self._counts["accepted"] += 1
-            request = mode_request(self._remote, remote)
+            # a button already held when the first sample arrives asks for nothing: only a press does
+            request = mode_request(self._remote, remote) if self._remote is not None else None
             if request is not None and self._request is not ModeRequest.DAMP:
                 self._request = request
             self._remote = remote
@@ -328,6 +330,20 @@ class H1Driver(Driver):
         if remote is None or last is None or time.monotonic() - last > self.config.state_timeout_s:
             return (0.0, 0.0, 0.0)
         return velocity(remote, self.config.remote)
+
+    def poll_operator(self) -> list[tuple[str, object]]:
+        """The remote as operator input: a button request, and the stick velocity whenever it
+        changes (sticks at rest never override a velocity set elsewhere; a stale remote reads
+        as centred, so losing it stops the robot)."""
+        out: list[tuple[str, object]] = []
+        request = self.poll_mode_request()
+        if request is not None:
+            out.append(("request", request.value))
+        v = self.velocity_command()
+        if v != self._operator_velocity:
+            self._operator_velocity = v
+            out.append(("velocity", v))
+        return out
 
     # ---------------------------------------------------------------- command out
     def write(self, cmd: JointCommand) -> None:

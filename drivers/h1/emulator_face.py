@@ -17,7 +17,7 @@ import numpy as np
 import zenoh
 
 from pimd.drivers.base import JointCommand, RobotState
-from pimd.drivers.h1.cdr import POS_STOP_F, VEL_STOP_F, CodecError, LowState, decode_lowcmd, encode_lowstate
+from pimd.drivers.h1.cdr import POS_STOP_F, VEL_STOP_F, CodecError, LowCmd, LowState, decode_lowcmd, encode_lowstate
 from pimd.drivers.h1.driver import REJECT_REASONS, WAIST_JOINT, check_slots
 from pimd.drivers.h1.remote import RemoteState, encode_remote
 from pimd.drivers.wire_emulator import WireFace
@@ -40,10 +40,10 @@ class H1ZenohFace(WireFace):
         self.port = port
         self._msg = LowState.zeros()
         self._lock = threading.Lock()
-        self._cmd_payload: bytes | None = None
+        self._cmd: JointCommand | None = None
         self._session: zenoh.Session | None = None
         self._pub: zenoh.Publisher | None = None
-        self._counts = {"lowstate_sent": 0, "lowcmd_received": 0, "lowcmd_applied": 0}
+        self._counts = {"lowstate_sent": 0, "lowcmd_received": 0, "lowcmd_applied": 0, "lowcmd_damping": 0}
         self._rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.last_error = ""
 
@@ -94,33 +94,46 @@ class H1ZenohFace(WireFace):
 
     # ---------------------------------------------------------------- host -> robot
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
+        """Checked on arrival, so every bad sample is counted, even one a newer sample would
+        have replaced before the physics loop polled."""
+        cmd, error = None, None
+        try:
+            cmd = self._motor_command(decode_lowcmd(sample.payload.to_bytes()))
+        except CodecError as e:  # the robot drops a command it cannot trust
+            error = (e.reason, str(e))
+        except Exception as e:  # a bug must show up in the counters, not die on zenoh's thread
+            error = ("internal", f"LowCmd_: {type(e).__name__}: {e}")
         with self._lock:
             self._counts["lowcmd_received"] += 1
-            self._cmd_payload = payload
+            if error is not None:
+                self._rejected[error[0]] += 1
+                self.last_error = error[1]
+                return
+            self._cmd = cmd
+            if not cmd.kp.any() and (cmd.kd > 0).all():
+                self._counts["lowcmd_damping"] += 1
 
-    def poll(self) -> JointCommand | None:
-        with self._lock:
-            payload, self._cmd_payload = self._cmd_payload, None
-        if payload is None:
-            return None
-        try:
-            msg = decode_lowcmd(payload)
-        except CodecError as e:  # the robot drops a command it cannot trust
-            self._rejected[e.reason] += 1
-            self.last_error = str(e)
-            return None
+    def _motor_command(self, msg: LowCmd) -> JointCommand:
+        """What each motor does with its slot of ``msg`` (hardware order of the used slots)."""
         idx = self._idx
         q, dq, kp, kd, tau = (a[idx].astype(np.float64) for a in (msg.q, msg.dq, msg.kp, msg.kd, msg.tau))
         kp[q == np.float32(POS_STOP_F)] = 0.0
         kd[dq == np.float32(VEL_STOP_F)] = 0.0
         off = msg.mode[idx] == 0
         kp[off], kd[off], tau[off] = 0.0, 0.0, 0.0
-        self._counts["lowcmd_applied"] += 1
         return JointCommand(q=q, dq=dq, kp=kp, kd=kd, tau_ff=tau)
 
+    def poll(self) -> JointCommand | None:
+        with self._lock:
+            cmd, self._cmd = self._cmd, None
+            if cmd is not None:
+                self._counts["lowcmd_applied"] += 1
+        return cmd
+
     def stats(self) -> dict:
-        return {**self._counts, "lowcmd_rejected": dict(self._rejected)}
+        """``lowcmd_damping``: commands received with every motor at kp 0 and kd > 0."""
+        with self._lock:
+            return {**self._counts, "lowcmd_rejected": dict(self._rejected), "last_error": self.last_error}
 
     def close(self) -> None:
         if self._session is not None:

@@ -1,0 +1,86 @@
+"""`pimd --robot h1 --endpoints FILE` against `pimd-emulate --robot h1` on loopback, as two
+processes: stand up, hold 10 s, damp; the same summary as the in-process emulated run."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from pimd.robot_config import load_robot_config
+
+DURATION_S = 13.0
+SEQUENCE = "stand@0.5,damp@12.5"
+START_S = 60.0  # bound on the emulator coming up (MuJoCo model, zenoh session)
+
+
+def last_json(stdout: str) -> dict:
+    return json.loads(stdout.strip().splitlines()[-1])
+
+
+def pimd(*args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "h1", *args, "--json"],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.timeout(180)
+def test_pimd_against_pimd_emulate(tmp_path):
+    robot = load_robot_config("h1")
+    endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
+    emu_log = (tmp_path / "emulator.err").open("w")
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "pimd.drivers.emulate_cli", "--robot", "h1", "--write-endpoints", str(endpoints),
+         "--summary", str(truth_file), "--duration", "120"],
+        stdout=subprocess.DEVNULL, stderr=emu_log,
+    )
+    try:
+        deadline = time.monotonic() + START_S
+        while not endpoints.exists() and emulator.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert endpoints.exists(), f"pimd-emulate wrote no endpoints file (exit {emulator.poll()})"
+        t0 = time.monotonic()
+        run = pimd("--endpoints", str(endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
+                   timeout=DURATION_S + 60)
+        wire_s = time.monotonic() - t0
+        emulator.send_signal(signal.SIGTERM)  # serve() stops, writes the summary, exits 0
+        assert emulator.wait(timeout=30) == 0
+    finally:
+        if emulator.poll() is None:
+            emulator.kill()
+            emulator.wait(timeout=10)
+        emu_log.close()
+    assert run.returncode == 0, run.stderr[-2000:]
+    wire = last_json(run.stdout)
+    truth = json.loads(truth_file.read_text())
+    baseline_run = pimd("--emulate", "--duration", str(DURATION_S), "--sequence", SEQUENCE, timeout=120)
+    assert baseline_run.returncode == 0, baseline_run.stderr[-2000:]
+    baseline = last_json(baseline_run.stdout)
+    print(f"wire run {wire_s:.2f} s wall for {DURATION_S} s; driver {wire['driver']}; emulator {truth}")
+
+    # the same summary: the keys summarize() gives every run, plus one per kind of run
+    assert set(wire) - {"transport"} == set(baseline) - {"hoist_released_s"} and wire["transport"] == "zenoh"
+    for key in ("robot", "variant", "policy", "policy_kind", "backend", "ticks"):
+        assert wire[key] == baseline[key], key
+    assert wire["final_mode"] == "damp"
+    assert [m["mode"] for m in wire["modes"]] == ["standup", "hold", "damp"] == [m["mode"] for m in baseline["modes"]]
+
+    # the wire itself: every command arrived, none rejected, the exit damping among them
+    drv = wire["driver"]
+    assert drv["rejected"] == dict.fromkeys(drv["rejected"], 0) and drv["tick_zero"] == 0 and drv["accepted"] > 0
+    assert drv["publish_errors"] == 0 and drv["bad_commands"] == 0
+    assert truth["lowcmd_received"] == drv["sent"] and truth["commands"] > 0
+    assert truth["lowcmd_rejected"] == dict.fromkeys(truth["lowcmd_rejected"], 0)
+    damp_ticks = round((DURATION_S - 12.5) / 0.02) - 2  # the request lands a tick or two after 12.5 s
+    stop_sends = 26  # stop_damping_s 0.5 every 0.02 s
+    assert truth["lowcmd_damping"] >= damp_ticks + stop_sends
+    assert not truth["hoist_attached"]  # the hoist lowered the robot and let go, seconds before the damp
+
+    # Standing on its own until the damp: the daemon's tilt monitor (IMU over the wire) saw no fall.
+    # (The emulator's base_height_min / max_tilt also cover the damped robot sagging after the
+    # run, until the emulator is stopped, so they cannot tell.)
+    assert wire["trips"] == [] and not wire["fell"], (
+        f"trips over the wire: {wire['trips']}; in-process emulated run: fell={baseline['fell']} {baseline['trips']}")
+    assert wire["modes"][-1]["why"] == "operator" and baseline["modes"][-1]["why"] == "operator"
