@@ -149,7 +149,8 @@ def build_point_packets(xyz: np.ndarray, t_ns: np.ndarray, *, points_per_packet:
     for k, i in enumerate(range(0, n, points_per_packet)):
         m = min(points_per_packet, n - i)
         t0 = int(t_ns[i])
-        t_next = int(t_ns[i + m]) if i + m < n else int(t_ns[i + m - 1]) + 1
+        last = int(t_ns[i + m - 1])
+        t_next = int(t_ns[i + m]) if i + m < n else last + max(1, (last - t0) // max(m - 1, 1))
         buf = _header_bytes(data_type, m, m * size, t0, max(0, (t_next - t0) // 100), udp_cnt + k,
                             (t0 // frame_period_ns) & 0xFF, time_type, version)
         out.append(_seal(buf + payload[i * size:(i + m) * size]))

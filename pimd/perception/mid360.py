@@ -221,8 +221,10 @@ class Mid360Driver:
             return [], imu
         lost = sum(self.stats.points.count(h.udp_cnt, arrival) for h in batch.headers)
         off = self._host_ns("points", max(h.timestamp for h in batch.headers), arrival_ns)
-        frames = self.assembler.add(batch.xyz, batch.t_ns + off, lost)
+        # frames are cut in sensor time (exact, whatever the offset does), then moved to host time
+        frames = self.assembler.add(batch.xyz, batch.t_ns, lost)
         for f in frames:
+            f.t_ns, f.t0_ns, f.t1_ns = f.t_ns + off, f.t0_ns + off, f.t1_ns + off
             self.stats.frames += 1
             self.stats.dropped_points += f.dropped_points
             if len(f.points) == 0:

@@ -1,0 +1,108 @@
+"""Elevation map fusion on synthetic clouds with known heights."""
+import numpy as np
+
+from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
+
+SENSOR = np.array([0.0, 0.0, 1.5])
+
+
+def cloud(height, n=20000, seed=0, noise=0.01, r_min=0.4, r_max=1.9):
+    """Points on the surface z = height(x, y) around the sensor, with z noise."""
+    rng = np.random.default_rng(seed)
+    r = np.sqrt(rng.uniform(r_min ** 2, r_max ** 2, n))
+    a = rng.uniform(0, 2 * np.pi, n)
+    x, y = r * np.cos(a), r * np.sin(a)
+    return np.stack([x, y, height(x, y) + rng.normal(0, noise, n)], axis=1)
+
+
+def cell_centres(m):
+    cx = m.origin[0] + (np.arange(m.n) + 0.5) * m.res
+    cy = m.origin[1] + (np.arange(m.n) + 0.5) * m.res
+    return np.meshgrid(cx, cy, indexing="ij")
+
+
+def test_flat_cloud_reaches_its_height_and_variance_shrinks():
+    m = ElevationMap()
+    st = m.update(cloud(lambda x, y: np.full_like(x, 0.2)), SENSOR, 0.0)
+    v1 = np.median(m.variance[m.valid])
+    for k in range(1, 6):
+        st = m.update(cloud(lambda x, y: np.full_like(x, 0.2), seed=k), SENSOR, 0.1 * k)
+    assert st.points_used > 15000 and st.outlier_points < 200
+    h = m.elevation[m.valid]
+    assert m.valid.sum() > 4000
+    assert abs(h.mean() - 0.2) < 0.002 and np.percentile(np.abs(h - 0.2), 95) < 0.02
+    assert np.median(m.variance[m.valid]) < v1 / 3
+
+
+def test_step_cloud_reaches_both_levels():
+    def step(x, y):
+        return np.where(x < 0.5, 0.0, 0.3)
+
+    m = ElevationMap()
+    for k in range(6):
+        m.update(cloud(step, seed=k), SENSOR, 0.1 * k)
+    gx, _ = cell_centres(m)
+    low = m.valid & (gx < 0.5 - 0.1)
+    high = m.valid & (gx > 0.5 + 0.1)
+    assert low.sum() > 1000 and high.sum() > 500
+    assert np.abs(m.elevation[low]).max() < 0.03 and np.abs(m.elevation[high] - 0.3).max() < 0.03
+
+
+def test_outliers_are_gated_and_raise_the_cell_variance():
+    m = ElevationMap()
+    for k in range(5):
+        m.update(cloud(lambda x, y: np.zeros_like(x), seed=k), SENSOR, 0.1 * k)
+    pts = cloud(lambda x, y: np.zeros_like(x), seed=9)
+    pts[::20, 2] += 0.5  # 5 % of the points half a metre up (a leg, a person)
+    before = m.variance.copy()
+    st = m.update(pts, SENSOR, 0.6)
+    assert st.outlier_points >= len(pts) // 20 - 50
+    assert np.abs(m.elevation[m.valid]).max() < 0.05
+    assert (m.variance > before).any()
+
+
+def test_variance_grows_with_time_until_cells_are_invalid():
+    cfg = ElevationMapConfig(time_variance=1e-3, max_variance=0.01)
+    m = ElevationMap(cfg)
+    m.update(cloud(lambda x, y: np.zeros_like(x)), SENSOR, 0.0)
+    n0 = m.valid.sum()
+    m.age(5.0)
+    assert m.valid.sum() == n0  # 5e-3 more: still valid
+    m.age(20.0)
+    assert m.valid.sum() == 0
+
+
+def test_shift_by_whole_cells_keeps_world_heights():
+    m = ElevationMap()
+    m.update(cloud(lambda x, y: 0.1 * x), SENSOR, 0.0)
+    gx, gy = cell_centres(m)
+    d = np.where(m.valid, np.hypot(gx - 1.0, gy), np.inf)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    world = (gx[i, j], gy[i, j])
+    h = m.elevation[i, j]
+    m.move_to(np.array([0.41, -0.13]))
+    ii, jj = m.cell_of(np.array(world))
+    assert m.valid[ii, jj] and m.elevation[ii, jj] == h
+    assert np.isinf(m.variance[-10:, :]).all()  # the rows that came in on the +x side are empty
+    m.move_to(np.array([50.0, 0.0]))  # farther than the map: everything forgotten
+    assert not m.valid.any()
+
+
+def test_drift_compensation_shifts_the_map_to_the_new_frame():
+    cfg = ElevationMapConfig(drift_gate_m=0.05, drift_max_m=0.1)
+    m = ElevationMap(cfg)
+    for k in range(6):
+        m.update(cloud(lambda x, y: np.zeros_like(x), seed=k, noise=0.005), SENSOR, 0.1 * k)
+    st = m.update(cloud(lambda x, y: np.full_like(x, 0.03), seed=7, noise=0.005), SENSOR, 0.7)
+    assert abs(st.drift_m - 0.03) < 0.003
+    assert abs(np.median(m.elevation[m.valid]) - 0.03) < 0.003
+
+
+def test_ground_filter_nonfinite_and_empty_input():
+    m = ElevationMap()
+    pts = cloud(lambda x, y: np.full_like(x, 1.2), n=1000)  # only 0.3 m below the sensor: not ground
+    pts = np.vstack([pts, [[np.nan, 0.0, 0.0], [1.0, np.inf, 0.0]]])
+    st = m.update(pts, SENSOR, 0.0)
+    assert st.points_used == 0 and st.nonfinite_points == 2 and not m.valid.any()
+    st = m.update(np.zeros((0, 3)), SENSOR, 0.1)
+    assert st.points_in == 0 and st.cells_updated == 0

@@ -1,0 +1,140 @@
+"""The 96 heights: gravity- and yaw-aligned around the base, hole filling, age and validity."""
+import math
+
+import numpy as np
+import pytest
+
+from pimd.contract import HeightGrid
+from pimd.perception.geometry import rot_rpy
+from pimd.perception.sampler import FillConfig, HeightSampler, fill_holes, nearest_fill
+from pimd.perception.snapshot import MapSnapshot, SharedSnapshot
+
+GRID = HeightGrid(nx=12, ny=8, length_x=1.2, length_y=0.8, offset=-1.0, scale=1.0, clip=1.0)
+RES, N = 0.04, 100
+
+
+def snapshot(height, r_mb=np.eye(3), p_mb=(0.0, 0.0, 1.0), t=1.0) -> MapSnapshot:
+    origin = np.array([-2.0, -2.0])
+    c = origin[0] + (np.arange(N) + 0.5) * RES
+    gx, gy = np.meshgrid(c, c, indexing="ij")
+    elev = height(gx, gy).astype(np.float32)
+    return MapSnapshot(elev, np.ones((N, N), dtype=bool), origin, RES, t, t, np.asarray(r_mb, dtype=float),
+                       np.asarray(p_mb, dtype=float), np.zeros(3), np.zeros(3), 1)
+
+
+def expected(height, yaw, base_xy=(0.0, 0.0)):
+    p = GRID.points()
+    c, s = math.cos(yaw), math.sin(yaw)
+    x = base_xy[0] + c * p[:, 0] - s * p[:, 1]
+    y = base_xy[1] + s * p[:, 0] + c * p[:, 1]
+    return height(x, y)
+
+
+def ramp(x, y):
+    return 0.5 * x + 0.2 * y
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, 0.7, -2.5])
+def test_points_follow_the_base_yaw(yaw):
+    h = HeightSampler(GRID).sample(snapshot(ramp, rot_rpy(0, 0, yaw)), 1.0)
+    # cell lookup: within half a cell of slope
+    np.testing.assert_allclose(h.z, expected(ramp, yaw), atol=0.5 * RES * (0.5 + 0.2) + 1e-6)
+    assert h.base_z == 1.0 and h.valid_fraction == 1.0 and h.age_s == 0.0
+
+
+def test_a_tilted_base_samples_the_same_ground_points():
+    """Gravity aligned: roll and pitch move nothing; only yaw (and position) does."""
+    flat = HeightSampler(GRID).sample(snapshot(ramp, rot_rpy(0, 0, 0.4), (0.3, -0.2, 0.9)), 1.0)
+    tilted = HeightSampler(GRID).sample(snapshot(ramp, rot_rpy(0.3, -0.25, 0.4), (0.3, -0.2, 0.9)), 1.0)
+    np.testing.assert_array_equal(flat.z, tilted.z)
+    np.testing.assert_allclose(tilted.z, expected(ramp, 0.4, (0.3, -0.2)), atol=0.02)
+
+
+def test_encode_gives_heights_relative_to_the_base():
+    h = HeightSampler(GRID).sample(snapshot(lambda x, y: np.full_like(x, 0.15), p_mb=(0, 0, 1.15)), 1.0)
+    np.testing.assert_allclose(GRID.encode(h.z, h.base_z), 0.0, atol=1e-6)  # 1 m above flat ground = offset
+
+
+def test_pose_is_propagated_to_the_tick_with_gyro_and_velocity():
+    s = snapshot(ramp, t=1.0)
+    s.omega_b = np.array([0.0, 0.0, 1.0])  # yaw rate, base frame
+    s.v_m = np.array([1.0, 0.0, 0.0])
+    h = HeightSampler(GRID).sample(s, 1.05)
+    np.testing.assert_allclose(h.z, expected(ramp, 0.05, (0.05, 0.0)), atol=0.02)
+    assert h.base_z == 1.0 and abs(h.age_s - 0.05) < 1e-9
+
+
+def test_missing_stale_and_partial_maps():
+    sampler = HeightSampler(GRID)
+    none = sampler.sample(None, 1.0)
+    assert none.valid_fraction == 0.0 and math.isinf(none.age_s)
+    np.testing.assert_allclose(GRID.encode(none.z, none.base_z), 0.0)  # nominal flat ground
+    stale = sampler.sample(snapshot(ramp, t=1.0), 1.5)
+    assert stale.valid_fraction == 0.0 and stale.age_s == 0.5
+    s = snapshot(ramp)
+    s.measured[:50, :] = False  # the rear half was never seen (filled cells keep their values)
+    half = sampler.sample(s, 1.0)
+    assert half.valid_fraction == 0.5
+    s.elevation[:, :] = np.nan  # nothing could be filled: nominal ground, nothing valid
+    s.measured[:] = False
+    empty = sampler.sample(s, 1.0)
+    assert empty.valid_fraction == 0.0 and np.isfinite(empty.z).all()
+
+
+def brute_nearest(elev, measured):
+    src = np.argwhere(measured)
+    out = np.empty(elev.shape)
+    for i, j in np.ndindex(elev.shape):
+        d = (src[:, 0] - i) ** 2 + (src[:, 1] - j) ** 2
+        best = src[d == d.min()]
+        out[i, j] = elev[tuple(best[0])] if len(best) == 1 else np.nan  # ties: any of them is right
+    return out
+
+
+def test_nearest_fill_is_the_nearest_measured_cell():
+    rng = np.random.default_rng(3)
+    elev = rng.normal(size=(40, 40))
+    measured = rng.random((40, 40)) < 0.1
+    measured[10:30, 10:30] = False
+    got = nearest_fill(elev, measured, 40, slice(0, 40), slice(0, 40))
+    want = brute_nearest(elev, measured)
+    unique = np.isfinite(want)
+    np.testing.assert_allclose(got[unique], want[unique].astype(np.float32))
+    assert np.isfinite(got).all()
+    limited = nearest_fill(elev, measured, 2, slice(0, 40), slice(0, 40))
+    assert np.isnan(limited[20, 20]) and limited[measured].tolist() == elev[measured].astype(np.float32).tolist()
+
+
+def test_fill_rules_nearest_min_max():
+    elev = np.zeros((50, 50))
+    elev[:, 25:] = 0.3  # a step
+    measured = np.ones((50, 50), dtype=bool)
+    measured[22:28, 24:26] = False  # a hole across it
+    res = 0.04
+    near = fill_holes(elev, measured, (25, 25), FillConfig("nearest", window_m=1.0), res)
+    lo = fill_holes(elev, measured, (25, 25), FillConfig("min", neighbourhood_m=0.12, window_m=1.0), res)
+    hi = fill_holes(elev, measured, (25, 25), FillConfig("max", neighbourhood_m=0.12, window_m=1.0), res)
+    assert near[25, 24] == 0.0 and near[25, 25] == np.float32(0.3)
+    assert (lo[22:28, 24:26] == 0.0).all() and (hi[22:28, 24:26] == np.float32(0.3)).all()
+    assert np.isnan(near[0, 0])  # outside the window around the base: not filled, not used
+
+
+def test_shared_snapshot_round_trip():
+    s = snapshot(ramp, rot_rpy(0.1, 0.0, 0.5), (1.0, 2.0, 3.0), t=4.0)
+    w = SharedSnapshot(N, create=True)
+    r = SharedSnapshot(N, name=w.name)
+    try:
+        assert r.read().frames == 0
+        w.write_map(s)
+        got = r.read()
+        np.testing.assert_array_equal(got.elevation, s.elevation)
+        np.testing.assert_allclose(got.r_mb, s.r_mb)
+        assert got.map_t == 4.0 and got.frames == 1 and got.p_mb.tolist() == [1.0, 2.0, 3.0]
+        s.p_mb = np.array([5.0, 5.0, 5.0])
+        w.write_pose(s)
+        assert r.read().p_mb.tolist() == [5.0, 5.0, 5.0]
+        w.header[0] += 1  # a writer stuck mid-write: readers get the last good copy
+        assert r.read().p_mb.tolist() == [5.0, 5.0, 5.0] and r.torn_reads == 1
+    finally:
+        r.close()
+        w.close(unlink=True)
