@@ -251,6 +251,25 @@ def test_remote_as_operator_input():
     assert vx == pytest.approx(d.config.remote.max_vx) and vy == 0.0 and wz == 0.0
 
 
+def test_poll_operator_requests_and_velocity_changes_only():
+    d = H1Driver()
+    start = 1 << BUTTONS["start"]
+    d.ingest_lowstate(encode_lowstate(lowstate(1, buttons=start)), time.monotonic())
+    assert d.poll_operator() == []  # held when the daemon connected: no request; sticks at rest: nothing
+    d.ingest_lowstate(encode_lowstate(lowstate(2)), time.monotonic())
+    d.ingest_lowstate(encode_lowstate(lowstate(3, buttons=start)), time.monotonic())
+    assert d.poll_operator() == [("request", "stand")]
+    s = lowstate(4)
+    raw = bytearray(s.wireless_remote)
+    struct.pack_into("<f", raw, 20, 1.0)  # ly: full forward
+    s.wireless_remote = bytes(raw)
+    d.ingest_lowstate(encode_lowstate(s), time.monotonic())
+    assert d.poll_operator() == [("velocity", (d.config.remote.max_vx, 0.0, 0.0))]
+    assert d.poll_operator() == []  # unchanged
+    d.ingest_lowstate(encode_lowstate(lowstate(5)), time.monotonic())
+    assert d.poll_operator() == [("velocity", (0.0, 0.0, 0.0))]
+
+
 def test_write_before_start_is_a_fault_not_an_exception():
     d = H1Driver()
     d.write(JointCommand.damping(19, 1.0))
