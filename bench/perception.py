@@ -22,109 +22,56 @@ import asyncio
 import json
 import math
 import multiprocessing as mp
+import os
 import time
 
-import mujoco
 import numpy as np
 
 from pimd.clock import RealtimeClock
 from pimd.contract import PolicyContract
-from pimd.drivers.mujoco_world import build_world
 from pimd.heights import GroundTruthHeights
 from pimd.perception.mid360 import Mid360Config
 from pimd.perception.pipeline import PerceptionConfig, PerceptionPipeline
 from pimd.perception.sampler import FillConfig
 from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
 from pimd.robot_config import load_robot_config
+from pimd.perception.scripted_motion import ScriptedRobot, WalkPath, hall
 from pimd.terrain import Box, Terrain
 
 DT = 0.02
-STAND_S = 1.0  # standing still first: gravity alignment, first frames
-SPEED = 0.5  # m/s along x
-GOAL_X = 7.2  # the middle of the platform
-WIDTH = 3.0
+PATH = WalkPath(speed=0.5, stand_s=1.0, goal_x=7.2)  # toward, up, down the stairs, onto the platform
 
 
 def course(walls: bool = True) -> Terrain:
     """Floor, 4 risers of 0.15 m up (0.3 m treads) to a 1.2 m landing at 0.6 m, 4 risers down,
-    1.2 m of floor, then a 0.4 m platform 2 m long; all 3 m wide. With `walls`, a 5 m wide
-    hall of 3 m high walls around it: LiDAR odometry needs structure, and a bare floor plane
-    with a few boxes leaves KISS-ICP blind along the path (see the module notes)."""
+    1.2 m of floor, then a 0.4 m platform 2 m long; all 3 m wide. With `walls`, inside a 5.2 m
+    wide hall: on the bare floor plane with a few boxes KISS-ICP cannot see motion along x."""
     def slab(x0: float, x1: float, top: float) -> Box:
-        return Box(((x0 + x1) / 2, 0.0, top / 2), ((x1 - x0) / 2, WIDTH / 2, top / 2))
+        return Box(((x0 + x1) / 2, 0.0, top / 2), ((x1 - x0) / 2, 1.5, top / 2))
 
     boxes = [slab(2.0 + 0.3 * i, 2.3 + 0.3 * i, 0.15 * (i + 1)) for i in range(3)]
     boxes.append(slab(2.9, 4.1, 0.6))
     boxes += [slab(4.1 + 0.3 * i, 4.4 + 0.3 * i, 0.45 - 0.15 * i) for i in range(3)]
     boxes.append(slab(6.2, 8.2, 0.4))
-    if walls:
-        boxes += [Box((5.0, 2.6, 1.5), (10.0, 0.1, 1.5)), Box((5.0, -2.6, 1.5), (10.0, 0.1, 1.5)),
-                  Box((15.1, 0.0, 1.5), (0.1, 2.7, 1.5)), Box((-5.1, 0.0, 1.5), (0.1, 2.7, 1.5))]
-    return Terrain("stairs_platform_hall" if walls else "stairs_platform", tuple(boxes))
-
-
-class KinematicRobot:
-    """The robot model on the course, its root moved along the path (no physics)."""
-
-    def __init__(self, robot, terrain: Terrain):
-        self.model = build_world(robot.model_path, terrain)
-        self.data = mujoco.MjData(self.model)
-        self.terrain = terrain
-        self.time = 0.0
-        self.height = robot.nominal_base_height
-        for name, q in robot.default_pose.items():
-            jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
-            self.data.qpos[self.model.jnt_qposadr[jid]] = q
-        self.set_time(0.0)
-
-    def path(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        walk = max(0.0, t - STAND_S)
-        x = min(SPEED * walk, GOAL_X)
-        moving = 0.0 < SPEED * walk < GOAL_X
-        sway = 1.0 if moving else 0.0
-        y = 0.04 * math.sin(2 * math.pi * 0.9 * walk) * sway
-        xs = x + np.linspace(-0.15, 0.15, 13)
-        support = float(np.mean(self.terrain.height(xs, np.zeros_like(xs))))
-        z = support + self.height + 0.01 * math.sin(2 * math.pi * 1.8 * walk) * sway
-        roll = 0.03 * math.sin(2 * math.pi * 0.9 * walk) * sway
-        pitch = 0.02 * math.sin(2 * math.pi * 1.8 * walk) * sway
-        yaw = 0.1 * math.sin(2 * math.pi * 0.1 * walk)
-        cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
-                                  math.cos(yaw / 2), math.sin(yaw / 2))
-        quat = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-        return np.array([x, y, z]), quat
-
-    def set_time(self, t: float) -> None:
-        self.time = t
-        pos, quat = self.path(t)
-        self.data.qpos[0:3], self.data.qpos[3:7] = pos, quat
-        mujoco.mj_kinematics(self.model, self.data)
-
-    @property
-    def base_pos(self) -> np.ndarray:
-        return self.data.qpos[0:3].copy()
-
-    @property
-    def base_quat(self) -> np.ndarray:
-        return self.data.qpos[3:7].copy()
+    t = Terrain("stairs_platform", tuple(boxes))
+    return hall(t) if walls else t
 
 
 def pct(a, q) -> float:
     return float(np.percentile(np.asarray(a), q)) if len(a) else float("nan")
 
 
-def accuracy(fill: str) -> dict:
+def accuracy(fill: str, walls: bool = True) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
-    terrain = course()
-    bot = KinematicRobot(robot, terrain)
+    terrain = course(walls)
+    bot = ScriptedRobot(robot, terrain, PATH)
     cfg = PerceptionConfig(fill=FillConfig(rule=fill))
     pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
     errs, sample_s, edge_errs = [], [], []
     world_from_map = None
-    t_end = STAND_S + GOAL_X / SPEED + 1.0
+    t_end = PATH.stand_s + PATH.goal_x / PATH.speed + 1.0
     ticks = int(t_end / DT)
     for k in range(1, ticks + 1):
         bot.set_time(k * DT)
@@ -139,7 +86,7 @@ def accuracy(fill: str) -> dict:
             world_from_map = bot.base_pos - snap.p_mb
         g = truth.sample()
         e = (h.z - h.base_z) - (g.z - g.base_z)
-        if bot.time > STAND_S:
+        if bot.time > PATH.stand_s:
             errs.append(e)
             pts = grid.points()
             yaw = math.atan2(2 * (bot.base_quat[0] * bot.base_quat[3]), 1 - 2 * bot.base_quat[3] ** 2)
@@ -164,7 +111,7 @@ def accuracy(fill: str) -> dict:
         "fill_p99_ms": st["fill"].get("p99_ms"),
         "odometry_inline_p50_ms": st["odometry"].get("p50_ms"),
         "odometry_drift_m": [round(float(v), 4) for v in final_err],
-        "path_length_m": GOAL_X,
+        "path_length_m": PATH.goal_x,
         "frames_mapped": st["frames_mapped"],
         "drift_compensation_total_m": st["drift_compensation_total_m"],
     }
@@ -172,9 +119,12 @@ def accuracy(fill: str) -> dict:
 
 # --- wire run ---------------------------------------------------------------------------
 def _sensor_process(ports: EmulatorPorts, seconds: float, ready) -> None:
-    """The robot side: kinematic robot + simulated Mid-360 sending SDK2 packets, real time."""
+    """The robot side: scripted robot + simulated Mid-360 sending SDK2 packets in real time,
+    in 5 ms chunks (the real sensor sends a packet every ~0.5 ms). Niced: on the robot the
+    sensor is its own hardware, not a process on the control computer."""
+    os.nice(10)
     robot = load_robot_config("h1")
-    bot = KinematicRobot(robot, course())
+    bot = ScriptedRobot(robot, course(), PATH)
     sim = SimulatedMid360(bot.model, bot.data, robot.lidar, SimulatedMid360Config(seed=2), t0_ns=time.monotonic_ns())
     tx = Mid360Emulator(ports)
     ready.set()
@@ -185,7 +135,7 @@ def _sensor_process(ports: EmulatorPorts, seconds: float, ready) -> None:
         if now >= next_t:
             bot.set_time(now - t_start)
             tx.send(sim.advance(time.monotonic_ns()))
-            next_t += DT
+            next_t += 0.005
         time.sleep(max(0.0, min(0.005, next_t - time.monotonic())))
     tx.close()
 
@@ -244,9 +194,10 @@ def main() -> None:
     ap.add_argument("--seconds-wire", type=float, default=12.0)
     ap.add_argument("--fill", default="nearest", choices=("nearest", "min", "max"))
     ap.add_argument("--skip-wire", action="store_true")
+    ap.add_argument("--bare", action="store_true", help="accuracy on the course without the hall's walls")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    out = accuracy(args.fill)
+    out = accuracy(args.fill, walls=not args.bare)
     print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}): "
           f"RMSE {out['height_rmse_m'] * 100:.2f} cm (target <= 2), p95 |err| {out['height_p95_abs_err_m'] * 100:.2f} cm "
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "

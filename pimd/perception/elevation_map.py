@@ -31,6 +31,7 @@ class ElevationMapConfig:
     drift_cell_variance: float = 0.001  # confident cells
     drift_gate_m: float = 0.05  # per-cell |z - h| used for the drift estimate
     drift_max_m: float = 0.1  # bound per frame
+    drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
 
     @property
     def cells(self) -> int:
@@ -61,6 +62,7 @@ class ElevationMap:
         self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
         self.t_last: float | None = None
         self.drift_total_m = 0.0
+        self._drift_from: np.ndarray | None = None  # sensor position at the last compensation
         self.frames = 0
 
     # --- geometry -----------------------------------------------------------------
@@ -126,16 +128,20 @@ class ElevationMap:
         nn = self.n * self.n
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
-        # drift: per-cell measurement means against confident cells, loosely gated
+        # drift: the median over confident cells of (this frame's mean - the map), loosely gated;
+        # a median, so that edge cells whose outliers the gate below rejects do not bias it
         w = 1.0 / vp
         wsum = np.bincount(cell, w, nn)
         seen = wsum > 0
         zmean = np.divide(np.bincount(cell, w * z, nn), wsum, out=np.zeros(nn), where=seen)
-        conf = seen & (var <= c.drift_cell_variance) & (np.abs(zmean - elev) <= c.drift_gate_m)
-        if np.count_nonzero(conf) >= c.drift_min_cells:
-            st.drift_m = float(np.clip(np.mean(zmean[conf] - elev[conf]), -c.drift_max_m, c.drift_max_m))
-            elev += st.drift_m
-            self.drift_total_m += st.drift_m
+        moved = self._drift_from is None or np.linalg.norm(sensor_m - self._drift_from) >= c.drift_min_motion_m
+        if moved:
+            conf = seen & (var <= c.drift_cell_variance) & (np.abs(zmean - elev) <= c.drift_gate_m)
+            if np.count_nonzero(conf) >= c.drift_min_cells:
+                st.drift_m = float(np.clip(np.median(zmean[conf] - elev[conf]), -c.drift_max_m, c.drift_max_m))
+                elev += st.drift_m
+                self.drift_total_m += st.drift_m
+                self._drift_from = np.array(sensor_m, dtype=float)
 
         # outlier gate per point on the innovation, against the (drift-corrected) cell
         h, v = elev[cell], var[cell]

@@ -89,11 +89,17 @@ def test_shift_by_whole_cells_keeps_world_heights():
 
 
 def test_drift_compensation_shifts_the_map_to_the_new_frame():
-    cfg = ElevationMapConfig(drift_gate_m=0.05, drift_max_m=0.1)
-    m = ElevationMap(cfg)
-    for k in range(6):
-        m.update(cloud(lambda x, y: np.zeros_like(x), seed=k, noise=0.005), SENSOR, 0.1 * k)
-    st = m.update(cloud(lambda x, y: np.full_like(x, 0.03), seed=7, noise=0.005), SENSOR, 0.7)
+    def converged():
+        m = ElevationMap(ElevationMapConfig(drift_gate_m=0.05, drift_max_m=0.1))
+        for k in range(6):
+            m.update(cloud(lambda x, y: np.zeros_like(x), seed=k, noise=0.005), SENSOR, 0.1 * k)
+        return m
+
+    raised = cloud(lambda x, y: np.full_like(x, 0.03), seed=7, noise=0.005)
+    still = converged()
+    assert still.update(raised, SENSOR, 0.7).drift_m == 0.0  # standing still: odometry does not drift
+    m = converged()
+    st = m.update(raised + [0.05, 0.0, 0.0], SENSOR + [0.05, 0.0, 0.0], 0.7)
     assert abs(st.drift_m - 0.03) < 0.003
     assert abs(np.median(m.elevation[m.valid]) - 0.03) < 0.003
 

@@ -1,0 +1,97 @@
+"""Gravity alignment, IMU propagation, deskewing and KISS-ICP in-process and in its own process."""
+import math
+
+import numpy as np
+import pytest
+
+from pimd.perception.frames import ImuSample
+from pimd.perception.geometry import gravity_frame, pose, rot_rpy, yaw_of_rot
+from pimd.perception.odometry import InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, deskew
+
+
+def test_gravity_frame_of_an_upside_down_sensor_keeps_the_heading():
+    r_ws = rot_rpy(math.pi, 0.05, 0.3)  # mounted upside down, slightly pitched, yawed
+    up_in_sensor = r_ws.T @ np.array([0.0, 0.0, 1.0])
+    r = gravity_frame(up_in_sensor)
+    np.testing.assert_allclose(r @ up_in_sensor, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    # the map differs from the world by a yaw only: the heading of sensor x is kept
+    m_from_w = r @ r_ws.T
+    np.testing.assert_allclose(m_from_w[2], [0, 0, 1], atol=1e-12)
+    assert abs(yaw_of_rot(r @ np.eye(3)) - 0.0) < 1e-12  # sensor x maps onto the map's x-z plane
+
+
+def imu(t_ns, gyro=(0.0, 0.0, 0.0), acc=(0.0, 0.0, -1.0)):
+    return ImuSample(t_ns, np.array(gyro, dtype=float), np.array(acc, dtype=float))
+
+
+def test_pose_tracker_aligns_and_propagates_with_the_gyro():
+    tr = PoseTracker(np.eye(4), gravity_samples=10)
+    for k in range(10):  # at rest, upside down: acc (0, 0, -1) g, a gyro bias of 0.01 rad/s about z
+        tr.on_imu(imu(k * 5_000_000, gyro=(0, 0, 0.01)))
+    assert tr.aligner.done and tr.estimate() is None
+    np.testing.assert_allclose(tr.aligner.gyro_bias, [0, 0, 0.01])
+    tr.on_lidar(50_000_000, np.eye(4))
+    e = tr.estimate()
+    np.testing.assert_allclose(e.r_mb @ np.array([0, 0, -1.0]), [0, 0, 1], atol=1e-9)  # sensor -z is up
+    for k in range(1, 21):  # 0.1 s turning at 1 rad/s about sensor z (map -z: upside down)
+        tr.on_imu(imu(50_000_000 + k * 5_000_000, gyro=(0, 0, 1.01)))
+    e = tr.estimate()
+    assert e.t_ns == 150_000_000
+    assert abs(yaw_of_rot(e.r_mb) - (-0.1)) < 1e-6
+    tr.on_lidar(100_000_000, pose(np.eye(3), np.array([0.05, 0.0, 0.0])))  # a late LiDAR pose re-anchors
+    e = tr.estimate()
+    assert abs(yaw_of_rot(e.r_mb) - (-0.05)) < 1e-6  # gyro after t = 0.1 s only
+    np.testing.assert_allclose(e.v_m, [1.0, 0, 0], atol=1e-9)  # 5 cm in 50 ms
+    np.testing.assert_allclose(e.p_mb, [0.10, 0, 0], atol=1e-9)  # propagated to the newest IMU time
+
+
+def test_deskew_moves_points_to_the_frame_end():
+    pts = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    t = np.array([0, 100_000_000])
+    out = deskew(pts, t, 100_000_000, np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    # moving +x at 1 m/s: a point seen 0.1 s before the end is 0.1 m closer in the end frame
+    np.testing.assert_allclose(out, [[0.9, 0, 0], [1.0, 0, 0]])
+
+
+def room(shift=np.zeros(3), n=6000, seed=0):
+    """Points on the floor, walls and a few boxes of a 10 x 6 m room, seen from `shift`."""
+    rng = np.random.default_rng(seed)
+    k = n // 6
+    floor = np.c_[rng.uniform(-5, 5, k), rng.uniform(-3, 3, k), np.zeros(k)]
+    walls = np.vstack([np.c_[np.full(k, 5.0), rng.uniform(-3, 3, k), rng.uniform(0, 2.5, k)],
+                       np.c_[np.full(k, -5.0), rng.uniform(-3, 3, k), rng.uniform(0, 2.5, k)],
+                       np.c_[rng.uniform(-5, 5, k), np.full(k, 3.0), rng.uniform(0, 2.5, k)],
+                       np.c_[rng.uniform(-5, 5, k), np.full(k, -3.0), rng.uniform(0, 2.5, k)]])
+    box = np.c_[np.full(k, 1.5), rng.uniform(-0.5, 0.5, k), rng.uniform(0, 0.6, k)]
+    return np.vstack([floor, walls, box]) - shift
+
+
+@pytest.mark.parametrize("backend", [InlineOdometry, OdometryProcess])
+def test_kiss_icp_follows_a_translation(backend):
+    odo = backend(OdometryConfig(voxel_size=0.3, max_points_per_voxel=10))
+    try:
+        poses = {}
+        for k in range(4):
+            assert odo.submit(k, room(np.array([0.05 * k, 0.0, 0.0]), seed=k))
+            deadline = 200
+            while k not in poses and deadline:
+                for seq, t, took in odo.poll():
+                    poses[seq] = t
+                if k not in poses:
+                    import time
+                    time.sleep(0.05)
+                    deadline -= 1
+        np.testing.assert_allclose(poses[3][:3, 3], [0.15, 0.0, 0.0], atol=0.02)
+    finally:
+        odo.close()
+
+
+def test_odometry_process_bounds_its_queue():
+    odo = OdometryProcess(OdometryConfig(max_in_flight=1))
+    try:
+        assert odo.submit(0, room())
+        assert not odo.submit(1, room())  # one in flight: the next frame is dropped, not queued
+        assert odo.dropped == 1
+    finally:
+        odo.close()

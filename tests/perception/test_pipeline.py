@@ -1,0 +1,105 @@
+"""End to end: simulated Mid-360 on the MuJoCo robot, KISS-ICP, the map and the 96 heights
+against ground truth on stairs (lockstep); and the wire face (worker processes, UDP)."""
+import math
+import time
+
+import numpy as np
+import pytest
+
+from pimd.contract import PolicyContract
+from pimd.drivers.emulator import Emulator
+from pimd.heights import GroundTruthHeights
+from pimd.perception.mid360 import Mid360Config
+from pimd.perception.pipeline import PerceptionPipeline, base_from_sensor
+from pimd.perception.scripted_motion import ScriptedRobot, WalkPath, hall
+from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
+from pimd.robot_config import load_robot_config
+from pimd.terrain import make_terrain
+
+DT = 0.02
+
+
+@pytest.fixture(scope="module")
+def h1():
+    return load_robot_config("h1")
+
+
+def test_sensor_extrinsic_looks_down_from_the_torso(h1):
+    t = base_from_sensor(h1)
+    assert 0.6 < t[2, 3] < 0.75  # the Mid-360 sits ~0.68 m above the pelvis
+    np.testing.assert_allclose(t[:3, 2], [0, 0, -1], atol=1e-6)  # upside down: sensor z points down
+
+
+def test_heights_on_stairs_match_ground_truth(h1):
+    grid = PolicyContract.for_robot(h1, "pim").heights
+    terrain = hall(make_terrain("stairs_up"))  # 15 cm risers from x = 1.2
+    emu = Emulator(h1, terrain)  # the emulator's world; the robot is moved along the path kinematically
+    # from 2 m before the stairs: the ground under the robot is seen >= 1.3 m ahead (blind zone)
+    bot = ScriptedRobot(h1, terrain, WalkPath(speed=0.6, stand_s=0.8, start_x=-0.8, goal_x=1.9), model=emu.model)
+    pipe = PerceptionPipeline.lockstep(h1, grid, bot, sensor_cfg=SimulatedMid360Config(seed=3))
+    truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
+    errs = []
+    for k in range(1, int(5.6 / DT)):
+        bot.set_time(k * DT)
+        pipe.step()
+        h = pipe.sample()
+        if bot.base_pos[0] > 1.15:  # 1.95 m walked: the ground under the robot has been in view
+            g = truth.sample()
+            errs.append((h.z - h.base_z) - (g.z - g.base_z))
+            assert h.valid_fraction > 0.9 and h.age_s <= 0.12
+    e = np.abs(np.concatenate(errs))
+    st = pipe.stats()
+    assert st["frames_mapped"] >= 45 and st["frames_dropped"] == 0
+    assert np.sqrt(np.mean(e ** 2)) < 0.04 and np.percentile(e, 95) < 0.08
+    assert np.ptp(truth.sample().z) > 0.4  # the samples really span several steps
+
+
+def test_before_gravity_alignment_heights_are_invalid(h1):
+    grid = PolicyContract.for_robot(h1, "pim").heights
+    bot = ScriptedRobot(h1, make_terrain("flat"), WalkPath(stand_s=10.0))
+    pipe = PerceptionPipeline.lockstep(h1, grid, bot)
+    for k in range(1, 10):  # 0.18 s: fewer accelerometer samples than the alignment needs
+        bot.set_time(k * DT)
+        pipe.step()
+    h = pipe.sample()
+    assert h.valid_fraction == 0.0 and math.isinf(h.age_s)
+    assert pipe.healthy(h).startswith("heights_stale")
+
+
+def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
+    grid = PolicyContract.for_robot(h1, "pim").heights
+    terrain = hall(make_terrain("flat"))
+    bot = ScriptedRobot(h1, terrain, WalkPath(stand_s=100.0))
+    sensor = Mid360Emulator(EmulatorPorts("127.0.0.1", 0, 0, 0, 0))
+    ports = sensor.bound_ports
+    driver_cfg = Mid360Config(discovery_addr=("127.0.0.1", ports.discovery), host_cmd_port=0, host_point_port=0,
+                              host_imu_port=0)
+    sim = SimulatedMid360(bot.model, bot.data, h1.lidar, SimulatedMid360Config(seed=4), t0_ns=time.monotonic_ns())
+    pipe = PerceptionPipeline.wire(h1, grid, driver_cfg=driver_cfg)
+    try:
+        deadline = time.monotonic() + 30.0
+        good = None
+        while time.monotonic() < deadline:
+            sensor.poll_control()
+            sensor.send(sim.advance(time.monotonic_ns()))
+            time.sleep(0.01)
+            h = pipe.sample()
+            if h.age_s < 0.3 and pipe.stats().get("frames_mapped", 0) >= 3:
+                good = h
+                break
+        assert good is not None, pipe.stats()
+        # standing still, the sensor has never seen the ground within 1.3 m: filled, not valid
+        assert good.valid_fraction < 0.5 and pipe.healthy(good).startswith("heights_invalid")
+        g = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat)).sample()
+        e = (good.z - good.base_z) - (g.z - g.base_z)
+        assert np.abs(e).max() < 0.05  # flat floor, filled from the ring around the robot
+        st = pipe.stats()
+        assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 1
+        time.sleep(0.8)  # the sensor stops: heights age, safety is told
+        h = pipe.sample()
+        assert h.age_s > 0.5 and pipe.healthy(h).startswith("heights_stale")
+        assert pipe.stats()["sensor_stale"]
+    finally:
+        pipe.close()
+        sensor.close()
+    assert not pipe.stats().get("worker_alive", False)
