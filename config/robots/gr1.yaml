@@ -77,18 +77,18 @@ policy:
   history_order: newest_first
   heights: {nx: 12, ny: 8, length_x: 1.2, length_y: 0.8, offset: -0.9, scale: 1.0, clip: 1.0}
 stand:
-  kp: {l_hip_roll: 251.6, l_hip_yaw: 362.5, l_hip_pitch: 200.0, l_knee_pitch: 200.0, l_ankle_pitch: 10.98, l_ankle_roll: 10.98,
-    r_hip_roll: 251.6, r_hip_yaw: 362.5, r_hip_pitch: 200.0, r_knee_pitch: 200.0, r_ankle_pitch: 10.98, r_ankle_roll: 10.98,
-    waist_yaw: 362.5, waist_pitch: 362.5, waist_roll: 362.5, head_yaw: 10.0, head_roll: 10.0, head_pitch: 10.0,
-    l_shoulder_pitch: 92.85, l_shoulder_roll: 92.85, l_shoulder_yaw: 112.06, l_elbow_pitch: 112.06, l_wrist_yaw: 10.0,
-    l_wrist_pitch: 10.0, l_wrist_roll: 10.0, r_shoulder_pitch: 92.85, r_shoulder_roll: 92.85, r_shoulder_yaw: 112.06,
-    r_elbow_pitch: 112.06, r_wrist_yaw: 10.0, r_wrist_pitch: 10.0, r_wrist_roll: 10.0}
-  kd: {l_hip_roll: 14.7, l_hip_yaw: 10.1, l_hip_pitch: 11.0, l_knee_pitch: 11.0, l_ankle_pitch: 0.6, l_ankle_roll: 0.6,
-    r_hip_roll: 14.7, r_hip_yaw: 10.1, r_hip_pitch: 11.0, r_knee_pitch: 11.0, r_ankle_pitch: 0.6, r_ankle_roll: 0.6,
-    waist_yaw: 10.1, waist_pitch: 10.1, waist_roll: 10.1, head_yaw: 1.0, head_roll: 1.0, head_pitch: 1.0, l_shoulder_pitch: 2.575,
-    l_shoulder_roll: 2.575, l_shoulder_yaw: 3.1, l_elbow_pitch: 3.1, l_wrist_yaw: 1.0, l_wrist_pitch: 1.0, l_wrist_roll: 1.0,
-    r_shoulder_pitch: 2.575, r_shoulder_roll: 2.575, r_shoulder_yaw: 3.1, r_elbow_pitch: 3.1, r_wrist_yaw: 1.0,
-    r_wrist_pitch: 1.0, r_wrist_roll: 1.0}
+  kp: {l_hip_roll: 300.0, l_hip_yaw: 200.0, l_hip_pitch: 400.0, l_knee_pitch: 1000.0, l_ankle_pitch: 300.0, l_ankle_roll: 100.0,
+    r_hip_roll: 300.0, r_hip_yaw: 200.0, r_hip_pitch: 400.0, r_knee_pitch: 1000.0, r_ankle_pitch: 300.0, r_ankle_roll: 100.0,
+    waist_yaw: 200.0, waist_pitch: 200.0, waist_roll: 200.0, head_yaw: 20.0, head_roll: 20.0, head_pitch: 20.0,
+    l_shoulder_pitch: 60.0, l_shoulder_roll: 60.0, l_shoulder_yaw: 60.0, l_elbow_pitch: 40.0, l_wrist_yaw: 15.0,
+    l_wrist_pitch: 15.0, l_wrist_roll: 15.0, r_shoulder_pitch: 60.0, r_shoulder_roll: 60.0, r_shoulder_yaw: 60.0,
+    r_elbow_pitch: 40.0, r_wrist_yaw: 15.0, r_wrist_pitch: 15.0, r_wrist_roll: 15.0}
+  kd: {l_hip_roll: 8.0, l_hip_yaw: 6.0, l_hip_pitch: 10.0, l_knee_pitch: 12.0, l_ankle_pitch: 5.0, l_ankle_roll: 3.0,
+    r_hip_roll: 8.0, r_hip_yaw: 6.0, r_hip_pitch: 10.0, r_knee_pitch: 12.0, r_ankle_pitch: 5.0, r_ankle_roll: 3.0,
+    waist_yaw: 5.0, waist_pitch: 5.0, waist_roll: 5.0, head_yaw: 0.5, head_roll: 0.5, head_pitch: 0.5, l_shoulder_pitch: 2.0,
+    l_shoulder_roll: 2.0, l_shoulder_yaw: 2.0, l_elbow_pitch: 1.5, l_wrist_yaw: 0.5, l_wrist_pitch: 0.5, l_wrist_roll: 0.5,
+    r_shoulder_pitch: 2.0, r_shoulder_roll: 2.0, r_shoulder_yaw: 2.0, r_elbow_pitch: 1.5, r_wrist_yaw: 0.5, r_wrist_pitch: 0.5,
+    r_wrist_roll: 0.5}
   standup_s: 2.0
   damping_kd: 5.0
 imu:
