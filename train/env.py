@@ -33,6 +33,13 @@ def quat_rot(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
 
 
+def quat_yaw_mul(yaw: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(k, 4) quaternions: a rotation by `yaw` about world z, then (before it) q."""
+    c, s = np.cos(yaw / 2), np.sin(yaw / 2)
+    w, x, y, z = q
+    return np.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], axis=1)
+
+
 @dataclass
 class Obs:
     history: np.ndarray  # (N, H * one_step) float32, what the actor and estimator see
@@ -197,8 +204,8 @@ class TrainEnv:
         qpos = np.tile(w.qpos0, (k, 1))
         qpos[:, 0], qpos[:, 1] = cx + jitter[:, 0], cy + jitter[:, 1]
         ground = terr.centre_height[self.level[idx], self.kind[idx]] if terr.mode == "curriculum" else 0.0
-        qpos[:, 2] = w.spawn_z + ground + 0.02
-        qpos[:, 3], qpos[:, 6] = np.cos(yaw / 2), np.sin(yaw / 2)
+        qpos[:, 2] = w.spawn_z + ground
+        qpos[:, 3:7] = quat_yaw_mul(yaw, w.qpos0[3:7])
         qpos[:, w.qpos_adr] += rng.uniform(-rc.joint_noise, rc.joint_noise, (k, w.model.nu))
         qvel = np.zeros((k, w.model.nv))
         qvel[:, :2] = rng.uniform(-0.2, 0.2, (k, 2))

@@ -31,6 +31,7 @@ LOG_COLUMNS = ("iteration", "wall_s", "samples", "iters_per_s", "samples_per_s",
                "terrain_level", "action_range", "estimator_vel_loss", "estimator_swap_loss", "him_vel_loss",
                "surrogate", "value", "entropy", "sym_policy", "sym_value", "kl", "learning_rate", "action_std",
                "collect_s", "learn_s")
+# plus one column per reward term: its mean weighted value per second over the episodes ended in the iteration
 
 
 def _t(x: np.ndarray) -> torch.Tensor:
@@ -57,6 +58,7 @@ class Runner:
     def __init__(self, cfg: TrainConfig, out_dir: str | Path, *, log: bool = True):
         self.cfg, self.out = cfg, Path(out_dir)
         torch.set_num_threads(cfg.torch_threads)
+        torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
         torch.manual_seed(cfg.seed)
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim")
@@ -119,7 +121,7 @@ class Runner:
         est = self.est.update(*args)
         him = self.him.update(*args) if self.him is not None else {"vel_loss": float("nan")}
         t2 = time.perf_counter()
-        finished, _ = self.env.pop_finished()
+        finished, terms = self.env.pop_finished()
         for ret, ln in finished:
             self.rewards.append(ret)
             self.lengths.append(ln)
@@ -136,6 +138,7 @@ class Runner:
             "estimator_vel_loss": est["vel_loss"], "estimator_swap_loss": est["swap_loss"], "him_vel_loss": him["vel_loss"],
             **stats, "learning_rate": self.ppo.lr, "action_std": float(self.ppo.std().mean().detach()),
             "collect_s": t1 - t0, "learn_s": t2 - t1,
+            **{f"rew_{k}": float(np.mean(v)) if v else float("nan") for k, v in terms.items()},
         }
         self.last = row
         return row
@@ -146,7 +149,8 @@ class Runner:
         log_path = self.out / "log.csv"
         new = not log_path.exists() or self.iteration == 0
         with open(log_path, "w" if new else "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=LOG_COLUMNS, extrasaction="ignore")
+            names = LOG_COLUMNS + tuple(f"rew_{k}" for k in self.env.episode_terms)
+            w = csv.DictWriter(f, fieldnames=names, extrasaction="ignore")
             if new:
                 w.writeheader()
             end = self.iteration + iterations

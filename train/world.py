@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from pimd.contract import PolicyContract
-from pimd.drivers.mujoco_world import TERRAIN_FRICTION, TERRAIN_GROUP, TERRAIN_PREFIX, add_terrain, load_spec, spawn_height
+from pimd.drivers.mujoco_world import TERRAIN_FRICTION, TERRAIN_GROUP, TERRAIN_PREFIX, add_terrain, load_spec
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
 from pimd.terrain import make_terrain
@@ -53,8 +53,8 @@ class TrainWorld:
     robot_geoms: np.ndarray
     terrain_geoms: np.ndarray
     sensors: SensorLayout
-    spawn_z: float  # root height for the default pose on flat ground
-    qpos0: np.ndarray  # default-pose qpos at the origin
+    spawn_z: float  # root height of the settled stance on flat ground
+    qpos0: np.ndarray  # settled stance at the origin (see settled_stance)
 
     @property
     def n_policy(self) -> int:
@@ -99,6 +99,38 @@ def _add_foot_sensors(spec: mujoco.MjSpec, feet: tuple[str, ...]) -> None:
         s = spec.add_sensor(name=f"{f}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
                             objtype=mujoco.mjtObj.mjOBJ_BODY, objname=f)
         s.intprm[0], s.intprm[1], s.intprm[2] = 2, 3, 1  # data: force; reduce: net force; one slot
+
+
+def settled_stance(robot: RobotConfig, hold_s: float = 1.0) -> dict[str, np.ndarray | float]:
+    """Joint angles and root pose of the robot standing in its default pose on flat ground after
+    the emulator's hoist has lowered it and let go (what the daemon walks from). Starting
+    episodes here, not from the unloaded pose dropped onto the floor, keeps the weakly sprung
+    ankles (GR-1 kp 11) in the stance's basin of balance."""
+    from pimd.drivers.base import JointCommand
+    from pimd.drivers.emulator import Emulator, EmulatorConfig
+
+    emu = Emulator(robot, make_terrain("flat"), EmulatorConfig(joint_pos_noise=0.0, joint_vel_noise=0.0))
+    names = robot.joint_names
+    cmd = JointCommand(q=np.array([robot.default_pose[j] for j in names]), dq=np.zeros(len(names)),
+                       kp=np.array([robot.stand.kp[j] for j in names]), kd=np.array([robot.stand.kd[j] for j in names]),
+                       tau_ff=np.zeros(len(names)))
+    emu.apply(cmd)
+    released, ticks = None, 0
+    while ticks < 1000 and (released is None or ticks < released + hold_s / 0.02):
+        emu.step_tick()
+        ticks += 1
+        if released is None and not emu.hoist.attached:
+            released = ticks
+    if released is None:
+        raise ConfigError(f"{robot.source}: the emulator's hoist never let the robot go: no settled stance")
+    m, d = emu.model, emu.data
+    root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
+    jroot = m.body_jntadr[root]
+    out: dict[str, np.ndarray | float] = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, jroot):
+                                          np.concatenate([[0.0, 0.0], d.qpos[2:3], d.qpos[3:7]])}
+    for j in names:
+        out[j] = float(d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]])
+    return out
 
 
 def build_train_world(robot: RobotConfig, terrain: TerrainWorld, contract: PolicyContract | None = None,
@@ -165,12 +197,11 @@ def _layout(m: mujoco.MjModel, robot: RobotConfig, contract: PolicyContract, ter
     geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
     terrain_geoms = np.array([g for g, n in enumerate(geom_names) if n.startswith(TERRAIN_PREFIX + "_")])
     robot_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] != 0])
-    flat = make_terrain("flat")
-    z = spawn_height(m, flat, robot.model.base_body, robot.default_pose, clearance=0.002)
     qpos0 = m.qpos0.copy()
-    qpos0[0:7] = (0.0, 0.0, z, 1.0, 0.0, 0.0, 0.0)
-    for j in robot.joint_names:
-        qpos0[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]] = robot.default_pose[j]
+    for name, value in settled_stance(robot).items():
+        adr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]
+        qpos0[adr:adr + np.size(value)] = value
+    z = float(qpos0[2])
     return TrainWorld(
         model=m, robot=robot, contract=contract, terrain=terrain, joint_names=names, policy_act=policy_act,
         qpos_adr=m.jnt_qposadr[jid].copy(), dof_adr=m.jnt_dofadr[jid].copy(),

@@ -60,7 +60,8 @@ def test_pd_actuators_follow_the_emulator(robot):
         emu.apply(cmd)
         emu.step_tick()
         b.step(ctrl, np.zeros((1, 6)))
-    assert np.abs(b.qpos()[0] - emu.data.qpos).max() < 1e-9
+    # equal up to the contact solver's tolerance (the emulator warm-starts it across ticks, rollout per period)
+    assert np.abs(b.qpos()[0] - emu.data.qpos).max() < 1e-5
     # and the torque law itself, at a random state: clip(kp (q* - q) - kd dq, +-effort)
     m, d = w.model, mujoco.MjData(w.model)
     d.qpos[:] = w.qpos0
