@@ -1,0 +1,146 @@
+"""`pimd-ctl` against a real operator bus on 127.0.0.1: one-shot commands, status,
+teleop from injected keys, identities the daemon refuses, bad flags."""
+import itertools
+import json
+import os
+import threading
+
+import pytest
+
+from pimd import ctl
+from pimd.operator_commands import EStop, ModeRequest, Record, Reset, Velocity
+
+
+@pytest.fixture
+def ctl_args(bus_config, credentials):
+    _, files = credentials
+
+    def make(user, *rest, timeout=2.0):
+        who = ["--user", user, "--password-file", str(files[user])] if user else []
+        return ["--robot", "h1", "--connect", bus_config.listen[0], "--timeout", str(timeout), *who, *rest]
+
+    return make
+
+
+def _drain(bus, wait_for, n):
+    got = []
+    wait_for(lambda: got.extend(bus.poll()) or len(got) >= n)
+    return got
+
+
+def test_one_shot_commands_arrive(bus, ctl_args, wait_for):
+    for argv in (["mode", "stand"], ["estop", "--reason", "drill"], ["reset"], ["record", "on"], ["record", "off"]):
+        assert ctl.main(ctl_args("operator", *argv)) == 0, argv
+    assert _drain(bus, wait_for, 5) == [ModeRequest("stand"), EStop("drill"), Reset(), Record(True), Record(False)]
+
+
+def test_a_viewer_is_told_it_may_not_command(bus, ctl_args, capsys):
+    assert ctl.main(ctl_args("viewer", "mode", "walk", timeout=0.3)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not take commands from this identity" in err[0]
+    assert bus.poll() == [] and bus.stats().get("received", 0) == 0
+
+
+def test_no_daemon_is_exit_1(ctl_args, port, capsys):
+    argv = ["--robot", "h1", "--connect", f"tcp/127.0.0.1:{port()}", "--timeout", "0.3", "reset"]
+    assert ctl.main(argv) == 1
+    assert "no pimd for robot 'h1' answered" in capsys.readouterr().err
+
+
+def test_status_prints_what_the_daemon_publishes(bus, ctl_args, capsys):
+    done = threading.Event()
+
+    def publish():
+        for _ in range(200):  # bounded: at most 10 s
+            if done.wait(0.05):
+                return
+            bus.publish_state("status", {"robot": "h1", "mode": "hold", "latched": None, "bus": {"accepted": 3}})
+
+    t = threading.Thread(target=publish)
+    t.start()
+    try:
+        assert ctl.main(ctl_args("viewer", "status", "--json")) == 0
+        st = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert st["mode"] == "hold"
+        assert ctl.main(ctl_args("viewer", "status")) == 0
+        out = capsys.readouterr().out
+        assert "mode: hold" in out and "accepted=3" in out
+    finally:
+        done.set()
+        t.join()
+
+
+def test_teleop_from_injected_keys(bus, ctl_args, wait_for):
+    r, w = os.pipe()
+    os.write(w, b"ww\x1b[A d\x1b")  # forward x3, stop, turn right, Esc
+    os.close(w)
+    try:
+        assert ctl.main(ctl_args("operator", "teleop", "--step", "0.1", "--turn-step", "0.2"), in_fd=r) == 0
+    finally:
+        os.close(r)
+    got = _drain(bus, wait_for, 7)
+    wait_for(lambda: bus.stats().get("heartbeats", 0) >= 2 and bus.heartbeat_age() is None)
+    vels = [(v.vx, v.vy, v.wz) for v in got if isinstance(v, Velocity)]
+    assert [k for k, _ in itertools.groupby(vels)] == [
+        (0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.2, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, -0.2),
+        (0.0, 0.0, 0.0)]
+    assert bus.heartbeat_age() is None, "teleop ended without telling the daemon"
+
+
+def test_teleop_estop_key_sends_an_estop(bus, ctl_args, wait_for):
+    r, w = os.pipe()
+    os.write(w, b"w!")
+    os.close(w)  # end of input ends teleop
+    try:
+        assert ctl.main(ctl_args("operator", "teleop"), in_fd=r) == 0
+    finally:
+        os.close(r)
+    assert wait_for(lambda: bus.stats().get("accepted", 0) >= 4)
+    assert EStop("pimd-ctl teleop") in bus.poll()
+
+
+def test_keys_decode():
+    assert ctl.decode_keys("W\x1b[B\x1bOCa \x1b") == ["w", "down", "right", "a", " ", "esc"]
+    s = ctl.TeleopState(step=0.1, turn_step=0.25)
+    assert [s.key(k) for k in ("up", "q", "left", "z", "\x03")] == ["changed", "changed", "changed", None, "quit"]
+    assert (s.vx, s.vy, s.wz) == (0.1, 0.1, 0.25)
+
+
+@pytest.mark.parametrize("argv", [["--bogus"], ["mode", "fly"], ["record", "maybe"], [], ["teleop", "--rate", "x"]])
+def test_bad_flags_are_one_line_and_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        ctl.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pimd-ctl")
+
+
+def test_bad_values_are_one_line_and_exit_2(capsys):
+    assert ctl.main(["teleop", "--rate", "0"]) == 2
+    assert ctl.main(["--user", "operator", "reset"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["pimd-ctl: --rate, --step and --turn-step must be positive",
+                   "pimd-ctl: --user and --password-file go together"]
+
+
+@pytest.mark.timeout(30)
+def test_teleop_on_a_terminal_restores_it(bus, ctl_args, wait_for):
+    import pty
+    import termios
+
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    rc = []
+    t = threading.Thread(target=lambda: rc.append(ctl.main(ctl_args("operator", "teleop"), in_fd=slave)))
+    t.start()
+    try:  # keys typed once teleop has the terminal in cbreak mode (switching flushes pending input)
+        assert wait_for(lambda: not termios.tcgetattr(slave)[3] & termios.ICANON)
+        os.write(master, b"w")
+        assert wait_for(lambda: Velocity(0.1, 0.0, 0.0) in bus.poll())
+    finally:
+        os.write(master, b"\x1b")
+        t.join(10)
+    assert rc == [0]
+    assert termios.tcgetattr(slave) == before
+    os.close(master)
+    os.close(slave)

@@ -1,0 +1,50 @@
+"""The shipped unit: required settings present, and `systemd-analyze verify` clean on an
+instance (ExecStart pointed at an executable that exists here, as verify requires)."""
+import configparser
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+UNIT = Path(__file__).resolve().parents[2] / "systemd" / "pimd@.service"
+ENV = UNIT.with_name("pimd.env")
+
+
+def _service() -> dict[str, str]:
+    cp = configparser.ConfigParser(strict=False, interpolation=None, comment_prefixes=("#", ";"))
+    cp.optionxform = str
+    cp.read_string(UNIT.read_text())
+    return dict(cp["Service"])
+
+
+def test_unit_has_the_settings_the_daemon_relies_on():
+    s = _service()
+    expected = {"Type": "notify", "NotifyAccess": "main", "Restart": "on-failure", "CPUSchedulingPolicy": "fifo",
+                "LimitMEMLOCK": "infinity", "EnvironmentFile": "/etc/pimd/%i.env", "StandardOutput": "journal",
+                "StandardError": "journal", "KillSignal": "SIGINT"}
+    assert {k: s.get(k) for k in expected} == expected
+    assert s["WatchdogSec"].endswith("s") and 1 <= int(s["CPUSchedulingPriority"]) <= 99
+    assert int(s["LimitRTPRIO"]) >= int(s["CPUSchedulingPriority"])
+    assert "--robot %i" in s["ExecStart"]
+
+
+def test_env_example_sets_the_daemon_arguments():
+    lines = [ln for ln in ENV.read_text().splitlines() if ln and not ln.startswith("#")]
+    assert all("=" in ln for ln in lines)
+    assert any(ln.startswith("PIMD_ARGS=") for ln in lines)
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_verify_is_clean(tmp_path):
+    text = UNIT.read_text()
+    exec_start = next(ln for ln in text.splitlines() if ln.startswith("ExecStart="))
+    binary = exec_start.split("=", 1)[1].split()[0]
+    copy = tmp_path / UNIT.name
+    copy.write_text(text.replace(binary, str(Path(sys.executable).resolve()), 1))
+    r = subprocess.run(["systemd-analyze", "verify", "--man=no", str(tmp_path / "pimd@h1.service")],
+                       capture_output=True, text=True, timeout=60)
+    # verify exits 0 on unknown keys or bad values, so any line it prints about the unit is a failure
+    complaints = [ln for ln in (r.stdout + r.stderr).splitlines() if "pimd@" in ln]
+    assert r.returncode == 0 and complaints == [], r.stdout + r.stderr
