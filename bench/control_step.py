@@ -32,7 +32,7 @@ from pimd.terrain import make_terrain
 
 def pim_policy(robot_name: str, out_dir: Path):
     robot = load_robot_config(robot_name)
-    contract = PolicyContract.for_robot(robot, "pim")
+    contract = PolicyContract.for_robot(robot, "pim", gains="stand")  # random weights cannot balance: hold stiffly
     torch.manual_seed(0)
     dims = PimDims(one_step=contract.one_step_dim, history_length=contract.history_length,
                    n_actions=contract.n_actions, critic_obs=contract.one_step_dim + 3 + 3 + 187,

@@ -4,7 +4,9 @@ physics rate, IMU with noise, a virtual hoist, and ground truth for tests.
 Both emulator faces use it: the in-process driver (lockstep) and the wire emulators."""
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -79,26 +81,44 @@ class Hoist:
 class Emulator:
     """MuJoCo model of one robot on one terrain, stepped `decimation` physics steps per tick."""
 
-    def __init__(self, robot: RobotConfig, terrain: Terrain, cfg: EmulatorConfig | None = None):
+    def __init__(self, robot: RobotConfig, terrain: Terrain, cfg: EmulatorConfig | None = None, *,
+                 model_path: str | Path | None = None, actuated: Sequence[str] | None = None,
+                 default_q: Mapping[str, float] | None = None):
+        """By default the robot's own model, with its hardware joints actuated in hardware order.
+        `model_path` + `actuated` run another model whose motors are other joints (GR-1's closed-
+        chain ankles: cranks actuated, ankle pitch/roll passive): commands and state() are then in
+        `actuated` order. `default_q` adds/overrides default positions (e.g. the motor angles of the
+        default ankle pose): they place the robot at reset and are the hoist's pose target."""
         self.robot = robot
         self.terrain = terrain
         self.cfg = cfg = cfg or EmulatorConfig()
-        self.model = build_world(robot.model_path, terrain, cfg.physics_dt)
+        path = Path(model_path) if model_path is not None else robot.model_path
+        self.model = build_world(path, terrain, cfg.physics_dt)
         self.data = mujoco.MjData(self.model)
         self.rng = np.random.default_rng(cfg.seed)
         m = self.model
-        names = robot.joint_names
+        names = tuple(actuated) if actuated is not None else robot.joint_names
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in names]
         missing = [j for j, i in zip(names, jids) if i < 0]
         if missing:
-            raise ConfigError(f"{robot.model_path}: model has no joint '{missing[0]}' (config {robot.source})")
+            raise ConfigError(f"{path}: model has no joint '{missing[0]}' (config {robot.source})")
+        self.joint_names = names
         self.qadr = np.array([m.jnt_qposadr[i] for i in jids])
         self.vadr = np.array([m.jnt_dofadr[i] for i in jids])
         aids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, j) for j in names]
+        unactuated = [j for j, a in zip(names, aids) if a < 0]
+        if unactuated:
+            raise ConfigError(f"{path}: model has no actuator '{unactuated[0]}'")
         self.act = np.array(aids)
-        self.effort = np.array([robot.limits[j].effort for j in names])
+        # joints the config does not list (e.g. ankle motors) are clipped at the model's own limit
+        self.effort = np.array([robot.limits[j].effort if j in robot.limits else float(m.actuator_ctrlrange[a, 1])
+                                for j, a in zip(names, aids)])
         self.base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
-        self.default_q = np.array([robot.default_pose[j] for j in names])
+        self.pose = {**robot.default_pose, **(default_q or {})}
+        unposed = [j for j in names if j not in self.pose]
+        if unposed:
+            raise ConfigError(f"{path}: no default position for actuated joint '{unposed[0]}'")
+        self.default_q = np.array([self.pose[j] for j in names])
         self.n = len(names)
         self.cmd = JointCommand.zero_torque(self.n)
         self.tau = np.zeros(self.n)
@@ -108,6 +128,8 @@ class Emulator:
         self._acc_world = np.zeros(3)
         self._push = np.zeros(3)
         self._push_ticks = 0
+        self._noise_scale = np.concatenate([np.full(3, cfg.gyro_noise), np.full(3, cfg.acc_noise),
+                                            np.full(self.n, cfg.joint_pos_noise), np.full(self.n, cfg.joint_vel_noise)])
         self.reset()
 
     # --- setup -----------------------------------------------------------------
@@ -115,7 +137,7 @@ class Emulator:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         # hoisted 2 cm above the ground in the default pose
-        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.robot.default_pose, clearance=0.02)
+        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.pose, clearance=0.02)
         mujoco.mj_forward(m, d)
         weight = float(m.body_subtreemass[self.base_id]) * GRAVITY
         self.hoist = Hoist(self.cfg, d.qpos[0:3].copy(), weight)
@@ -171,17 +193,28 @@ class Emulator:
 
     # --- what the sensors see -------------------------------------------------------
     def state(self, stamp: float) -> RobotState:
-        d, r, cfg = self.data, self.rng, self.cfg
-        quat = d.qpos[3:7].copy()
+        d, cfg, n = self.data, self.cfg, self.n
+        noise = self.rng.standard_normal(6 + 2 * n) * self._noise_scale  # one draw: this runs every tick
         rot = d.xmat[self.base_id].reshape(3, 3)
-        gyro = d.qvel[3:6] + r.normal(0.0, cfg.gyro_noise, 3)  # free joint: body-frame angular velocity
-        acc = rot.T @ (self._acc_world + (0.0, 0.0, GRAVITY)) + r.normal(0.0, cfg.acc_noise, 3)
-        q = d.qpos[self.qadr] + r.normal(0.0, cfg.joint_pos_noise, self.n)
-        dq = d.qvel[self.vadr] + r.normal(0.0, cfg.joint_vel_noise, self.n)
+        gyro = d.qvel[3:6] + noise[0:3]  # free joint: body-frame angular velocity
+        acc = rot.T @ (self._acc_world + (0.0, 0.0, GRAVITY)) + noise[3:6]
+        q = d.qpos[self.qadr] + noise[6:6 + n]
+        dq = d.qvel[self.vadr] + noise[6 + n:]
         return RobotState(stamp=stamp, q=q, dq=dq, tau=self.tau.copy(),
-                          imu=ImuState(quat=quat, gyro=gyro, acc=acc), seq=self.ticks)
+                          imu=ImuState(quat=d.qpos[3:7].copy(), gyro=gyro, acc=acc), seq=self.ticks)
 
     # --- ground truth ------------------------------------------------------------
+    def joint_positions(self, names: Sequence[str]) -> np.ndarray:
+        """Noise-free positions of any model joints by name (e.g. passive ankle pitch/roll)."""
+        m = self.model
+        out = []
+        for j in names:
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+            if jid < 0:
+                raise ConfigError(f"emulator model has no joint '{j}'")
+            out.append(self.data.qpos[m.jnt_qposadr[jid]])
+        return np.array(out)
+
     @property
     def base_pos(self) -> np.ndarray:
         return self.data.qpos[0:3].copy()

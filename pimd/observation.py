@@ -1,6 +1,8 @@
 """Observation builder (one step in contract order, history, heights) and action -> targets."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pimd.contract import PolicyContract
@@ -9,13 +11,19 @@ from pimd.robot_config import RobotConfig
 
 def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
     """World -z expressed in the base frame (R^T @ [0, 0, -1]) for a unit quaternion."""
-    w, x, y, z = quat_wxyz
+    w, x, y, z = quat_wxyz.tolist()  # python floats: numpy scalar arithmetic is ~10x slower
     return np.array([-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y))])
 
 
 def yaw_of(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    w, x, y, z = quat_wxyz.tolist()
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def clip_(a: np.ndarray, lo, hi) -> np.ndarray:
+    """In-place clip with two ufunc calls (np.clip's wrapper costs several us per call)."""
+    np.maximum(a, lo, out=a)
+    return np.minimum(a, hi, out=a)
 
 
 class Observer:
@@ -55,8 +63,7 @@ class Observer:
         s[sl["joint_vel"]] = dq
         s[sl["last_action"]] = self.last_action
         np.multiply(s, self.scale, out=s)
-        np.clip(s, -self.clip, self.clip, out=s)
-        return s
+        return clip_(s, -self.clip, self.clip)
 
     def push(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
              q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -76,7 +83,8 @@ class Observer:
         return h.reshape(-1)
 
     def record_action(self, raw_action: np.ndarray) -> None:
-        np.clip(raw_action, -self.contract.action_clip, self.contract.action_clip, out=self.last_action)
+        self.last_action[:] = raw_action
+        clip_(self.last_action, -self.contract.action_clip, self.contract.action_clip)
 
 
 class ActionMap:
@@ -91,8 +99,8 @@ class ActionMap:
         self.upper = np.array([robot.limits[j].upper - m for j in contract.joint_names])
 
     def targets(self, raw_action: np.ndarray) -> np.ndarray:
-        q = self.default + self.scale * np.clip(raw_action, -self.clip, self.clip)
-        return np.clip(q, self.lower, self.upper)
+        q = self.default + self.scale * clip_(np.array(raw_action, dtype=float), -self.clip, self.clip)
+        return clip_(q, self.lower, self.upper)
 
 
 class JointMap:
