@@ -13,6 +13,7 @@ class RealtimeClock:
         self.period = period
         self.advance = advance  # in-process emulator: physics for this period, then wait
         self.overruns = 0
+        self.late_streak = 0  # consecutive ticks that missed their deadline
         self._deadline = time.monotonic() + period
 
     def now(self) -> float:
@@ -24,10 +25,12 @@ class RealtimeClock:
         now = time.monotonic()
         if now > self._deadline:
             self.overruns += 1
+            self.late_streak += 1
             missed = int((now - self._deadline) / self.period)
             self._deadline += (missed + 1) * self.period  # skip missed slots; never burst to catch up
             await asyncio.sleep(0)
             return
+        self.late_streak = 0
         if self._deadline - now > SPIN_S:
             await asyncio.sleep(self._deadline - now - SPIN_S)
         while time.monotonic() < self._deadline:
@@ -43,6 +46,7 @@ class LockstepClock:
         self.period = period
         self.advance = advance
         self.overruns = 0
+        self.late_streak = 0  # robot time cannot be late
         self._t = 0.0
 
     def now(self) -> float:

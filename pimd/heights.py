@@ -18,6 +18,7 @@ class HeightSample:
     base_z: float  # base z in the same frame
     age_s: float
     valid_fraction: float
+    pose_jump_m: float = 0.0  # odometry correction larger than the motion explains, since the last sample
 
 
 class GroundTruthHeights:

@@ -10,6 +10,7 @@ import numpy as np
 
 from pimd.drivers.base import Driver, JointCommand, RobotState
 from pimd.heights import HeightSample
+from pimd.kinematics import BaseHeight
 from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer, projected_gravity
 from pimd.robot_config import RobotConfig
@@ -22,6 +23,7 @@ log = logging.getLogger("pimd.loop")
 class Clock(Protocol):
     period: float
     overruns: int
+    late_streak: int
 
     def now(self) -> float: ...
 
@@ -53,7 +55,8 @@ class ControlLoop:
         self.observer = Observer(c)
         self.actions = ActionMap(c, robot)
         self.modes = ModeMachine(robot, c, hw)
-        self.safety = Safety(robot)
+        self.safety = Safety(robot, hw)
+        self.base_height = BaseHeight(robot, hw)
         self.policy_joints = JointMap(hw, c.joint_names)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
         self.state: RobotState | None = None
@@ -72,6 +75,9 @@ class ControlLoop:
     def request(self, name: str) -> bool:
         if name == "reset":
             self.safety.reset()
+        elif name in ("stand", "walk") and self.safety.latched is not None:
+            log.warning("request '%s' refused: %s is latched until an operator reset", name, self.safety.latched.monitor)
+            return False
         return self.modes.request(name, self.clock.now())
 
     # --- one tick ---------------------------------------------------------------
@@ -89,12 +95,19 @@ class ControlLoop:
             return
         s = self.state
         self.gravity = projected_gravity(s.imu.quat)
-        if self.modes.mode not in (Mode.PASSIVE, Mode.DAMP):
+        mode = self.modes.mode
+        if mode not in (Mode.PASSIVE, Mode.DAMP):
             self.safety.check_tilt(self.gravity, self.ticks)
+            self.safety.check_joints(s.q, s.dq, self.ticks)
+            if mode in (Mode.HOLD, Mode.WALK):  # on the hoist the feet may hang in the air
+                self.safety.check_base_height(self.base_height(s.q, s.imu.quat), self.ticks)
+        self.safety.check_overruns(self.clock.late_streak, self.ticks)
         if self.safety.reaction == Reaction.DAMP and self.modes.mode != Mode.DAMP:
             self.modes.enter(Mode.DAMP, now, str(self.safety.latched))
         policy_q, t_inf = self._policy_step(s)
         cmd = self.modes.command(s.q, now, self.clock.period, policy_q)
+        if self.modes.mode not in (Mode.PASSIVE, Mode.DAMP):
+            self.safety.check_torque(cmd.kp * (cmd.q - s.q) + cmd.kd * (cmd.dq - s.dq) + cmd.tau_ff, self.ticks)
         self.driver.write(cmd)
         self.last_command = cmd
         self.ticks += 1
@@ -126,6 +139,7 @@ class ControlLoop:
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
+            self.safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, self.ticks)
             heights = self.contract.heights.encode(h.z, h.base_z)
         if not self.safety.check_finite("observation", obs, self.ticks):
             return None, 0.0
@@ -149,7 +163,8 @@ class ControlLoop:
                     self.tick()
                 except Exception as e:  # last line of defence: the robot must not go limp
                     log.exception("control tick failed")
-                    self.safety.trip(f"tick_exception:{type(e).__name__}", 1, 0, Reaction.DAMP, self.ticks)
+                    self.safety.trip(f"tick_exception:{type(e).__name__}", 1, 0, self.safety.reaction_of("tick_exception"),
+                                     self.ticks)
                     self.modes.enter(Mode.DAMP, self.clock.now(), str(e))
                     self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
                 if on_tick is not None:

@@ -85,12 +85,40 @@ class SensorMount:
     rpy: Vec3 = (0.0, 0.0, 0.0)
 
 
+MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
+            "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "driver_fault",
+            "heartbeat_lost", "estop", "tick_exception")
+DEFAULT_REACTIONS = {m: "damp" for m in MONITORS} | {
+    "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "heartbeat_lost": "stop"}
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
+    """Thresholds of the safety monitors; `reactions` overrides DEFAULT_REACTIONS per monitor
+    (warn: log only; stop: zero velocity command and hold; damp: kp 0, kd > 0)."""
+
     state_timeout_s: float = 0.1
     max_tilt_rad: float = 0.8
-    base_height_min: float = 0.5
-    soft_limit_margin: float = 0.02  # rad inside the hard joint limits
+    base_height_min: float = 0.5  # m, base above the lowest foot (forward kinematics)
+    soft_limit_margin: float = 0.02  # rad inside the hard joint limits: where targets are clamped
+    joint_limit_margin: float = 0.05  # rad beyond the hard limits: a measured position there trips
+    joint_velocity_factor: float = 1.2  # |dq| above this times the velocity limit trips
+    torque_saturation_fraction: float = 0.98  # of the effort limit ...
+    torque_saturation_ticks: int = 25  # ... for this many consecutive ticks
+    perception_max_age_s: float = 0.5
+    perception_min_valid: float = 0.5  # fraction of valid height samples
+    odometry_jump_m: float = 0.25
+    overrun_streak_ticks: int = 5
+    heartbeat_timeout_s: float = 0.5
+    reactions: dict[str, Literal["warn", "stop", "damp"]] = field(default_factory=dict)
+
+    def validate(self, where: str, path: str) -> None:
+        for name in self.reactions:
+            if name not in MONITORS:
+                raise ConfigError(f"{where}: field '{path}.reactions.{name}': unknown monitor (known: {', '.join(MONITORS)})")
+
+    def reaction(self, monitor: str) -> str:
+        return self.reactions.get(monitor, DEFAULT_REACTIONS[monitor])
 
 
 @dataclass(frozen=True)

@@ -39,12 +39,25 @@ class Trip:
                 f"-> {self.reaction.name.lower()} (tick {self.tick})")
 
 
+REACTIONS = {"warn": Reaction.WARN, "stop": Reaction.STOP, "damp": Reaction.DAMP}
+
+
 class Safety:
-    def __init__(self, robot: RobotConfig):
+    def __init__(self, robot: RobotConfig, hardware: tuple[str, ...] | None = None):
         self.cfg = robot.safety
+        hardware = hardware or robot.joint_names
+        self.names = hardware
+        lim = [robot.limits[j] for j in hardware]
+        m = self.cfg.joint_limit_margin
+        self.q_low = np.array([x.lower - m for x in lim])
+        self.q_high = np.array([x.upper + m for x in lim])
+        self.dq_max = np.array([x.velocity for x in lim]) * self.cfg.joint_velocity_factor
+        self.tau_sat = np.array([x.effort for x in lim]) * self.cfg.torque_saturation_fraction
+        self.sat_streak = np.zeros(len(hardware), dtype=int)
         self.latched: Trip | None = None
-        self.trips: list[Trip] = []
-        self._last_state_stamp: float | None = None
+        self.trips: list[Trip] = []  # every cause, in order, for the summary
+        self._tripped: set[str] = set()  # causes seen since the last reset
+        self._warned: dict[str, int] = {}  # WARN monitor -> tick last logged
         self._fault_log: dict[tuple[str, str], list[int]] = {}  # (source, kind) -> [tick logged, not logged since]
 
     # --- checks -----------------------------------------------------------------
@@ -54,25 +67,74 @@ class Safety:
             return
         age = now - stamp
         if age > self.cfg.state_timeout_s:
-            self.trip("state_stale", age, self.cfg.state_timeout_s, Reaction.DAMP, tick)
+            self.trip("state_stale", age, self.cfg.state_timeout_s, self.reaction_of("state_stale"), tick)
 
     def check_finite(self, name: str, values: np.ndarray, tick: int) -> bool:
         if np.isfinite(values).all():
             return True
         bad = int(np.count_nonzero(~np.isfinite(values)))
-        self.trip(f"nan_{name}", bad, 0, Reaction.DAMP, tick)
+        self.trip(f"nan_{name}", bad, 0, self.reaction_of("nan"), tick)
         return False
 
     def check_tilt(self, gravity_base: np.ndarray, tick: int) -> float:
         tilt = float(np.arccos(np.clip(-gravity_base[2], -1.0, 1.0)))
         if tilt > self.cfg.max_tilt_rad:
-            self.trip("fall_tilt", tilt, self.cfg.max_tilt_rad, Reaction.DAMP, tick)
+            self.trip("fall_tilt", tilt, self.cfg.max_tilt_rad, self.reaction_of("fall_tilt"), tick)
         return tilt
+
+    def check_joints(self, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
+        """Measured positions beyond the hard limits (plus margin), velocities beyond the limit."""
+        over = np.maximum(self.q_low - q, q - self.q_high)
+        i = int(np.argmax(over))
+        if over[i] > 0:
+            self.trip(f"joint_limit:{self.names[i]}", float(q[i]), float(self.q_high[i] if q[i] > self.q_high[i] else self.q_low[i]),
+                      self.reaction_of("joint_limit"), tick)
+        fast = np.abs(dq) - self.dq_max
+        i = int(np.argmax(fast))
+        if fast[i] > 0:
+            self.trip(f"joint_velocity:{self.names[i]}", float(dq[i]), float(self.dq_max[i]), self.reaction_of("joint_velocity"), tick)
+
+    def check_torque(self, tau: np.ndarray, tick: int) -> None:
+        """Commanded torque at the effort limit for torque_saturation_ticks ticks in a row."""
+        sat = np.abs(tau) >= self.tau_sat
+        self.sat_streak = np.where(sat, self.sat_streak + 1, 0)
+        i = int(np.argmax(self.sat_streak))
+        if self.sat_streak[i] >= self.cfg.torque_saturation_ticks:
+            self.trip(f"torque_saturation:{self.names[i]}", float(self.sat_streak[i]), self.cfg.torque_saturation_ticks,
+                      self.reaction_of("torque_saturation"), tick)
+
+    def check_base_height(self, height: float, tick: int) -> None:
+        if height < self.cfg.base_height_min:
+            self.trip("base_height", height, self.cfg.base_height_min, self.reaction_of("base_height"), tick)
+
+    def check_heights(self, age_s: float, valid_fraction: float, pose_jump_m: float, tick: int) -> None:
+        if age_s > self.cfg.perception_max_age_s:
+            self.trip("perception_stale", age_s, self.cfg.perception_max_age_s, self.reaction_of("perception_stale"), tick)
+        if valid_fraction < self.cfg.perception_min_valid:
+            self.trip("perception_invalid", valid_fraction, self.cfg.perception_min_valid,
+                      self.reaction_of("perception_invalid"), tick)
+        if pose_jump_m > self.cfg.odometry_jump_m:
+            self.trip("odometry_jump", pose_jump_m, self.cfg.odometry_jump_m, self.reaction_of("odometry_jump"), tick)
+
+    def check_overruns(self, streak: int, tick: int) -> None:
+        if streak >= self.cfg.overrun_streak_ticks:
+            self.trip("overrun_streak", streak, self.cfg.overrun_streak_ticks, self.reaction_of("overrun_streak"), tick)
+
+    def check_heartbeat(self, age_s: float | None, tick: int) -> None:
+        """`age_s`: time since the operator's last heartbeat, None while no operator is connected."""
+        if age_s is not None and age_s > self.cfg.heartbeat_timeout_s:
+            self.trip("heartbeat_lost", age_s, self.cfg.heartbeat_timeout_s, self.reaction_of("heartbeat_lost"), tick)
+
+    def estop(self, source: str, tick: int) -> None:
+        self.trip(f"estop:{source}", 1, 0, self.reaction_of("estop"), tick)
+
+    def reaction_of(self, monitor: str) -> Reaction:
+        return REACTIONS[self.cfg.reaction(monitor)]
 
     def driver_fault(self, fault: Fault, tick: int) -> None:
         """A fault the driver reported: damp for UNCONTROLLED_FAULT_KINDS, else a warning."""
         if fault.kind in UNCONTROLLED_FAULT_KINDS:
-            self.trip(f"driver_{fault.kind}:{fault.source}", fault.value, 0, Reaction.DAMP, tick)
+            self.trip(f"driver_{fault.kind}:{fault.source}", fault.value, 0, self.reaction_of("driver_fault"), tick)
         entry = self._fault_log.setdefault((fault.source, fault.kind), [tick - FAULT_WARN_EVERY_TICKS, 0])
         if tick - entry[0] < FAULT_WARN_EVERY_TICKS:
             entry[1] += 1
@@ -85,15 +147,19 @@ class Safety:
     # --- latching ---------------------------------------------------------------
     def trip(self, monitor: str, value: float, threshold: float, reaction: Reaction, tick: int) -> None:
         t = Trip(monitor, float(value), float(threshold), reaction, tick)
-        if self.latched is not None and self.latched.monitor == monitor:
-            return  # already latched for this cause; do not flood the log
         if reaction == Reaction.WARN:
-            log.warning("%s", t)
+            last = self._warned.get(monitor)
+            if last is None or tick - last >= FAULT_WARN_EVERY_TICKS:
+                self._warned[monitor] = tick
+                log.warning("%s", t)
             return
+        if monitor in self._tripped:
+            return  # latched already for this cause: one log line, not one per tick
+        self._tripped.add(monitor)
+        self.trips.append(t)
+        log.error("%s", t)
         if self.latched is None or reaction > self.latched.reaction:
             self.latched = t
-            self.trips.append(t)
-            log.error("%s", t)
 
     @property
     def reaction(self) -> Reaction | None:
@@ -104,3 +170,5 @@ class Safety:
         if self.latched is not None:
             log.warning("safety reset by operator (was: %s)", self.latched)
         self.latched = None
+        self._tripped.clear()
+        self.sat_streak[:] = 0
