@@ -25,6 +25,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 import zenoh
 
+from pimd.errors import PimdError
 from pimd.operator_commands import (EStop, Heartbeat, ModeRequest, OperatorCommand, Record, Rejected, Reset,
                                     Velocity, parse_command)
 from pimd.operator_config import Keys, OperatorBusConfig, daemon_zenoh_config
@@ -54,6 +55,7 @@ class OperatorBus:
     """`clock` is wall time (operators live in it, even when the loop runs in lockstep)."""
 
     def __init__(self, cfg: OperatorBusConfig, robot: str, clock: Callable[[], float] = time.monotonic):
+        cfg.validate("operator bus settings")
         self.cfg = cfg
         self.keys = Keys(robot)
         self.clock = clock
@@ -71,9 +73,13 @@ class OperatorBus:
 
     # --- session ----------------------------------------------------------------
     def open(self) -> "OperatorBus":
-        """Raises PimdError (ConfigError) for bad settings, zenoh.ZError if zenoh refuses."""
+        """Raises PimdError: bad settings, unreadable files, or zenoh refusing (port in use)."""
         conf = daemon_zenoh_config(self.cfg)
-        self._session = zenoh.open(conf)
+        try:
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as e:
+            raise PimdError(f"operator bus: zenoh could not open ({', '.join(self.cfg.listen)}): "
+                            f"{' '.join(str(e).split())[:200]}") from None
         self._subscriber = self._session.declare_subscriber(self.keys.commands, self._on_sample)
         self._token = self._session.liveliness().declare_token(self.keys.alive)
         log.info("operator bus on %s (listen %s, access rules %s)", self.keys.base, ", ".join(self.cfg.listen) or "none",

@@ -14,8 +14,7 @@ import zenoh
 
 from pimd.errors import ConfigError
 from pimd.operator_commands import VelocityLimits
-from pimd.robot_config import RobotConfig, configs_dir
-from pimd.typed_config import from_dict
+from pimd.robot_config import configs_dir
 
 KEY_ROOT = "pimd"  # the shipped access rules match pimd/*/...
 OPERATOR_SUBJECT = "operator"  # the rules' subject whose identities come from `operators`
@@ -74,6 +73,8 @@ class OperatorBusConfig:
         def fail(name: str, msg: str) -> ConfigError:
             return ConfigError(f"{where}: field '{path + '.' if path else ''}{name}': {msg}")
 
+        if not self.enabled:
+            return  # the settings of a bus that never opens are not checked
         if self.name and not _NAME.match(self.name):
             raise fail("name", f"{self.name!r} may hold only letters, digits, '_' and '-'")
         for name in ("listen", "connect"):
@@ -105,11 +106,6 @@ class OperatorBusConfig:
         for name in ("rate_burst", "queue_size"):
             if getattr(self, name) < 1:
                 raise fail(name, f"{getattr(self, name)!r} must be at least 1")
-
-    @classmethod
-    def from_robot(cls, robot: RobotConfig) -> "OperatorBusConfig":
-        """From the robot config's `transports.operator` mapping (defaults when absent)."""
-        return from_dict(cls, robot.transports.get("operator", {}), robot.source or robot.robot, "transports.operator")
 
 
 def _loopback(endpoint: str) -> bool:

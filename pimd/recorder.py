@@ -2,17 +2,19 @@
 commands and safety events, one JSON channel per stream with a JSON schema (Foxglove shows
 them as they are). Files rotate at a size cap, and only the newest `max_files` are kept.
 
-The tick only copies numbers into a bounded queue; a writer thread encodes and writes. A
-full queue (slow disk) drops the message and counts it: the tick never waits on the disk."""
+The tick only copies numbers into a bounded buffer; a writer thread encodes and writes. A
+full buffer (slow disk) drops the message and counts it: the tick never waits on the disk."""
 from __future__ import annotations
 
 import itertools
 import json
 import logging
 import math
-import queue
+import os
+import re
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal
@@ -60,7 +62,7 @@ class RecorderConfig:
     directory: str = "recordings"  # relative to the working directory (the service's: /var/lib/pimd)
     max_file_mb: float = 256.0  # a file is closed and a new one begun before it passes this
     max_files: int = 20  # older recordings of this robot are deleted
-    queue_size: int = 4096  # messages waiting for the writer thread
+    queue_size: int = 4096  # messages waiting for the writer thread (about 10 s of ticks)
     compression: Literal["zstd", "lz4", "none"] = "zstd"
 
     def validate(self, where: str, path: str = "") -> None:
@@ -85,7 +87,7 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 
 
 class _RotatingWriter:
-    """MCAP files `<robot>-<start>-<n>.mcap` in `directory`, each below the size cap."""
+    """MCAP files `<robot>-<UTC start>-<n>.mcap` in `directory`, each below the size cap."""
 
     def __init__(self, cfg: RecorderConfig, robot: str, metadata: dict[str, str]):
         self.cfg, self.robot, self.metadata = cfg, robot, metadata
@@ -94,7 +96,7 @@ class _RotatingWriter:
         self.chunk = max(4096, min(1 << 20, self.cap // 32))
         # what the summary (schemas, channels, statistics, one index per chunk) may add at finish
         self.reserve = 8192 + 256 * (self.cap // self.chunk + 1)
-        self.stem = f"{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+        self.stem = f"{robot}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"  # UTC: names sort by time
         self.counter = itertools.count()
         self.files: list[Path] = []
         self._f = None
@@ -122,7 +124,8 @@ class _RotatingWriter:
         self._prune()
 
     def _prune(self) -> None:
-        ours = sorted(self.dir.glob(f"{self.robot}-*.mcap"))
+        mine = re.compile(rf"{re.escape(self.robot)}-\d{{8}}T\d{{6}}Z-\d{{3,}}\.mcap")  # not robot 'h1-b' for 'h1'
+        ours = sorted(p for p in self.dir.iterdir() if mine.fullmatch(p.name))
         for old in ours[:-self.cfg.max_files]:
             old.unlink(missing_ok=True)
 
@@ -141,36 +144,45 @@ class _RotatingWriter:
 
 
 class _Session:
-    """One recording, from `record on` to `record off`: a queue and its writer thread."""
+    """One recording, from `record on` to `record off`: a bounded buffer and its writer
+    thread. The tick appends without waking the writer (a wake-up per message made the
+    woken thread contend with the tick for the GIL and the CPU); the writer drains the
+    buffer every DRAIN_S instead."""
+
+    DRAIN_S = 0.02
 
     def __init__(self, cfg: RecorderConfig, robot: str, metadata: dict[str, str], on_error: Callable[[str], None]):
-        self.queue: queue.Queue = queue.Queue(cfg.queue_size)
+        self.capacity = cfg.queue_size
+        self.buffer: deque[tuple[str, int, dict]] = deque()  # append/popleft are atomic: no lock on the tick
         self.stop = threading.Event()
         self.writer = _RotatingWriter(cfg, robot, metadata)
         self.written = 0
         self.failed = False
+        self.policy: int | None = None  # the writer thread's scheduling policy once it runs
         self._on_error = on_error
         self.thread = threading.Thread(target=self._run, name="pimd-recorder", daemon=True)
         self.thread.start()
 
+    def offer(self, item: tuple[str, int, dict]) -> bool:
+        if len(self.buffer) >= self.capacity:
+            return False
+        self.buffer.append(item)
+        return True
+
     def _run(self) -> None:
+        self.policy = _leave_real_time()
         try:
             while True:
-                try:
-                    item = self.queue.get(timeout=0.05)
-                except queue.Empty:
-                    if self.stop.is_set():
-                        break
-                    continue
-                self._write(item)
-            while True:  # what was queued before `off` still goes to the file
-                try:
-                    self._write(self.queue.get_nowait())
-                except queue.Empty:
+                stopping = self.stop.wait(self.DRAIN_S)
+                while self.buffer:  # after `off` too: what was offered before still goes to the file
+                    self._write(self.buffer.popleft())
+                    time.sleep(0)  # hand the GIL to a waiting tick now, not at the 5 ms switch interval
+                if stopping:
                     break
             self.writer.close()
         except (OSError, ValueError) as e:  # disk full, directory gone: stop, never take the daemon down
             self.failed = True
+            self.buffer.clear()
             self._on_error(f"recording stopped: {e}")
             try:
                 self.writer.close()
@@ -185,6 +197,17 @@ class _Session:
             text = json.dumps(_finite(data), separators=(",", ":"))
         self.writer.write(topic, log_time, text.encode())
         self.written += 1
+
+
+def _leave_real_time() -> int | None:
+    """Threads inherit the service's SCHED_FIFO; the writer must never compete with the tick.
+    Returns the thread's scheduling policy afterwards (None where there is none to ask)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:  # 0: this thread (Linux)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return os.sched_getscheduler(0)
+    except (OSError, AttributeError):  # not Linux: nothing to leave
+        return None
 
 
 def _finite(v: Any) -> Any:
@@ -224,6 +247,7 @@ class Recorder:
 
     @property
     def files(self) -> list[Path]:
+        """Every file this recorder began, oldest first (the oldest may have been pruned since)."""
         return [p for s in self.sessions for p in s.writer.files]
 
     @property
@@ -264,12 +288,10 @@ class Recorder:
             self._anchor = (t, self.wall_ns())
         t0, wall0 = self._anchor
         data["t"] = t
-        try:
-            s.queue.put_nowait((topic, wall0 + int(round((t - t0) * 1e9)), data))
+        if s.offer((topic, wall0 + int(round((t - t0) * 1e9)), data)):
             return True
-        except queue.Full:
-            self.dropped += 1
-            return False
+        self.dropped += 1
+        return False
 
     # --- one ControlLoop tick -----------------------------------------------------
     def record_tick(self, loop) -> None:

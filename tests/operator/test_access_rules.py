@@ -105,19 +105,6 @@ def test_unsafe_or_broken_settings_are_refused(kw, msg):
         OperatorBusConfig(enabled=True, **kw).validate("operator.yaml")
 
 
-def test_from_robot_reads_transports_operator(tmp_path):
-    import dataclasses
-    from pimd.robot_config import load_robot_config
-    robot = load_robot_config("h1")
-    robot = dataclasses.replace(robot, transports={**robot.transports, "operator": {"enabled": True, "access_rules": "",
-                                                                                     "limits": {"vx": [-0.2, 0.4]}}})
-    cfg = OperatorBusConfig.from_robot(robot)
-    assert cfg.enabled and cfg.limits.vx == (-0.2, 0.4)
-    bad = dataclasses.replace(robot, transports={"operator": {"enabled": True, "acl": "x"}})
-    with pytest.raises(ConfigError, match="transports.operator.acl"):
-        OperatorBusConfig.from_robot(bad)
-
-
 def test_missing_dictionary_is_a_one_line_error(tmp_path):
     cfg = OperatorBusConfig(enabled=True, usrpwd=UserPassword(dictionary_file=str(tmp_path / "none.txt")))
     with pytest.raises(ConfigError, match="credentials dictionary not found"):
@@ -153,3 +140,9 @@ def test_mutual_tls_names_the_operator_by_certificate(tmp_path, port, wait_for):
         finally:
             for s in sessions:
                 s.close()
+
+
+def test_a_taken_port_is_a_one_line_error(bus_config, bus):
+    from pimd.errors import PimdError
+    with pytest.raises(PimdError, match=r"operator bus: zenoh could not open \(tcp/127.0.0.1:\d+\)"):
+        OperatorBus(bus_config, "h1").open()

@@ -82,15 +82,17 @@ def test_a_few_hundred_ticks_read_back(tmp_path):
 
 def test_rotation_at_the_cap_keeps_the_newest_files(tmp_path):
     cfg = RecorderConfig(enabled=True, directory=str(tmp_path), max_file_mb=0.05, max_files=3)
-    (tmp_path / "gr1-old.mcap").write_bytes(b"another robot's file: not ours to delete")
+    others = [tmp_path / "gr1-20240101T000000Z-000.mcap", tmp_path / "h1-b-20240101T000000Z-000.mcap"]
+    for p in others:
+        p.write_bytes(b"another robot's file: not ours to delete")
     rec = Recorder(cfg, "h1", wall_ns=lambda: WALL0)
     sent = _record(rec, 400)
     rec.close()
     assert rec.dropped == 0
     created = rec.files
     assert len(created) > 3, "the cap never rotated"
-    kept = sorted(tmp_path.glob("h1-*.mcap"))
-    assert kept == created[-3:] and (tmp_path / "gr1-old.mcap").exists()
+    kept = sorted(p for p in tmp_path.glob("h1-*.mcap") if p not in others)
+    assert kept == created[-3:] and all(p.exists() for p in others)
     total = 0
     for path in kept:
         assert path.stat().st_size <= cfg.max_file_bytes
@@ -182,3 +184,27 @@ def test_record_tick_on_the_emulated_robot(tmp_path):
     walk_ticks = sum(1 for c in by_topic["/command"] if c["mode"] == "walk")
     assert len(by_topic.get("/action", [])) == walk_ticks > 0
     assert len(by_topic["/observation"][0]["obs"]) == loop.contract.one_step_dim
+
+
+def test_the_writer_thread_leaves_real_time_scheduling(tmp_path):
+    """Under the service every thread starts SCHED_FIFO; the writer drops to SCHED_OTHER."""
+    import os
+    seen = []
+
+    def as_fifo():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))  # this thread only
+        except OSError:
+            seen.append("no permission")
+            return
+        rec = Recorder(RecorderConfig(enabled=True, directory=str(tmp_path)), "h1")  # writer inherits FIFO
+        rec.log("/command", 0.0, {"mode": "hold"})
+        rec.close()
+        seen.append(rec.sessions[0].policy)
+
+    t = threading.Thread(target=as_fifo)
+    t.start()
+    t.join(10)
+    if seen == ["no permission"]:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert seen == [os.SCHED_OTHER]
