@@ -17,7 +17,6 @@ from pimd.errors import ConfigError
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.recorder import Recorder, RecorderConfig, metadata_of
-from pimd.safety import Reaction
 from pimd.sdnotify import Notifier, Watchdog
 from pimd.typed_config import from_dict
 
@@ -73,7 +72,7 @@ class DaemonServices:
                 self.link.service(loop)
             except Exception:  # the operator may have lost control: stop walking
                 log.exception("operator link failed")
-                loop.safety.trip("operator_link_error", 1, 0, Reaction.STOP, loop.ticks)
+                loop.safety.trip("operator_link_error", 1, 0, loop.safety.reaction_of("heartbeat_lost"), loop.ticks)
         try:
             self.recorder.record_tick(loop)
         except Exception:  # a recording problem never touches the robot

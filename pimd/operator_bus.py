@@ -29,7 +29,6 @@ from pimd.errors import PimdError
 from pimd.operator_commands import (EStop, Heartbeat, ModeRequest, OperatorCommand, Record, Rejected, Reset,
                                     Velocity, parse_command)
 from pimd.operator_config import Keys, OperatorBusConfig, daemon_zenoh_config
-from pimd.safety import Reaction
 
 log = logging.getLogger("pimd.operator")
 LOG_EVERY_S = 1.0  # at most one log line per rejection reason per second: a flood must not flood the journal
@@ -225,8 +224,8 @@ class RecorderSwitch(Protocol):
 
 class OperatorLink:
     """What the daemon does with the bus once per tick: `service(loop)` applies the queued
-    commands, trips STOP when the operator's heartbeat is lost, and publishes state at
-    `state_rate_hz`. `loop` is a ControlLoop (duck-typed)."""
+    commands, feeds the heartbeat age to the safety monitor (`heartbeat_lost`), and
+    publishes state at `state_rate_hz`. `loop` is a ControlLoop (duck-typed)."""
 
     def __init__(self, bus: OperatorBus, recorder: RecorderSwitch | None = None):
         self.bus = bus
@@ -235,10 +234,7 @@ class OperatorLink:
     def service(self, loop) -> None:
         for cmd in self.bus.poll():
             self.apply(loop, cmd)
-        age = self.bus.heartbeat_age()
-        limit = self.bus.cfg.heartbeat_timeout_s
-        if age is not None and age > limit:
-            loop.safety.trip("operator_heartbeat", age, limit, Reaction.STOP, loop.ticks)
+        loop.safety.check_heartbeat(self.bus.heartbeat_age(), loop.ticks)
         if self.bus.state_due():
             self.bus.publish_state("status", status_payload(loop, self.bus, self.recorder))
             robot = robot_payload(loop)
@@ -252,7 +248,7 @@ class OperatorLink:
             loop.request(cmd.name)
         elif isinstance(cmd, EStop):
             log.error("e-stop from the operator%s", f": {cmd.reason}" if cmd.reason else "")
-            loop.safety.trip("estop", 1, 0, Reaction.DAMP, loop.ticks)
+            loop.safety.estop("operator", loop.ticks)
         elif isinstance(cmd, Reset):
             loop.request("reset")
         elif isinstance(cmd, Record):

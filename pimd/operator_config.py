@@ -63,7 +63,6 @@ class OperatorBusConfig:
     tls: TlsFiles | None = None
     limits: VelocityLimits = field(default_factory=VelocityLimits)
     state_rate_hz: float = 5.0
-    heartbeat_timeout_s: float = 0.5
     velocity_timeout_s: float = 0.5  # a velocity not renewed for this long decays to zero
     rate_limit_hz: float = 50.0  # per command key
     rate_burst: int = 10
@@ -99,7 +98,7 @@ class OperatorBusConfig:
             for ep in self.listen + self.connect:
                 if not _loopback(ep):
                     raise fail("access_rules", f"an open bus (no access rules) may only use loopback, got {ep!r}")
-        for name in ("state_rate_hz", "heartbeat_timeout_s", "velocity_timeout_s", "rate_limit_hz"):
+        for name in ("state_rate_hz", "velocity_timeout_s", "rate_limit_hz"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise fail(name, f"{v!r} must be a finite number > 0")

@@ -56,7 +56,7 @@ def test_commands_drive_the_loop_and_estop_damps_within_two_ticks(loop, bus, con
     start = loop.ticks
     modes = []
     _ticks(loop, 3, lambda lp: (link.service(lp), modes.append(lp.modes.mode)))
-    assert loop.safety.latched.monitor == "estop" and loop.safety.reaction == Reaction.DAMP
+    assert loop.safety.latched.monitor == "estop:operator" and loop.safety.reaction == Reaction.DAMP
     assert Mode.DAMP in modes[:2], f"damp only after {modes}"
     assert loop.last_command.kp.max() == 0.0 and loop.last_command.kd.min() > 0.0
     assert loop.ticks == start + 3
@@ -75,10 +75,11 @@ def test_lost_heartbeat_trips_stop_and_a_clean_end_does_not(loop, bus_config):
     clock[0] = 0.4
     _ticks(loop, 1, link.service)
     assert loop.safety.latched is None
-    clock[0] = 0.6  # past heartbeat_timeout_s = 0.5
+    clock[0] = 0.6  # past the robot config's safety.heartbeat_timeout_s = 0.5
     _ticks(loop, 1, link.service)
     trip = loop.safety.latched
-    assert (trip.monitor, trip.reaction, trip.threshold) == ("operator_heartbeat", Reaction.STOP, 0.5)
+    assert loop.robot.safety.heartbeat_timeout_s == 0.5
+    assert (trip.monitor, trip.reaction, trip.threshold) == ("heartbeat_lost", Reaction.STOP, 0.5)
     assert trip.value == pytest.approx(0.6)
 
     bus.receive("heartbeat", b'{"seq": 2, "end": true}')
