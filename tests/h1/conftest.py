@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from pimd.drivers.h1.cdr import HEADER_SIZE, LowState, decode_lowcmd, encode_lowstate
+from pimd.drivers.h1.cdr import HEADER_SIZE, POS_STOP_F, LowState, decode_lowcmd, encode_lowstate
 from pimd.drivers.h1.driver import H1_MOTOR_SLOTS
 from pimd.drivers.h1.remote import RemoteState, encode_remote
 from pimd.robot_config import load_robot_config
@@ -91,9 +91,12 @@ class FakeH1:
             return len(self._faults)
 
     def _on_cmd(self, sample) -> None:
-        t = time.monotonic()
+        t, payload = time.monotonic(), sample.payload.to_bytes()
+        cmd = decode_lowcmd(payload)
+        held = (cmd.kp > 0) & (cmd.q != np.float32(POS_STOP_F))
         with self.lock:
-            self.cmds.append((t, sample.payload.to_bytes()))
+            self.cmds.append((t, payload))
+            self.msg.motor.q[held] = cmd.q[held]  # ideal position servos: the joints are where they were told
 
     def commands(self) -> list[tuple[float, bytes]]:
         with self.lock:
@@ -108,18 +111,17 @@ class FakeH1:
                 self._send_one()
 
     def _send_one(self) -> None:
-        m = self.msg
-        m.wireless_remote = encode_remote(self.remote)
-        if not self.ticking:
-            m.tick = 0
-            self.pub.put(encode_lowstate(m))
-            return
+        m, ticking = self.msg, self.ticking
         with self.lock:
-            fault = self._faults.popleft() if self._faults else None
-        if fault == "drop":
-            self.tick += 1
-        m.tick = self.tick + 1
-        payload = encode_lowstate(m)
+            m.wireless_remote = encode_remote(self.remote)
+            fault = self._faults.popleft() if self._faults and ticking else None
+            if fault == "drop":
+                self.tick += 1
+            m.tick = self.tick + 1 if ticking else 0
+            payload = encode_lowstate(m)
+        if not ticking:
+            self.pub.put(payload)
+            return
         if fault in ("truncated", "header", "crc"):
             self.pub.put(corrupt(payload, fault))
         elif fault == "delay":
