@@ -30,6 +30,8 @@ def parser() -> OneLineParser:
     p.add_argument("--vy", type=float, default=0.0, help="lateral velocity command, m/s")
     p.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
     p.add_argument("--realtime", action="store_true", help="pace the emulator at wall-clock time (default: lockstep)")
+    p.add_argument("--services", metavar="FILE", help="operator bus and recording settings (YAML)")
+    p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR from the start")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     p.add_argument("-v", "--verbose", action="store_true", help="log mode changes and safety events")
     return p
@@ -49,7 +51,7 @@ class StatusLine:
             return
         self.next = t + self.every
         line = (f"t={t:6.1f}s mode={loop.modes.mode.value:<7} ticks={loop.ticks} "
-                f"rate={loop.ticks / max(t, 1e-9):5.1f}Hz overruns={loop.clock.overruns}")
+                f"rate={loop.ticks / max(t, loop.clock.period):5.1f}Hz overruns={loop.clock.overruns}")
         if emu is not None:
             v = emu.base_lin_vel_world
             line += f" base_h={emu.base_height_above_terrain():.3f}m vx={v[0]:+.2f} vy={v[1]:+.2f}"
@@ -69,6 +71,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def start_services(robot: str, path: str | None, record_dir: str | None):
+    """Operator bus, recorder, systemd notifications; bad settings raise before anything moves."""
+    import dataclasses
+
+    from pimd.daemon_services import DaemonServices, ServicesConfig, load_services_config
+
+    cfg = load_services_config(path) if path else ServicesConfig()
+    if record_dir:
+        cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True, directory=record_dir))
+    return DaemonServices(robot, cfg).start()
+
+
 def run(args) -> int:
     # everything is validated before anything starts
     from pimd.runtime import load_policy
@@ -84,18 +98,22 @@ def run(args) -> int:
     terrain = make_terrain(args.terrain) if args.emulate else None
     policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
     policy.contract.check_against(robot, str(policy.path))
-    if args.emulate:
-        from pimd.emulated_run import run_emulated
+    services = start_services(robot.robot, args.services, args.record)
+    status = StatusLine()
+    try:
+        if args.emulate:
+            from pimd.emulated_run import run_emulated
 
-        status = StatusLine()
-        result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
-                              realtime=args.realtime, status=status, sequence=sequence)
-    else:
-        from pimd.hardware_run import run_hardware
+            result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
+                                  realtime=args.realtime, status=status, sequence=sequence, services=services)
+        else:
+            from pimd.hardware_run import run_hardware
 
-        status = StatusLine()
-        result = run_hardware(robot, policy, args.duration, endpoints=args.endpoints, transport=args.transport,
-                              velocity=(args.vx, args.vy, args.wz), sequence=sequence, status=status)
+            result = run_hardware(robot, policy, args.duration, endpoints=args.endpoints, transport=args.transport,
+                                  velocity=(args.vx, args.vy, args.wz), sequence=sequence, status=status,
+                                  services=services)
+    finally:
+        services.close()
     if status.tty:
         print(file=sys.stderr)
     for k in ("robot", "terrain", "ticks", "overruns", "fell", "final_mode", "base_height_min", "distance_x"):

@@ -74,8 +74,9 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
 
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
                  velocity: tuple[float, float, float] = (0.0, 0.0, 0.0), realtime: bool = False,
-                 status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None) -> dict:
-    """`sequence` (a pimd.sequence.Sequence) replaces the default operator script."""
+                 status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None, services=None) -> dict:
+    """`sequence` (a pimd.sequence.Sequence) replaces the default operator script; `services`
+    (pimd.daemon_services.DaemonServices) runs after each tick."""
     loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg)
     loop.set_velocity(*velocity)
     operator = Operator(emu, walk=sequence is None)
@@ -98,4 +99,4 @@ def summary(loop: ControlLoop, emu: Emulator, terrain: Terrain, truth: GroundTru
     return summarize(loop, terrain.name, fell=truth.fell,
                      base_height_min=None if np.isinf(truth.height_min) else round(truth.height_min, 4),
                      distance_x=round(float(emu.base_pos[0]) - truth.start_x, 4),
-                     hoist_released_s=operator.released_at)
+                     hoist_released_s=operator.released_at, transport=None)

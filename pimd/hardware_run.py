@@ -47,7 +47,8 @@ def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | Non
 
 
 def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float, *, endpoints: str | None,
-                 transport: str | None, velocity=(0.0, 0.0, 0.0), sequence=None, status=None) -> dict:
+                 transport: str | None, velocity=(0.0, 0.0, 0.0), sequence=None, status=None,
+                 services=None) -> dict:
     if policy.contract.heights is not None:
         raise PimdError(f"{policy.path}: the policy needs terrain heights, and this run has no perception pipeline")
     eps = read_endpoints(endpoints, robot) if endpoints else None
@@ -58,8 +59,10 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float, *, endpo
     def on_tick(lp: ControlLoop) -> None:
         if sequence is not None:
             sequence(lp)
+        if services is not None:
+            services.on_tick(lp)
         if status is not None:
             status(lp)
 
     asyncio.run(loop.run(int(round(duration_s / policy.contract.dt)), on_tick))
-    return summarize(loop, None, transport=(eps or {}).get("transport") or transport)
+    return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)

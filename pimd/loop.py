@@ -1,7 +1,9 @@
 """The 50 Hz control tick: read -> safety -> observe -> act -> targets -> write."""
 from __future__ import annotations
 
+import asyncio
 import logging
+import signal
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -65,8 +67,10 @@ class ControlLoop:
         self.ticks = 0
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
+        self.last_heights: np.ndarray | None = None  # what the policy saw (recorder)
         self.record_times = False  # benchmarks: keep per-tick compute times
         self.started_at = 0.0
+        self.stop_requested = False
 
     # --- operator inputs --------------------------------------------------------
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
@@ -141,6 +145,7 @@ class ControlLoop:
             h = self.heights.sample()
             self.safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, self.ticks)
             heights = self.contract.heights.encode(h.z, h.base_z)
+            self.last_heights = heights
         if not self.safety.check_finite("observation", obs, self.ticks):
             return None, 0.0
         t0 = time.perf_counter()
@@ -157,8 +162,13 @@ class ControlLoop:
         out of a tick: an unexpected error damps the robot and is logged."""
         self.driver.start()
         self.started_at = self.clock.now()
+        self.stop_requested = False
+        stop_signals = _stop_on_signals(self)
         try:
             for _ in range(ticks):
+                if self.stop_requested:
+                    log.warning("stop requested by signal: damping and exiting")
+                    break
                 try:
                     self.tick()
                 except Exception as e:  # last line of defence: the robot must not go limp
@@ -171,4 +181,23 @@ class ControlLoop:
                     on_tick(self)
                 await self.clock.wait()
         finally:
-            self.driver.stop()
+            stop_signals()
+            self.driver.stop()  # damping kept up by the driver, whatever ended the run
+
+
+def _stop_on_signals(loop: ControlLoop):
+    """SIGTERM (systemctl stop, kill) and SIGINT end the run through the normal exit path, so
+    the driver damps the robot instead of the process dying mid-command. Returns the undo."""
+    aio = asyncio.get_running_loop()
+
+    def request_stop() -> None:
+        loop.stop_requested = True
+
+    installed = []
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            aio.add_signal_handler(sig, request_stop)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+            pass
+    return lambda: [aio.remove_signal_handler(sig) for sig in installed]

@@ -20,10 +20,14 @@ class ElevationMapConfig:
     noise_const_m: float = 0.01  # point std = noise_const + noise_per_m * range
     noise_per_m: float = 0.005
     mahalanobis: float = 2.5  # outlier gate on the innovation
-    outlier_variance: float = 0.0025  # added to a cell per frame that brought it outliers
+    outlier_variance: float = 0.0025  # added to a cell per frame whose measurement was gated out
     time_variance: float = 2e-4  # m^2 per second on every cell
     max_variance: float = 0.01  # above: the cell is invalid
     min_variance: float = 2.5e-5  # floor, so cells keep following the data
+    vertical_spread_m: float = 0.06  # a cell whose points in one frame span more holds a vertical face
+    vertical_band_m: float = 0.03  # ... whose points farther than this from its lowest and highest are dropped
+    face_decay: float = 0.8  # per frame in view, of the face points remembered per cell
+    face_min_points: float = 3.0  # a cell holds a vertical face (a stair edge) with this many
     min_range_m: float = 0.3  # from the sensor
     min_xy_distance_m: float = 0.3  # horizontal distance from the sensor (the robot's own body)
     ground_below_sensor_m: float = 0.5  # ground points only: at least this far below the sensor
@@ -43,9 +47,10 @@ class MapUpdateStats:
     points_in: int = 0
     points_used: int = 0
     cells_updated: int = 0
-    outlier_points: int = 0
+    outlier_cells: int = 0
     drift_m: float = 0.0
     nonfinite_points: int = 0
+    face_points: int = 0
 
 
 @dataclass
@@ -59,6 +64,10 @@ class ElevationMap:
         self.elevation = np.zeros((n, n), dtype=np.float64)
         self.variance = np.full((n, n), np.inf)
         self.time = np.full((n, n), -np.inf)
+        # vertical-face points per cell (decayed count and xy sums): where in the cell the edge is
+        self.face_n = np.zeros((n, n))
+        self.face_x = np.zeros((n, n))
+        self.face_y = np.zeros((n, n))
         self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
         self.t_last: float | None = None
         self.drift_total_m = 0.0
@@ -84,8 +93,10 @@ class ElevationMap:
         self.centre = c
         if (np.abs(d) >= self.n).any():
             self.variance[:] = np.inf
+            self.face_n[:] = 0.0
             return
-        for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf)):
+        for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf),
+                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0)):
             shifted = np.roll(layer, (-int(d[0]), -int(d[1])), axis=(0, 1))
             if d[0] > 0:
                 shifted[-d[0]:, :] = empty
@@ -122,53 +133,81 @@ class ElevationMap:
         if not keep.any():
             return st
         z = pts[keep, 2]
+        xy = pts[keep, :2]
         cell = (ixy[keep, 0] * self.n + ixy[keep, 1]).astype(np.int64)
         vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
-        st.points_used = len(z)
         nn = self.n * self.n
+        # points on vertical faces (stair risers) are not the cell's surface: a cell whose points
+        # span more than vertical_spread keeps only those near its lowest and highest (the treads)
+        lo = np.full(nn, np.inf)
+        hi = np.full(nn, -np.inf)
+        np.minimum.at(lo, cell, z)
+        np.maximum.at(hi, cell, z)
+        lo_p, hi_p = lo[cell], hi[cell]
+        face = ((hi_p - lo_p > c.vertical_spread_m) & (z > lo_p + c.vertical_band_m) & (z < hi_p - c.vertical_band_m))
+        seen = np.zeros(nn, dtype=bool)  # the face memory of cells in view fades; out of view it stays
+        seen[cell] = True
+        for layer in (self.face_n, self.face_x, self.face_y):
+            layer.ravel()[seen] *= c.face_decay
+        if face.any():
+            st.face_points = int(np.count_nonzero(face))
+            fc = cell[face]
+            self.face_n.ravel()[:] += np.bincount(fc, minlength=nn)
+            self.face_x.ravel()[:] += np.bincount(fc, xy[face, 0], nn)
+            self.face_y.ravel()[:] += np.bincount(fc, xy[face, 1], nn)
+            z, cell, vp = z[~face], cell[~face], vp[~face]
+        st.points_used = len(z)
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
-        # drift: the median over confident cells of (this frame's mean - the map), loosely gated;
-        # a median, so that edge cells whose outliers the gate below rejects do not bias it
+        # this frame's measurement per cell: weighted mean; its variance is the mean's plus the
+        # spread of the cell's points (a cell across a stair edge measures a mix, uncertainly)
         w = 1.0 / vp
         wsum = np.bincount(cell, w, nn)
-        seen = wsum > 0
-        zmean = np.divide(np.bincount(cell, w * z, nn), wsum, out=np.zeros(nn), where=seen)
+        upd = wsum > 0
+        ws = wsum[upd]
+        zm = np.bincount(cell, w * z, nn)[upd] / ws
+        spread = np.maximum(np.bincount(cell, w * z * z, nn)[upd] / ws - zm * zm, 0.0)
+        vm = 1.0 / ws + spread
+
+        # drift: the median over confident cells of (measurement - map), loosely gated
+        h, vc = elev[upd], var[upd]
         moved = self._drift_from is None or np.linalg.norm(sensor_m - self._drift_from) >= c.drift_min_motion_m
         if moved:
-            conf = seen & (var <= c.drift_cell_variance) & (np.abs(zmean - elev) <= c.drift_gate_m)
+            conf = (vc <= c.drift_cell_variance) & (np.abs(zm - h) <= c.drift_gate_m)
             if np.count_nonzero(conf) >= c.drift_min_cells:
-                st.drift_m = float(np.clip(np.median(zmean[conf] - elev[conf]), -c.drift_max_m, c.drift_max_m))
+                st.drift_m = float(np.clip(np.median(zm[conf] - h[conf]), -c.drift_max_m, c.drift_max_m))
                 elev += st.drift_m
+                h = h + st.drift_m
                 self.drift_total_m += st.drift_m
                 self._drift_from = np.array(sensor_m, dtype=float)
 
-        # outlier gate per point on the innovation, against the (drift-corrected) cell
-        h, v = elev[cell], var[cell]
-        known = np.isfinite(v)
+        # outlier gate per cell on the innovation; a gated cell grows uncertain instead, so a
+        # lasting change is taken over once it exceeds max_variance
+        fresh = vc > c.max_variance  # invalid cells (too uncertain, never seen) restart from the measurement
         with np.errstate(invalid="ignore"):
-            outlier = known & ((z - h) ** 2 > c.mahalanobis ** 2 * (v + vp))
-        st.outlier_points = int(np.count_nonzero(outlier))
-        if st.outlier_points:
-            hit = np.zeros(nn, dtype=bool)
-            hit[cell[outlier]] = True
-            var[hit] += c.outlier_variance
-        inl = ~outlier
-        wi = np.bincount(cell[inl], w[inl], nn)
-        upd = wi > 0
-        zm = np.bincount(cell[inl], (w * z)[inl], nn)[upd] / wi[upd]
-        vm = 1.0 / wi[upd]
-        vc = var[upd]
-        # invalid cells (too uncertain, or never seen) restart from the measurement
-        fresh = vc > c.max_variance
+            outlier = ~fresh & ((zm - h) ** 2 > c.mahalanobis ** 2 * (vc + vm))
+        st.outlier_cells = int(np.count_nonzero(outlier))
+        idx = np.flatnonzero(upd)
+        var[idx[outlier]] += c.outlier_variance
+        ok = ~outlier
+        idx, zm, vm, vc, h, fresh = idx[ok], zm[ok], vm[ok], vc[ok], h[ok], fresh[ok]
         vk = np.where(fresh, 1.0, vc)
         gain = np.where(fresh, 1.0, vk / (vk + vm))
-        elev[upd] += gain * (zm - elev[upd])
-        var[upd] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
+        elev[idx] = h + gain * (zm - h)
+        var[idx] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
+        upd = idx
         self.time.ravel()[upd] = t
-        st.cells_updated = int(np.count_nonzero(upd))
+        st.cells_updated = len(upd)
         self.frames += 1
         return st
+
+    def faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells holding a vertical face, and the mean xy of its points there (NaN elsewhere)."""
+        mask = self.face_n >= self.cfg.face_min_points
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fx = np.where(mask, self.face_x / self.face_n, np.nan)
+            fy = np.where(mask, self.face_y / self.face_n, np.nan)
+        return mask, fx, fy
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         return np.floor((np.asarray(xy) - self.origin) / self.res).astype(np.int64)

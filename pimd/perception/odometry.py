@@ -66,11 +66,12 @@ def register(kiss, points: np.ndarray) -> np.ndarray:
     return np.array(kiss.last_pose, dtype=np.float64)
 
 
-def deskew(points: np.ndarray, t_ns: np.ndarray, t_ref_ns: int, omega: np.ndarray, vel: np.ndarray) -> np.ndarray:
-    """Points moved to the sensor frame at t_ref for a constant twist (omega, vel, sensor
-    frame) over the frame; first order in omega*dt (a few mrad over 0.1 s)."""
+def deskew(points: np.ndarray, t_ns: np.ndarray, t_ref_ns: int, theta: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    """Points moved to the sensor frame at t_ref: `theta` (n, 3) is each point's rotation from
+    its time to t_ref (integrated gyro, sensor frame), `vel` the sensor velocity (sensor
+    frame, constant over the frame); first order in the rotation (a few mrad per frame)."""
     dt = ((t_ns - t_ref_ns) * 1e-9)[:, None]
-    return points + np.cross(omega, points) * dt + vel * dt
+    return points - np.cross(theta, points) + vel * dt
 
 
 class InlineOdometry:
@@ -248,6 +249,27 @@ class PoseTracker:
 
     def omega_sensor(self) -> np.ndarray:
         return self._omega_s.copy()
+
+    def rotation_to(self, t_ns: np.ndarray, t_ref_ns: int) -> np.ndarray:
+        """Per time in t_ns, the gyro rotation vector from that time to t_ref (sensor frame):
+        the integral of the bias-corrected rate."""
+        if not self._gyro:
+            return np.zeros((len(t_ns), 3))
+        ts = np.array([s.t_ns for s in self._gyro], dtype=np.int64)
+        w = np.array([s.gyro for s in self._gyro]) - self.aligner.gyro_bias
+        first = int(min(t_ns.min(initial=t_ref_ns), t_ref_ns))
+        keep = ts >= first - 10_000_000
+        ts, w = ts[keep], w[keep]
+        if len(ts) == 0:
+            return np.outer((t_ref_ns - t_ns) * 1e-9, self._omega_s)
+        # sample k's rate holds from the previous sample's time to its own (the rate it measured
+        # over that interval); the latest rate is held beyond it up to t_ref
+        grid = np.concatenate([[min(first, ts[0])], ts, [max(t_ref_ns, ts[-1])]])
+        rate = np.vstack([w, w[-1:]])
+        cum = np.vstack([np.zeros(3), np.cumsum(rate * (np.diff(grid) * 1e-9)[:, None], axis=0)])
+        at = np.stack([np.interp(t_ns, grid, cum[:, i]) for i in range(3)], axis=1)
+        ref = np.array([np.interp(t_ref_ns, grid, cum[:, i]) for i in range(3)])
+        return ref - at
 
     def velocity_sensor(self) -> np.ndarray:
         """Sensor velocity in its own frame (for deskewing the next frame)."""

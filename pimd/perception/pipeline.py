@@ -33,7 +33,7 @@ from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
 from pimd.perception.geometry import inv_pose, pose, rot_rpy
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.odometry import InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, deskew
-from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, fill_holes
+from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
 from pimd.robot_config import RobotConfig
@@ -109,7 +109,7 @@ class PerceptionCore:
         self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
         self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
         self.counts = {"frames": 0, "frames_mapped": 0, "frames_before_gravity": 0, "frames_empty": 0,
-                       "frames_dropped": 0, "nonfinite_points": 0, "outlier_points": 0}
+                       "frames_dropped": 0, "nonfinite_points": 0, "outlier_cells": 0, "face_points": 0}
         self.t_map_update = Percentiles()
         self.t_fill = Percentiles()
         self.t_odometry = Percentiles()
@@ -132,7 +132,7 @@ class PerceptionCore:
         if len(pts) < self.cfg.min_frame_points:
             self.counts["frames_empty"] += 1
             return
-        pts = deskew(pts, ts, f.t1_ns, self.tracker.omega_sensor(), self.tracker.velocity_sensor())
+        pts = deskew(pts, ts, f.t1_ns, self.tracker.rotation_to(ts, f.t1_ns), self.tracker.velocity_sensor())
         if len(self.pending) >= self.cfg.max_pending_frames or not self.odometry.submit(f.seq, pts):
             self.counts["frames_dropped"] += 1
             return
@@ -163,11 +163,14 @@ class PerceptionCore:
         t1 = time.perf_counter()
         self.last_map_stats = st
         self.counts["frames_mapped"] += 1
-        self.counts["outlier_points"] += st.outlier_points
+        self.counts["outlier_cells"] += st.outlier_cells
+        self.counts["face_points"] += st.face_points
         centre = tuple(int(v) for v in self.map.cell_of(est.p_mb[:2]))
         s = self.snapshot
         s.elevation = fill_holes(self.map.elevation, self.map.valid, centre, self.cfg.fill, self.map.res)
         s.measured = self.map.valid.copy()
+        face, fx, fy = self.map.faces()
+        s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face & s.measured, fx, fy)
         s.origin = self.map.origin.astype(float)
         s.map_t = t1_ns * 1e-9
         s.frames += 1
@@ -300,16 +303,32 @@ class PerceptionPipeline:
         self.core.poll()
 
     def snapshot(self) -> MapSnapshot | None:
+        """The current snapshot (wire face: views into shared memory, for inspection)."""
         if self.core is not None:
             return self.core.snapshot
-        return self._shared.read() if self._shared is not None else None
+        return self._shared.view() if self._shared is not None else None
 
     def sample(self) -> HeightSample:
         """The 96 heights for the base pose now. Never blocks, never raises on bad data: an
         unusable map shows as a large age_s and a low valid_fraction."""
-        self.last = self.sampler.sample(self.snapshot(), self.now())
+        now = self.now()
+        if self.core is not None:
+            h = self.sampler.sample(self.core.snapshot, now)
+        elif self._shared is not None:
+            h = None
+            for _ in range(3):  # sampled in place; redone if the worker wrote meanwhile
+                seq = self._shared.seq()
+                got = self.sampler.sample(self._shared.view(), now)
+                if self._shared.consistent(seq):
+                    h = got
+                    break
+            if h is None:  # the worker kept writing: the previous heights, a tick older
+                h = self.last if self.last is not None else self.sampler.sample(None, now)
+        else:
+            h = self.sampler.sample(None, now)
+        self.last = h
         self.samples += 1
-        return self.last
+        return h
 
     def healthy(self, h: HeightSample) -> str | None:
         """Why these heights should not be trusted (for safety), or None."""

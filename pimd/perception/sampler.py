@@ -6,6 +6,9 @@ offset rotated by the base yaw. The value is the cell's terrain z in the map fra
 sample also carries the base z in that frame, so `HeightGrid.encode(z, base_z)` gives z
 relative to the base link with the contract's offset, scale and clip.
 
+Cells cut by a stair edge (vertical-face points in them) carry the edge line and the levels
+on both sides (`edge_split`): a sample there takes the level of its side.
+
 Holes are filled on the producer side (`fill_holes`, once per map update, never in the tick)
 by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
 minimum / maximum of the measured cells in a neighbourhood (falling back to the nearest).
@@ -29,7 +32,9 @@ _BIG = 1 << 20
 
 @dataclass(frozen=True)
 class FillConfig:
-    rule: Literal["nearest", "min", "max"] = "nearest"
+    # min by default: holes are mostly occlusion shadows (behind stair edges going down), and
+    # what a ray could not see lies below the surface that hid it
+    rule: Literal["nearest", "min", "max"] = "min"
     radius_m: float = 1.5  # nearest: farthest measured cell used
     neighbourhood_m: float = 0.2  # min / max: half-width of the square neighbourhood
     window_m: float = 2.4  # only the square of this side around the base is filled (the sampler's reach)
@@ -119,6 +124,43 @@ def fill_holes(elevation: np.ndarray, measured: np.ndarray, centre_cell: tuple[i
     return out
 
 
+def edge_split(elevation: np.ndarray, face: np.ndarray, fx: np.ndarray, fy: np.ndarray,
+               reach_cells: int = 3, min_step_m: float = 0.04) -> tuple[np.ndarray, ...]:
+    """For cells cut by a vertical face (a stair edge): the edge line and the levels on both
+    sides, as (nx, ny, d, hi, lo) layers (NaN elsewhere). The line passes through the face
+    points' mean (fx, fy) with its normal (nx, ny) uphill along the elevation gradient; the
+    levels are the cells `reach_cells` away on either side, past the face's spread. The
+    face cells' neighbours get the same line: range noise smears points across the edge."""
+    out = [np.full(elevation.shape, np.nan, dtype=np.float32) for _ in range(5)]
+    i, j = np.nonzero(face)
+    if len(i) == 0:
+        return tuple(out)
+    n0, n1 = elevation.shape
+    e = np.nan_to_num(elevation, nan=0.0)
+    r = reach_cells
+
+    def at(ii, jj):
+        return e[np.clip(ii, 0, n0 - 1), np.clip(jj, 0, n1 - 1)]
+
+    gx = at(i + r, j) - at(i - r, j)
+    gy = at(i, j + r) - at(i, j - r)
+    g = np.hypot(gx, gy)
+    ok = g >= min_step_m
+    i, j, gx, gy, g = i[ok], j[ok], gx[ok], gy[ok], g[ok]
+    nx, ny = gx / g, gy / g
+    oi, oj = np.rint(r * nx).astype(np.intp), np.rint(r * ny).astype(np.intp)
+    vals = (nx, ny, fx[i, j] * nx + fy[i, j] * ny, at(i + oi, j + oj), at(i - oi, j - oj))
+    # the face cells first, then their neighbours that range noise smeared across the edge
+    for di, dj in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+        ti, tj = i + di, j + dj
+        inside = (ti >= 0) & (ti < n0) & (tj >= 0) & (tj < n1)
+        ti, tj = ti[inside], tj[inside]
+        free = np.isnan(out[0][ti, tj])
+        for layer, v in zip(out, vals):
+            layer[ti[free], tj[free]] = v[inside][free]
+    return tuple(out)
+
+
 class HeightSampler:
     """`sample(snapshot, now)` -> HeightSample for the pose propagated to `now`."""
 
@@ -153,6 +195,12 @@ class HeightSampler:
             ic, jc = np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)
             z = np.where(inside, s.elevation[ic, jc], np.nan).astype(np.float64)
             measured = inside & s.measured[ic, jc]
+        nx = s.edge_nx[i, j] if inside.all() else np.where(inside, s.edge_nx[np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)], np.nan)
+        cut = ~np.isnan(nx)
+        if cut.any():  # samples in cells across a stair edge: the level of their side of it
+            ic, jc = i[cut], j[cut]
+            side = x[cut] * nx[cut] + y[cut] * s.edge_ny[ic, jc] - s.edge_d[ic, jc]
+            z[cut] = np.where(side > 0, s.edge_hi[ic, jc], s.edge_lo[ic, jc])
         hole = np.isnan(z)
         if hole.any():
             z[hole] = np.median(z[~hole]) if not hole.all() else pos[2] + self.grid.offset

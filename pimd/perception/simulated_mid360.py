@@ -20,7 +20,7 @@ from pimd.drivers.mujoco_world import TERRAIN_GROUP
 from pimd.errors import ConfigError
 from pimd.perception import livox
 from pimd.perception.frames import ImuSample
-from pimd.perception.geometry import rot_rpy
+from pimd.perception.geometry import rot_rpy, so3_exp
 from pimd.robot_config import SensorMount
 
 log = logging.getLogger("pimd.perception.sim")
@@ -39,6 +39,7 @@ class SimulatedMid360Config:
     range_noise_m: float = 0.02  # std of the range error
     imu_rate_hz: float = 200.0
     max_span_s: float = 0.1  # a longer gap between advance() calls is skipped, not scanned
+    sub_scans: int = 8  # poses interpolated per advance() (a real sensor scans continuously)
     gyro_noise: float = 0.002  # rad/s, std
     acc_noise: float = 0.002  # g, std
     seed: int = 0
@@ -89,17 +90,30 @@ class SimulatedMid360:
         return np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1)
 
     def advance(self, t_ns: int) -> Scan:
-        """Points and IMU samples of (last call, t_ns], all cast from the current pose."""
+        """Points and IMU samples of (last call, t_ns]. The sensor moves while it scans: the
+        span is cut into `sub_scans` pieces, each cast from the pose interpolated between the
+        previous call's and the current one (constant velocity in between)."""
         self._t_ns = max(self._t_ns, t_ns - int(self.cfg.max_span_s * 1e9))
         self._imu_next = max(self._imu_next, self._t_ns)
         dt_ns = t_ns - self._t_ns
         r, p = self.pose()
+        prev = self._prev
         self._motion(t_ns, r, p)
         owed = self.cfg.points_per_s * max(dt_ns, 0) * 1e-9 + self._carry
         n = int(owed)
         self._carry = owed - n
         t_pts = self._t_ns + (np.arange(n, dtype=np.int64) * max(dt_ns, 0)) // max(n, 1)
-        xyz = self._cast(r, p, n)
+        k = self.cfg.sub_scans if prev is not None and prev[0] == self._t_ns and dt_ns > 0 else 1
+        parts = []
+        for i, idx in enumerate(np.array_split(np.arange(n), k)):
+            a = (i + 1) / k  # pose at the end of this piece
+            if k == 1:
+                ri, pi = r, p
+            else:
+                ri = prev[1] @ so3_exp(self._omega * a * dt_ns * 1e-9)
+                pi = prev[2] + a * (p - prev[2])
+            parts.append(self._cast(ri, pi, len(idx)))
+        xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
         imu = self._imu(t_ns, r)
         self._t_ns = t_ns
         return Scan(xyz, t_pts, imu)

@@ -1,27 +1,35 @@
 """What the perception side publishes for the sampler: the hole-filled map window, which
-cells were really measured, the map's time and the latest base pose estimate; in process
-memory (lockstep) or in shared memory under a seqlock (the control process reads it without
-ever waiting: a read that overlaps a write is retried a few times, then the previous copy is
-used)."""
+cells were really measured, where stair edges cut cells, the map's time and the latest base
+pose estimate; in process memory (lockstep) or in shared memory under a seqlock: the control
+process reads it in place without ever waiting, and a read that overlapped a write is retried
+(see SharedSnapshot.consistent)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import shared_memory
 
 import numpy as np
 
-# header doubles: seq, n, resolution, origin x, y, map_t, pose_t, r_mb (9), p_mb (3), omega_b (3), v_m (3),
-# frames, valid_cells
+# header doubles: seq, n, resolution, origin x, y, map_t, pose_t, r_mb (9), p_mb (3), omega_b (3), v_m (3), frames
 _H = 32
 _SEQ, _N, _RES, _OX, _OY, _MAPT, _POSET = range(7)
 _R, _P, _W, _V = slice(7, 16), slice(16, 19), slice(19, 22), slice(22, 25)
-_FRAMES, _VALID = 25, 26
+_FRAMES = 25
+# float32 layers after the header, then the measured flags
+LAYERS = ("elevation", "edge_nx", "edge_ny", "edge_d", "edge_hi", "edge_lo")
 
 
 @dataclass
 class MapSnapshot:
-    elevation: np.ndarray  # (n, n) float32, map-frame z; hole-filled, NaN where nothing could fill
-    measured: np.ndarray  # (n, n) bool: cell holds fused measurements (before filling)
+    """Layers are (n, n), row = x cell, column = y cell, map frame.
+
+    elevation: terrain z, hole-filled, NaN where nothing could fill. In cells cut by a stair
+    edge (edge_nx not NaN) the surface is edge_hi on the side where p . (nx, ny) > edge_d and
+    edge_lo on the other: the edge line from the vertical-face points, the levels from the
+    cells beside it."""
+
+    elevation: np.ndarray
+    measured: np.ndarray  # bool: the cell holds fused measurements (before filling)
     origin: np.ndarray  # (2,) map xy of cell (0, 0)'s corner
     resolution: float
     map_t: float  # s, time of the newest fused frame (-inf: none yet)
@@ -31,6 +39,16 @@ class MapSnapshot:
     omega_b: np.ndarray  # (3,) rad/s, base frame
     v_m: np.ndarray  # (3,) m/s, map frame
     frames: int = 0
+    edge_nx: np.ndarray = field(default=None)
+    edge_ny: np.ndarray = field(default=None)
+    edge_d: np.ndarray = field(default=None)
+    edge_hi: np.ndarray = field(default=None)
+    edge_lo: np.ndarray = field(default=None)
+
+    def __post_init__(self) -> None:
+        for name in LAYERS[1:]:
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(self.elevation.shape, np.nan, dtype=np.float32))
 
     @classmethod
     def empty(cls, n: int, resolution: float) -> "MapSnapshot":
@@ -43,18 +61,20 @@ class SharedSnapshot:
 
     def __init__(self, n: int, name: str | None = None, create: bool = False):
         self.n = n
-        size = _H * 8 + n * n * 4 + n * n
+        cells = n * n
+        size = _H * 8 + len(LAYERS) * cells * 4 + cells
         self.shm = shared_memory.SharedMemory(name=name, create=create, size=size if create else 0)
         buf = self.shm.buf
         self.header = np.ndarray((_H,), dtype=np.float64, buffer=buf)
-        self.elevation = np.ndarray((n, n), dtype=np.float32, buffer=buf, offset=_H * 8)
-        self.measured = np.ndarray((n, n), dtype=np.bool_, buffer=buf, offset=_H * 8 + n * n * 4)
+        self.layers = {name: np.ndarray((n, n), dtype=np.float32, buffer=buf, offset=_H * 8 + k * cells * 4)
+                       for k, name in enumerate(LAYERS)}
+        self.measured = np.ndarray((n, n), dtype=np.bool_, buffer=buf, offset=_H * 8 + len(LAYERS) * cells * 4)
         if create:
             self.header[:] = 0.0
             self.header[_N] = n
             self.header[_MAPT] = self.header[_POSET] = -np.inf
-            self.elevation[:] = np.nan
-        self._last: MapSnapshot | None = None
+            for layer in self.layers.values():
+                layer[:] = np.nan
         self.torn_reads = 0
 
     @property
@@ -69,7 +89,8 @@ class SharedSnapshot:
 
     def write_map(self, s: MapSnapshot) -> None:
         self._begin()
-        self.elevation[:] = s.elevation
+        for name, layer in self.layers.items():
+            layer[:] = getattr(s, name)
         self.measured[:] = s.measured
         h = self.header
         h[_RES], h[_OX], h[_OY], h[_MAPT], h[_FRAMES] = s.resolution, s.origin[0], s.origin[1], s.map_t, s.frames
@@ -87,31 +108,27 @@ class SharedSnapshot:
         h[_R] = s.r_mb.ravel()
         h[_P], h[_W], h[_V] = s.p_mb, s.omega_b, s.v_m
 
-    def read(self, tries: int = 4) -> MapSnapshot | None:
-        """A consistent copy (the map arrays only when a new map was written), or the previous
-        copy if the writer kept overlapping."""
+    def seq(self) -> float:
+        return float(self.header[_SEQ])
+
+    def view(self) -> MapSnapshot:
+        """The snapshot in place: layers are views into shared memory (the writer may change
+        them underneath: check `consistent(seq)` after using them)."""
         h = self.header
-        last = self._last
-        for _ in range(tries):
-            s0 = h[_SEQ]
-            if int(s0) % 2:
-                continue
-            frames = int(h[_FRAMES])
-            if last is not None and last.frames == frames:
-                elev, meas = last.elevation, last.measured
-            else:
-                elev, meas = self.elevation.copy(), self.measured.copy()
-            snap = MapSnapshot(elev, meas, h[_OX:_OY + 1].copy(), float(h[_RES]), float(h[_MAPT]), float(h[_POSET]),
-                               h[_R].reshape(3, 3).copy(), h[_P].copy(), h[_W].copy(), h[_V].copy(), frames)
-            if h[_SEQ] == s0:
-                self._last = snap
-                return snap
-        self.torn_reads += 1
-        return last
+        return MapSnapshot(self.layers["elevation"], self.measured, h[_OX:_OY + 1].copy(), float(h[_RES]),
+                           float(h[_MAPT]), float(h[_POSET]), h[_R].reshape(3, 3).copy(), h[_P].copy(), h[_W].copy(),
+                           h[_V].copy(), int(h[_FRAMES]), *(self.layers[k] for k in LAYERS[1:]))
+
+    def consistent(self, seq_before: float) -> bool:
+        """True when no write began or ended since seq_before was read (and none was running)."""
+        ok = int(seq_before) % 2 == 0 and self.header[_SEQ] == seq_before
+        if not ok:
+            self.torn_reads += 1
+        return ok
 
     def close(self, unlink: bool = False) -> None:
         # drop the numpy views first: shared memory cannot close while they are exported
-        del self.header, self.elevation, self.measured
+        del self.header, self.layers, self.measured
         self.shm.close()
         if unlink:
             self.shm.unlink()
