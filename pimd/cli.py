@@ -23,7 +23,8 @@ def parser() -> OneLineParser:
     p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
     p.add_argument("--sequence", help="scripted requests, e.g. stand@0.5,walk@6,damp@20 (seconds from start)")
     p.add_argument("--terrain", default="flat", help="emulated terrain (flat, stairs_up, stairs_down, platform, gap, slope, mixed)")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds to run (robot time)")
+    p.add_argument("--duration", type=float,
+                   help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
     p.add_argument("--backend", choices=("onnx", "torchscript"), help="policy runtime (default from the file suffix)")
     p.add_argument("--vx", type=float, default=0.0, help="forward velocity command, m/s")
@@ -90,7 +91,7 @@ def run(args) -> int:
     from pimd.terrain import make_terrain
 
     robot = load_robot_config(args.robot, args.variant)
-    if args.duration <= 0:
+    if args.duration is not None and args.duration <= 0:
         raise PimdError(f"--duration must be positive, got {args.duration}")
     if args.emulate and args.endpoints:
         raise PimdError("--emulate and --endpoints exclude each other")
@@ -104,7 +105,7 @@ def run(args) -> int:
         if args.emulate:
             from pimd.emulated_run import run_emulated
 
-            result = run_emulated(robot, terrain, policy, args.duration, velocity=(args.vx, args.vy, args.wz),
+            result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=(args.vx, args.vy, args.wz),
                                   realtime=args.realtime, status=status, sequence=sequence, services=services)
         else:
             from pimd.hardware_run import run_hardware

@@ -46,7 +46,7 @@ def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | Non
     return getattr(importlib.import_module(module), factory)(robot, endpoints)
 
 
-def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float, *, endpoints: str | None,
+def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *, endpoints: str | None,
                  transport: str | None, velocity=(0.0, 0.0, 0.0), sequence=None, status=None,
                  services=None) -> dict:
     if policy.contract.heights is not None:
@@ -64,5 +64,6 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float, *, endpo
         if status is not None:
             status(lp)
 
-    asyncio.run(loop.run(int(round(duration_s / policy.contract.dt)), on_tick))
+    ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
+    asyncio.run(loop.run(ticks, on_tick))
     return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import signal
 import time
@@ -157,15 +158,15 @@ class ControlLoop:
         return self.actions.targets(raw), t_inf
 
     # --- running ----------------------------------------------------------------
-    async def run(self, ticks: int, on_tick=None) -> None:
-        """Run `ticks` ticks; `on_tick(loop)` after each (scripts, status line). Never raises
+    async def run(self, ticks: int | None, on_tick=None) -> None:
+        """Run `ticks` ticks (None: until a stop signal); `on_tick(loop)` after each (scripts, status line). Never raises
         out of a tick: an unexpected error damps the robot and is logged."""
         self.driver.start()
         self.started_at = self.clock.now()
         self.stop_requested = False
         stop_signals = _stop_on_signals(self)
         try:
-            for _ in range(ticks):
+            for _ in itertools.repeat(None) if ticks is None else range(ticks):
                 if self.stop_requested:
                     log.warning("stop requested by signal: damping and exiting")
                     break

@@ -121,20 +121,21 @@ class ElevationMap:
         st = MapUpdateStats(points_in=len(points_m))
         self.age(t)
         pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-        finite = np.isfinite(pts).all(axis=1)
-        st.nonfinite_points = int(len(pts) - np.count_nonzero(finite))
         rel = pts - sensor_m
         rng = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-        ixy = np.floor((pts[:, :2] - self.origin) / self.res)
+        finite = np.isfinite(rng)  # NaN or inf in any coordinate
+        st.nonfinite_points = int(len(pts) - np.count_nonzero(finite))
+        o = self.origin
+        ix = np.floor((pts[:, 0] - o[0]) / self.res)
+        iy = np.floor((pts[:, 1] - o[1]) / self.res)
         with np.errstate(invalid="ignore"):
-            keep = (finite & (rng >= c.min_range_m) & (np.hypot(rel[:, 0], rel[:, 1]) >= c.min_xy_distance_m)
-                    & (rel[:, 2] <= -c.ground_below_sensor_m)
-                    & (ixy >= 0).all(axis=1) & (ixy < self.n).all(axis=1))
+            keep = (finite & (rng >= c.min_range_m) & (rel[:, 0] ** 2 + rel[:, 1] ** 2 >= c.min_xy_distance_m ** 2)
+                    & (rel[:, 2] <= -c.ground_below_sensor_m) & (ix >= 0) & (ix < self.n) & (iy >= 0) & (iy < self.n))
         if not keep.any():
             return st
         z = pts[keep, 2]
         xy = pts[keep, :2]
-        cell = (ixy[keep, 0] * self.n + ixy[keep, 1]).astype(np.int64)
+        cell = (ix[keep] * self.n + iy[keep]).astype(np.int64)
         vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
         nn = self.n * self.n
         # points on vertical faces (stair risers) are not the cell's surface: a cell whose points

@@ -167,12 +167,12 @@ class HeightSampler:
     def __init__(self, grid: HeightGrid, cfg: SamplerConfig | None = None):
         self.grid = grid
         self.cfg = cfg or SamplerConfig()
-        pts = grid.points()
-        self.px, self.py = pts[:, 0].copy(), pts[:, 1].copy()
-        self.n = len(pts)
+        self.pts = grid.points()  # (n, 2)
+        self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
+        # a tick-time path: few numpy calls on 96 values, flat gathers, no copies of the map
         c = self.cfg
         if s is None or not math.isfinite(s.pose_t):
             return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
@@ -182,25 +182,24 @@ class HeightSampler:
         yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2] @ s.omega_b) * dt
         pos = s.p_mb + s.v_m * dt
         cy, sy = math.cos(yaw), math.sin(yaw)
-        x = pos[0] + cy * self.px - sy * self.py
-        y = pos[1] + sy * self.px + cy * self.py
+        xy = self.pts @ np.array([[cy, sy], [-sy, cy]]) + pos[:2]
         n = s.elevation.shape[0]
-        i = np.floor((x - s.origin[0]) / s.resolution).astype(np.intp)
-        j = np.floor((y - s.origin[1]) / s.resolution).astype(np.intp)
-        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-        if inside.all():
-            z = s.elevation[i, j].astype(np.float64)
-            measured = s.measured[i, j]
-        else:
-            ic, jc = np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)
-            z = np.where(inside, s.elevation[ic, jc], np.nan).astype(np.float64)
-            measured = inside & s.measured[ic, jc]
-        nx = s.edge_nx[i, j] if inside.all() else np.where(inside, s.edge_nx[np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)], np.nan)
+        ij = np.floor((xy - s.origin) * (1.0 / s.resolution)).astype(np.intp)
+        inside = ((ij >= 0) & (ij < n)).all(axis=1)
+        flat = np.clip(ij, 0, n - 1) @ np.array([n, 1])
+        z = s.elevation.ravel()[flat].astype(np.float64)
+        measured = s.measured.ravel()[flat]
+        nx = s.edge_nx.ravel()[flat]
+        all_in = inside.all()
+        if not all_in:
+            z[~inside] = np.nan
+            measured = measured & inside
+            nx = np.where(inside, nx, np.nan)
         cut = ~np.isnan(nx)
         if cut.any():  # samples in cells across a stair edge: the level of their side of it
-            ic, jc = i[cut], j[cut]
-            side = x[cut] * nx[cut] + y[cut] * s.edge_ny[ic, jc] - s.edge_d[ic, jc]
-            z[cut] = np.where(side > 0, s.edge_hi[ic, jc], s.edge_lo[ic, jc])
+            fc = flat[cut]
+            side = xy[cut, 0] * nx[cut] + xy[cut, 1] * s.edge_ny.ravel()[fc] - s.edge_d.ravel()[fc]
+            z[cut] = np.where(side > 0, s.edge_hi.ravel()[fc], s.edge_lo.ravel()[fc])
         hole = np.isnan(z)
         if hole.any():
             z[hole] = np.median(z[~hole]) if not hole.all() else pos[2] + self.grid.offset
