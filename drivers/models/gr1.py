@@ -1,6 +1,7 @@
 """Approximate Fourier GR-1 models (T1, T2) with the serial ankle, from one source.
 
-Run `python -m pimd.drivers.models.gr1` to rewrite config/models/gr1_t1.xml and gr1_t2.xml.
+Run `python -m pimd.drivers.models.gr1` to rewrite config/models/gr1_t1.xml and gr1_t2.xml, and
+their closed-chain-ankle twins gr1_t{1,2}_closed.xml (drivers/models/gr1_closed.py).
 Figures: /work/shared/facts/fourier-gr1.md. The ankle is pitch (y) then roll (x), both
 actuated directly, their axes meeting at the ankle centre (as in the public models).
 """
@@ -183,8 +184,11 @@ def build(v: Variant) -> Robot:
 
 
 def main() -> None:
+    from pimd.drivers.models.gr1_closed import write_closed  # it builds on this module
+
     for v in VARIANTS.values():
         print(write(build(v), f"{v.name}.xml"))
+        print(write_closed(v))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pimd.drivers.models import gr1, h1
+from pimd.drivers.models import gr1, gr1_closed, h1
 from pimd.drivers.models.mjcf import models_dir, to_mjcf
 from pimd.drivers.mujoco_world import build_world, bundled_model, spawn_height, spawn_qpos
 from pimd.errors import ConfigError
@@ -134,8 +134,10 @@ def test_gr1_limits_efforts_and_imu(name: str) -> None:
 
 def test_checked_in_models_match_the_generators() -> None:
     robots = {"h1.xml": h1.build(), **{f"{v.name}.xml": gr1.build(v) for v in gr1.VARIANTS.values()}}
-    for filename, robot in robots.items():
-        assert (models_dir() / filename).read_text() == to_mjcf(robot), f"{filename}: rerun the generator"
+    texts = {name: to_mjcf(robot) for name, robot in robots.items()}
+    texts.update({f"{v.name}_closed.xml": gr1_closed.to_closed_mjcf(v) for v in gr1.VARIANTS.values()})
+    for filename, text in texts.items():
+        assert (models_dir() / filename).read_text() == text, f"{filename}: rerun the generator"
 
 
 def test_world_builder_errors(tmp_path: Path) -> None:
