@@ -2,7 +2,8 @@
 OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
 
   pimd-train --robot h1|gr1 [--iterations N] [--num-envs N] [--out DIR] [--resume CKPT]
-             [--terrain flat|curriculum] [--seed S] [--threads N] [--shadow-him]
+             [--terrain flat|curriculum] [--gains policy|stand] [--seed S] [--threads N] [--shadow-him]
+             [--time-limit MIN]
 Exit 0 on success, 2 on bad input (one line on stderr)."""
 from __future__ import annotations
 
@@ -25,8 +26,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/pim", help="output folder (default runs/pim)")
     p.add_argument("--resume", metavar="CKPT", help="continue a run exactly from its checkpoint")
     p.add_argument("--terrain", choices=("flat", "curriculum"), default="flat", help="terrain (default flat)")
+    p.add_argument("--gains", choices=("policy", "stand"), default="policy",
+                   help="PD gains trained with and written into the contract: the config's policy gains "
+                        "(default) or its stiffer stand gains")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="physics threads and torch threads (default 2)")
+    p.add_argument("--time-limit", type=float, metavar="MIN", help="stop (and save) after this many minutes")
     p.add_argument("--save-interval", type=int, default=100, help="iterations between checkpoints (default 100)")
     p.add_argument("--shadow-him", action="store_true",
                    help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
@@ -47,14 +52,14 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")
         if args.num_envs < 4:
             raise PimdError(f"--num-envs {args.num_envs}: needs at least 4 (PPO splits the batch into 4 minibatches)")
-        cfg = TrainConfig(robot=args.robot, variant=args.variant, iterations=args.iterations, seed=args.seed,
+        cfg = TrainConfig(robot=args.robot, variant=args.variant, gains=args.gains, iterations=args.iterations, seed=args.seed,
                           save_interval=args.save_interval, torch_threads=args.threads,
                           estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),
                           env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
                                                   nthread=args.threads))
         runner = Runner(cfg, args.out, log=not args.quiet)
     try:
-        path = runner.learn(args.iterations)
+        path = runner.learn(args.iterations, None if args.time_limit is None else args.time_limit * 60)
     finally:
         runner.close()
     print(f"wrote {path} (iteration {runner.iteration}, log {runner.out / 'log.csv'})")

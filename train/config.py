@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from pimd.train.rewards import REWARD_WEIGHTS
 
@@ -27,7 +28,8 @@ class RandomizationConfig:
     push_force: float = 150.0  # N, horizontal, on the base
     push_duration_s: Range = (0.1, 0.3)
     delay_substeps: tuple[int, int] = (0, 5)  # physics steps (2 ms) the new targets wait
-    joint_noise: float = 0.05  # rad, initial pose spread
+    joint_noise: float = 0.02  # rad, initial pose spread
+    init_velocity: float = 0.0  # m/s, initial planar base velocity spread
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,9 @@ class EstimatorConfig:
 class TrainConfig:
     robot: str = "gr1"
     variant: str | None = None
+    # PD gains the policy is trained with and its contract carries: the config's policy gains, or
+    # its (stiffer) stand gains, with which the robot can stand before it has learnt to balance
+    gains: Literal["policy", "stand"] = "policy"
     iterations: int = 1500
     seed: int = 0
     action_curriculum_iters: int = 500  # arm and waist ranges widen from 0 to full over these

@@ -208,7 +208,7 @@ class TrainEnv:
         qpos[:, 3:7] = quat_yaw_mul(yaw, w.qpos0[3:7])
         qpos[:, w.qpos_adr] += rng.uniform(-rc.joint_noise, rc.joint_noise, (k, w.model.nu))
         qvel = np.zeros((k, w.model.nv))
-        qvel[:, :2] = rng.uniform(-0.2, 0.2, (k, 2))
+        qvel[:, :2] = rng.uniform(-rc.init_velocity, rc.init_velocity, (k, 2))
         self.backend.reset(idx, qpos, qvel)
         self.origin[idx] = qpos[:, :2]
         self.friction[idx] = rng.uniform(*rc.friction, k)

@@ -61,7 +61,7 @@ class Runner:
         torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
         torch.manual_seed(cfg.seed)
         robot = load_robot_config(cfg.robot, cfg.variant)
-        self.contract = PolicyContract.for_robot(robot, "pim")
+        self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
         terrain = build_terrain_world(cfg.env.terrain, levels=cfg.env.terrain_levels)
         self.world = build_train_world(robot, terrain, self.contract, timestep=cfg.env.physics_dt)
         self.env = TrainEnv(self.world, cfg.env, seed=cfg.seed)
@@ -144,8 +144,10 @@ class Runner:
         return row
 
     # --- the loop, logs, checkpoints --------------------------------------------------------
-    def learn(self, iterations: int) -> Path:
+    def learn(self, iterations: int, time_limit_s: float | None = None) -> Path:
+        """Run `iterations` more iterations, or stop after the one that passes `time_limit_s` of wall time."""
         self.out.mkdir(parents=True, exist_ok=True)
+        start = time.perf_counter()
         log_path = self.out / "log.csv"
         new = not log_path.exists() or self.iteration == 0
         with open(log_path, "w" if new else "a", newline="") as f:
@@ -162,6 +164,8 @@ class Runner:
                     self._progress(row, end)
                 if self.cfg.save_interval > 0 and self.iteration % self.cfg.save_interval == 0:
                     self.save(self.out / f"model_{self.iteration}.pt")
+                if time_limit_s is not None and time.perf_counter() - start >= time_limit_s:
+                    break
         return self.save(self.out / "model_last.pt")
 
     def _progress(self, r: dict, end: int) -> None:

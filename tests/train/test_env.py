@@ -129,3 +129,14 @@ def test_curriculum_tiles_and_heightmap():
     gid = np.array([-1], dtype=np.int32)
     dist = mujoco.mj_ray(w.model, d, pt, np.array([0.0, 0.0, -1.0]), np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8), 1, -1, gid)
     assert 5.0 - dist == pytest.approx(float(hm.height(pt[:1], pt[1:2])[0]), abs=1e-6)
+
+
+def test_stand_gains_go_into_the_world_and_the_contract():
+    from pimd.contract import PolicyContract
+    cfg = load_robot_config("gr1")
+    c = PolicyContract.for_robot(cfg, "pim", gains="stand")
+    w = build_train_world(cfg, build_terrain_world("flat"), c)
+    pa = w.policy_act
+    assert np.allclose(w.kp[pa], [cfg.stand.kp[j] for j in c.joint_names])
+    assert np.allclose(w.kd[pa], [cfg.stand.kd[j] for j in c.joint_names])
+    assert tuple(w.kp[pa]) == c.kp
