@@ -30,8 +30,8 @@ from pimd.drivers.models.mjcf import ARMATURE, models_dir, to_mjcf
 
 CRANK_MASS = 0.05  # kg each, taken out of the shank (the motors sit in it): leg mass unchanged
 CRANK_RANGE_MARGIN = 0.05  # rad beyond the motor angles of the ankle's joint-limit box
-# Near-hard rods: constraint time constant 2 physics steps, impedance 0.9999, so the loop stays
-# closed to ~1e-7 m under standing loads (MuJoCo's default softness stretches a rod ~1 mm).
+# Near-hard rods: time constant 2 physics steps (the least MuJoCo allows), impedance 0.9999 (its
+# maximum). Measured standing: rods within 2e-7 m; with MuJoCo's default softness 0.8 mm, 1e-2 rad.
 ROD_SOLREF = (0.004, 1.0)
 ROD_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
 ANKLE_DROP = 0.34  # m, shank joint to ankle centre (gr1._leg)

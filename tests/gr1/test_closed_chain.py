@@ -28,7 +28,7 @@ from pimd.terrain import make_terrain
 VARIANTS = ("T1", "T2")
 MOTORS = tuple(ANKLE_MOTORS[j] for j in ANKLE_JOINTS)  # l upper, l lower, r upper, r lower
 ANKLE_TOL = 1e-4  # rad: MuJoCo's passive ankle vs the Pinocchio mapping
-ROD_TOL = 1e-6  # m: rod length error (equality constraint violation)
+ROD_TOL = 3e-6  # m: rod length error (equality constraint violation); measured <= 1e-6
 SWEEP_SPEED = 2.0  # rad/s of motor angle between grid points
 
 
@@ -201,7 +201,7 @@ def test_emulated_gr1_stands_and_moves_on_the_closed_model(variant: str) -> None
     run("move", int(4.0 / tick), moving)
     assert emu.base_height_above_terrain() > 0.8 and emu.tilt() < 0.1
     assert max(worst.values()) < ANKLE_TOL, f"driver's ankle vs MuJoCo's passive ankle (rad): {worst}"
-    assert worst_rod < 1e-5
+    assert worst_rod < ROD_TOL, f"rods stretched {worst_rod:.2e} m"
 
 
 def test_closed_chain_emulator_errors() -> None:
