@@ -192,7 +192,7 @@ def wire(seconds: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds-wire", type=float, default=12.0)
-    ap.add_argument("--fill", default="nearest", choices=("nearest", "min", "max"))
+    ap.add_argument("--fill", default="min", choices=("nearest", "min", "max"))
     ap.add_argument("--skip-wire", action="store_true")
     ap.add_argument("--bare", action="store_true", help="accuracy on the course without the hall's walls")
     ap.add_argument("--json", action="store_true")

@@ -20,6 +20,7 @@ import numpy as np
 
 from pimd.perception.frames import ImuSample
 from pimd.perception.geometry import gravity_frame, inv_pose, pose, so3_exp
+from pimd.perception.livox import G
 
 log = logging.getLogger("pimd.perception.odometry")
 
@@ -193,6 +194,7 @@ class GravityAligner:
         self._gyro: list[np.ndarray] = []
         self.r_map_s0: np.ndarray | None = None  # map <- S0
         self.gyro_bias = np.zeros(3)
+        self.mean_acc = np.array([0.0, 0.0, 1.0])
 
     @property
     def done(self) -> bool:
@@ -204,7 +206,7 @@ class GravityAligner:
         self._acc.append(s.acc)
         self._gyro.append(s.gyro)
         if len(self._acc) >= self.n:
-            acc = np.mean(self._acc, axis=0)
+            acc = self.mean_acc = np.mean(self._acc, axis=0)
             self.r_map_s0 = gravity_frame(acc)  # specific force at rest points up
             self.gyro_bias = np.mean(self._gyro, axis=0)
 
@@ -216,6 +218,67 @@ class PoseEstimate:
     p_mb: np.ndarray  # base position in the map
     omega_b: np.ndarray  # base angular rate, base frame (rad/s)
     v_m: np.ndarray  # base velocity, map frame (m/s)
+
+
+class PositionFilter:
+    """Sensor position and velocity in the map frame: a Kalman filter per axis driven by the
+    accelerometer (gravity removed) at IMU rate and corrected by LiDAR positions. Those come
+    late (KISS-ICP takes tens of ms): the filter steps back to the LiDAR time, corrects, and
+    replays the IMU since. It smooths KISS-ICP's frame-to-frame jitter with the IMU's motion."""
+
+    def __init__(self, meas_std: tuple[float, float, float] = (0.03, 0.03, 0.02), acc_std: float = 1.0,
+                 history: int = 200):
+        self.r = np.asarray(meas_std, dtype=float) ** 2
+        self.q = acc_std ** 2
+        self.t: int | None = None
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.cov = np.zeros((3, 3))  # per axis: P00, P01, P11
+        self._hist: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=history)
+
+    @property
+    def ready(self) -> bool:
+        return self.t is not None
+
+    def _step(self, dt: float, a: np.ndarray) -> None:
+        p00, p01, p11 = self.cov
+        q = self.q
+        self.p = self.p + self.v * dt + 0.5 * a * dt * dt
+        self.v = self.v + a * dt
+        self.cov = np.array([p00 + 2 * dt * p01 + dt * dt * p11 + q * dt ** 4 / 4,
+                             p01 + dt * p11 + q * dt ** 3 / 2, p11 + q * dt * dt])
+
+    def predict(self, t_ns: int, a_m: np.ndarray) -> None:
+        if self.t is None or t_ns <= self.t:
+            return
+        self._step((t_ns - self.t) * 1e-9, a_m)
+        self.t = t_ns
+        self._hist.append((t_ns, self.p.copy(), self.v.copy(), self.cov.copy(), np.asarray(a_m, dtype=float)))
+
+    def correct(self, t_ns: int, p_meas: np.ndarray) -> np.ndarray:
+        """Fold in a position measured at t_ns (at or before now); the position at t_ns."""
+        if self.t is None:
+            self.t, self.p, self.v = t_ns, np.array(p_meas, dtype=float), np.zeros(3)
+            self.cov = np.array([self.r, np.zeros(3), np.full(3, 1.0)])
+            return self.p.copy()
+        later = [h for h in self._hist if h[0] > t_ns]
+        before = [h for h in self._hist if h[0] <= t_ns]
+        if before:  # back to the last state at or before the measurement
+            self.t, self.p, self.v, self.cov = before[-1][0], before[-1][1].copy(), before[-1][2].copy(), before[-1][3].copy()
+        if later and t_ns > self.t:  # up to the measurement time with the acceleration of that step
+            self._step((t_ns - self.t) * 1e-9, later[0][4])
+            self.t = t_ns
+        p00, p01, p11 = self.cov
+        k0, k1 = p00 / (p00 + self.r), p01 / (p00 + self.r)
+        innov = np.asarray(p_meas, dtype=float) - self.p
+        self.p = self.p + k0 * innov
+        self.v = self.v + k1 * innov
+        self.cov = np.array([p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01])
+        at_meas = self.p.copy()
+        self._hist = deque(before, maxlen=self._hist.maxlen)
+        for t, _, _, _, a in later:  # replay the IMU since
+            self.predict(t, a)
+        return at_meas
 
 
 class PoseTracker:
@@ -234,6 +297,8 @@ class PoseTracker:
         self._t_prop: int | None = None
         self._r_prop = np.eye(3)
         self._omega_s = np.zeros(3)
+        self.position = PositionFilter()
+        self._g = 1.0  # accelerometer reading at rest (g), from the alignment
 
     @property
     def ready(self) -> bool:
@@ -241,11 +306,15 @@ class PoseTracker:
 
     def on_imu(self, s: ImuSample) -> None:
         self.aligner.add(s)
+        if self.aligner.done and self._g == 1.0:
+            self._g = float(np.linalg.norm(self.aligner.mean_acc))
         self._gyro.append(s)
         self._omega_s = s.gyro - self.aligner.gyro_bias
         if self._t_prop is not None and s.t_ns > self._t_prop:
             self._r_prop = self._r_prop @ so3_exp(self._omega_s * (s.t_ns - self._t_prop) * 1e-9)
             self._t_prop = s.t_ns
+            acc_m = (self._r_prop @ s.acc - (0.0, 0.0, self._g)) * G
+            self.position.predict(s.t_ns, acc_m)
 
     def omega_sensor(self) -> np.ndarray:
         return self._omega_s.copy()
@@ -278,10 +347,12 @@ class PoseTracker:
         return self.lidar[1][:3, :3].T @ self.v_m
 
     def on_lidar(self, t_ns: int, t_s0_s: np.ndarray) -> None:
+        """A LiDAR pose (KISS-ICP, S0 frame) for time t_ns; `lidar` keeps it in the map frame
+        with the filtered position."""
         t_ms = pose(self.aligner.r_map_s0, np.zeros(3)) @ t_s0_s
+        t_ms[:3, 3] = self.position.correct(t_ns, t_ms[:3, 3])
         self._prev_lidar, self.lidar = self.lidar, (t_ns, t_ms)
-        if self._prev_lidar is not None and t_ns > self._prev_lidar[0]:
-            self.v_m = (t_ms[:3, 3] - self._prev_lidar[1][:3, 3]) / ((t_ns - self._prev_lidar[0]) * 1e-9)
+        self.v_m = self.position.v.copy()
         # re-propagate from the new LiDAR pose with the gyro samples after it
         r, t_prev = t_ms[:3, :3].copy(), t_ns
         for s in self._gyro:
@@ -295,11 +366,9 @@ class PoseTracker:
         if not self.ready:
             return None
         t_l, t_ms = self.lidar
-        p_s = t_ms[:3, 3] + self.v_m * (self._t_prop - t_l) * 1e-9
+        p_s = self.position.p + self.position.v * (self._t_prop - self.position.t) * 1e-9
+        self.v_m = self.position.v.copy()
         t_ms_now = pose(self._r_prop, p_s)
         t_mb = t_ms_now @ self.t_sb
         omega_b = self.r_bs @ self._omega_s
         return PoseEstimate(self._t_prop, t_mb[:3, :3], t_mb[:3, 3], omega_b, self.v_m.copy())
-
-    def map_from_sensor_at(self, t_s0_s: np.ndarray) -> np.ndarray:
-        return pose(self.aligner.r_map_s0, np.zeros(3)) @ t_s0_s

@@ -148,7 +148,7 @@ class PerceptionCore:
             t1_ns, pts, ready_wall = item
             self.t_odometry.add(took)
             self.tracker.on_lidar(t1_ns, t_s0_s)
-            self._map(t1_ns, pts, self.tracker.map_from_sensor_at(t_s0_s))
+            self._map(t1_ns, pts, self.tracker.lidar[1])
             self.t_end_to_end.add(time.monotonic() - ready_wall)
             changed = True
         self._pose()

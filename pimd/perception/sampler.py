@@ -177,34 +177,39 @@ class HeightSampler:
         if s is None or not math.isfinite(s.pose_t):
             return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
         dt = min(max(now - s.pose_t, 0.0), c.max_extrapolation_s)
-        r = s.r_mb
+        r, w, v, p = s.r_mb, s.omega_b, s.v_m, s.p_mb
         # yaw after propagating with the gyro: d(yaw)/dt = z row of R applied to omega
-        yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2] @ s.omega_b) * dt
-        pos = s.p_mb + s.v_m * dt
+        yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2, 0] * w[0] + r[2, 1] * w[1] + r[2, 2] * w[2]) * dt
+        px, py, pz = float(p[0] + v[0] * dt), float(p[1] + v[1] * dt), float(p[2] + v[2] * dt)
         cy, sy = math.cos(yaw), math.sin(yaw)
-        xy = self.pts @ np.array([[cy, sy], [-sy, cy]]) + pos[:2]
+        inv = 1.0 / s.resolution
+        # cell coordinates of the points, straight from the rotation: (pts R^T + pos - origin) / res
+        rot = np.array([[cy * inv, sy * inv], [-sy * inv, cy * inv]])
+        cij = self.pts @ rot + ((px - s.origin[0]) * inv, (py - s.origin[1]) * inv)
+        ij = np.floor(cij).astype(np.intp)
         n = s.elevation.shape[0]
-        ij = np.floor((xy - s.origin) * (1.0 / s.resolution)).astype(np.intp)
-        inside = ((ij >= 0) & (ij < n)).all(axis=1)
-        flat = np.clip(ij, 0, n - 1) @ np.array([n, 1])
-        z = s.elevation.ravel()[flat].astype(np.float64)
+        inside = None if 0 <= ij.min() and ij.max() < n else ((ij >= 0) & (ij < n)).all(axis=1)
+        flat = ij @ (n, 1) if inside is None else np.clip(ij, 0, n - 1) @ (n, 1)
+        z = s.elevation.ravel()[flat]
         measured = s.measured.ravel()[flat]
         nx = s.edge_nx.ravel()[flat]
-        all_in = inside.all()
-        if not all_in:
-            z[~inside] = np.nan
+        if inside is not None:  # part of the grid off the map (a fresh map, a far jump)
+            z = np.where(inside, z, np.nan)
             measured = measured & inside
             nx = np.where(inside, nx, np.nan)
-        cut = ~np.isnan(nx)
-        if cut.any():  # samples in cells across a stair edge: the level of their side of it
+        cut = nx == nx  # not NaN: samples in cells across a stair edge take the level of their side
+        if np.count_nonzero(cut):
             fc = flat[cut]
-            side = xy[cut, 0] * nx[cut] + xy[cut, 1] * s.edge_ny.ravel()[fc] - s.edge_d.ravel()[fc]
+            xy = (cij[cut] * s.resolution) + s.origin
+            side = xy[:, 0] * nx[cut] + xy[:, 1] * s.edge_ny.ravel()[fc] - s.edge_d.ravel()[fc]
+            z = z.copy()
             z[cut] = np.where(side > 0, s.edge_hi.ravel()[fc], s.edge_lo.ravel()[fc])
-        hole = np.isnan(z)
-        if hole.any():
-            z[hole] = np.median(z[~hole]) if not hole.all() else pos[2] + self.grid.offset
+        hole = z != z
+        if np.count_nonzero(hole):
+            z = z.copy()
+            z[hole] = np.median(z[~hole]) if not hole.all() else pz + self.grid.offset
         age = now - min(s.map_t, s.pose_t)
-        valid = float(np.count_nonzero(measured)) / self.n
+        valid = np.count_nonzero(measured) / self.n
         if now - s.pose_t > c.pose_timeout_s:
             valid = 0.0
-        return HeightSample(z=z, base_z=float(pos[2]), age_s=age, valid_fraction=valid)
+        return HeightSample(z=z.astype(np.float64), base_z=pz, age_s=age, valid_fraction=float(valid))

@@ -27,7 +27,7 @@ def test_flat_cloud_reaches_its_height_and_variance_shrinks():
     v1 = np.median(m.variance[m.valid])
     for k in range(1, 6):
         st = m.update(cloud(lambda x, y: np.full_like(x, 0.2), seed=k), SENSOR, 0.1 * k)
-    assert st.points_used > 15000 and st.outlier_points < 200
+    assert st.points_used > 15000 and st.outlier_cells < 50
     h = m.elevation[m.valid]
     assert m.valid.sum() > 4000
     assert abs(h.mean() - 0.2) < 0.002 and np.percentile(np.abs(h - 0.2), 95) < 0.02
@@ -53,12 +53,18 @@ def test_outliers_are_gated_and_raise_the_cell_variance():
     for k in range(5):
         m.update(cloud(lambda x, y: np.zeros_like(x), seed=k), SENSOR, 0.1 * k)
     pts = cloud(lambda x, y: np.zeros_like(x), seed=9)
-    pts[::20, 2] += 0.5  # 5 % of the points half a metre up (a leg, a person)
+    box = (np.abs(pts[:, 0] - 1.0) < 0.2) & (np.abs(pts[:, 1]) < 0.2)
+    pts[box, 2] += 0.4  # something 0.4 m tall appears (a leg, a box): one frame is not enough
     before = m.variance.copy()
     st = m.update(pts, SENSOR, 0.6)
-    assert st.outlier_points >= len(pts) // 20 - 50
-    assert np.abs(m.elevation[m.valid]).max() < 0.05
-    assert (m.variance > before).any()
+    gx, gy = cell_centres(m)
+    inside = (np.abs(gx - 1.0) < 0.16) & (np.abs(gy) < 0.16) & m.valid
+    assert st.outlier_cells > 50
+    assert np.abs(m.elevation[inside]).max() < 0.02  # gated: the map keeps the ground
+    assert (m.variance[inside] > before[inside]).all()  # ... but trusts it less
+    for k in range(6):  # it stays: the cells give in and take it over
+        m.update(pts, SENSOR, 0.7 + 0.1 * k)
+    assert np.median(m.elevation[inside & m.valid]) > 0.35
 
 
 def test_variance_grows_with_time_until_cells_are_invalid():

@@ -6,7 +6,8 @@ import pytest
 
 from pimd.perception.frames import ImuSample
 from pimd.perception.geometry import gravity_frame, pose, rot_rpy, yaw_of_rot
-from pimd.perception.odometry import InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, deskew
+from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
+                                     deskew)
 
 
 def test_gravity_frame_of_an_upside_down_sensor_keeps_the_heading():
@@ -42,16 +43,42 @@ def test_pose_tracker_aligns_and_propagates_with_the_gyro():
     tr.on_lidar(100_000_000, pose(np.eye(3), np.array([0.05, 0.0, 0.0])))  # a late LiDAR pose re-anchors
     e = tr.estimate()
     assert abs(yaw_of_rot(e.r_mb) - (-0.05)) < 1e-6  # gyro after t = 0.1 s only
-    np.testing.assert_allclose(e.v_m, [1.0, 0, 0], atol=1e-9)  # 5 cm in 50 ms
-    np.testing.assert_allclose(e.p_mb, [0.10, 0, 0], atol=1e-9)  # propagated to the newest IMU time
+    assert 0.0 < tr.lidar[1][0, 3] < 0.05 and e.v_m[0] > 0  # the position filter moves toward the jump
+
+
+def test_position_filter_follows_late_lidar_positions_with_the_imu():
+    f = PositionFilter(meas_std=(0.03, 0.03, 0.03), acc_std=0.5)
+    rng = np.random.default_rng(0)
+    f.correct(0, np.zeros(3))
+    errs = []
+    for k in range(1, 401):  # 2 s at 200 Hz, constant 0.5 m/s along x: the accelerometer reads 0
+        t = k * 5_000_000
+        f.predict(t, np.zeros(3))
+        if k % 20 == 0:  # a LiDAR position every 0.1 s, 2 cm noisy, arriving 40 ms late
+            t_meas = t - 40_000_000
+            f.correct(t_meas, np.array([0.5 * t_meas * 1e-9, 0, 0]) + rng.normal(0, 0.02, 3))
+            errs.append(f.p[0] - 0.5 * t * 1e-9)
+    assert abs(f.v[0] - 0.5) < 0.05 and f.t == 400 * 5_000_000
+    assert np.sqrt(np.mean(np.square(errs[5:]))) < 0.012  # smoother than the 2 cm measurements
 
 
 def test_deskew_moves_points_to_the_frame_end():
     pts = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     t = np.array([0, 100_000_000])
-    out = deskew(pts, t, 100_000_000, np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    out = deskew(pts, t, 100_000_000, np.zeros((2, 3)), np.array([1.0, 0.0, 0.0]))
     # moving +x at 1 m/s: a point seen 0.1 s before the end is 0.1 m closer in the end frame
     np.testing.assert_allclose(out, [[0.9, 0, 0], [1.0, 0, 0]])
+    # turning +z by 0.01 rad since the first point: it is seen 0.01 rad further clockwise
+    out = deskew(pts, t, 100_000_000, np.array([[0, 0, 0.01], [0, 0, 0]]), np.zeros(3))
+    np.testing.assert_allclose(out[0], [1.0, -0.01, 0.0])
+
+
+def test_gyro_rotation_between_a_point_and_the_frame_end():
+    tr = PoseTracker(np.eye(4), gravity_samples=1)
+    for k in range(21):  # 1 rad/s about z from t = 0 to 0.1 s
+        tr.on_imu(imu(k * 5_000_000, gyro=(0, 0, 1.0) if k else (0, 0, 0)))
+    th = tr.rotation_to(np.array([0, 50_000_000, 100_000_000]), 100_000_000)
+    np.testing.assert_allclose(th[:, 2], [0.1, 0.05, 0.0], atol=1e-9)
 
 
 def room(shift=np.zeros(3), n=6000, seed=0):

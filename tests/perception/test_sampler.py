@@ -6,7 +6,7 @@ import pytest
 
 from pimd.contract import HeightGrid
 from pimd.perception.geometry import rot_rpy
-from pimd.perception.sampler import FillConfig, HeightSampler, fill_holes, nearest_fill
+from pimd.perception.sampler import FillConfig, HeightSampler, edge_split, fill_holes, nearest_fill
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot
 
 GRID = HeightGrid(nx=12, ny=8, length_x=1.2, length_y=0.8, offset=-1.0, scale=1.0, clip=1.0)
@@ -124,17 +124,40 @@ def test_shared_snapshot_round_trip():
     w = SharedSnapshot(N, create=True)
     r = SharedSnapshot(N, name=w.name)
     try:
-        assert r.read().frames == 0
+        assert r.view().frames == 0
         w.write_map(s)
-        got = r.read()
+        seq = r.seq()
+        got = r.view()
         np.testing.assert_array_equal(got.elevation, s.elevation)
         np.testing.assert_allclose(got.r_mb, s.r_mb)
         assert got.map_t == 4.0 and got.frames == 1 and got.p_mb.tolist() == [1.0, 2.0, 3.0]
+        assert r.consistent(seq)
         s.p_mb = np.array([5.0, 5.0, 5.0])
         w.write_pose(s)
-        assert r.read().p_mb.tolist() == [5.0, 5.0, 5.0]
-        w.header[0] += 1  # a writer stuck mid-write: readers get the last good copy
-        assert r.read().p_mb.tolist() == [5.0, 5.0, 5.0] and r.torn_reads == 1
+        assert not r.consistent(seq) and r.torn_reads == 1  # a write happened meanwhile
+        assert r.view().p_mb.tolist() == [5.0, 5.0, 5.0]
+        w.header[0] += 1  # a writer stuck mid-write
+        assert not r.consistent(r.seq())
     finally:
         r.close()
         w.close(unlink=True)
+
+
+def test_a_sample_in_a_cell_across_a_stair_edge_takes_its_side():
+    def stairs(x, y):
+        return np.where(x < 0.31, 0.0, 0.15)  # an edge at x = 0.31, inside the cell [0.28, 0.32)
+
+    s = snapshot(stairs)
+    face = np.zeros((N, N), dtype=bool)
+    i = int((0.31 + 2.0) / RES)
+    face[i, :] = True
+    fx = np.full((N, N), 0.31)
+    fy = np.zeros((N, N))
+    s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face, fx, fy)
+    assert s.edge_nx[i, 50] == 1.0 and s.edge_hi[i, 50] == np.float32(0.15) and s.edge_lo[i, 50] == 0.0
+    sampler = HeightSampler(GRID)
+    for dx in (0.045, 0.065):  # the grid column x = 0.25 + dx lies in the cut cell, below / above the edge
+        s.p_mb = np.array([dx, 0.0, 1.0])
+        z = sampler.sample(s, 1.0).z
+        np.testing.assert_allclose(z, expected(stairs, 0.0, (dx, 0.0)), atol=1e-6)
+        assert z[8 * 8] == (0.0 if dx < 0.06 else np.float32(0.15))  # column 8 is x = 0.25
