@@ -346,11 +346,10 @@ class TrainEnv:
         ground = w.terrain.heightmap.height(pts[..., 0], pts[..., 1])
         force = -sd[:, lay.contact].reshape(N, 2, 3)
         contact = force[:, :, 2] > self.cfg.feet_contact_threshold
-        tau_des = self.strength[:, pa] * (w.kp[pa] * (q_target - kin["q"]) - w.kd[pa] * kin["dq"])
         return R.RewardState(
             cmd=self.commands, lin_vel=kin["lin_vel"], ang_vel=kin["ang_vel"], gravity=kin["gravity"],
             q=kin["q"], dq=kin["dq"], dq_prev=self.dq_prev, q_target=q_target, tau=sd[:, lay.torque][:, pa],
-            tau_des=tau_des, actions=self.actions, last_actions=self.last_actions,
+            actions=self.actions, last_actions=self.last_actions,
             last_last_actions=self.last_last_actions,
             base_height=kin["pos"][:, 2] - pts[:, :, 1, 2].mean(axis=1), feet_points=pts, feet_ground=ground,
             feet_vel=sd[:, lay.foot_vel].reshape(N, 2, 3), feet_force=force, contact=contact,

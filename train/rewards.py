@@ -6,7 +6,8 @@ compact equation and the text disagree in sign, the text's intent is kept and sa
 - body height: -(h_target - h)^2, so the positive weight 0.1 rewards holding the target height;
 - feet lateral distance: min(|y_l - y_r| - d_min, 0) ("penalises distance closer than d_min");
 - joint power: the denominator is floored at `power_floor` so standing still stays finite.
-"Hip joints" are hip roll and yaw (hip pitch must swing to walk)."""
+"Hip joints" are hip roll and yaw (hip pitch must swing to walk). Torque limits count the applied
+(effort-clamped) torque above `soft_torque` of the effort, as legged_gym does."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -67,6 +68,7 @@ class RewardParams:
     clearance_target: float = 0.08
     sigma: float = 0.25
     power_floor: float = 0.1
+    soft_torque: float = 0.9
 
 
 @dataclass
@@ -82,7 +84,6 @@ class RewardState:
     dq_prev: Array
     q_target: Array
     tau: Array  # applied torque
-    tau_des: Array  # PD torque before the effort clamp
     actions: Array
     last_actions: Array
     last_last_actions: Array
@@ -195,7 +196,7 @@ def joint_vel_limits(s: RewardState, p: RewardParams) -> Array:
 
 
 def torque_limits(s: RewardState, p: RewardParams) -> Array:
-    return np.sum(np.maximum(np.abs(s.tau_des) - p.effort, 0), axis=-1)
+    return np.sum(np.maximum(np.abs(s.tau) - p.soft_torque * p.effort, 0), axis=-1)
 
 
 def no_fly(s: RewardState, p: RewardParams) -> Array:

@@ -25,7 +25,7 @@ def state(**kw):
     pts[0, 1] = offs + [0, -0.15, 0]
     s = dict(cmd=np.zeros((1, 3)), lin_vel=np.zeros((1, 3)), ang_vel=np.zeros((1, 3)),
              gravity=np.array([[0.0, 0.0, -1.0]]), q=np.array([[0.0, 0.5, 0.0, 0.2]]), dq=z.copy(), dq_prev=z.copy(),
-             q_target=np.array([[0.0, 0.5, 0.0, 0.2]]), tau=z.copy(), tau_des=z.copy(), actions=z.copy(),
+             q_target=np.array([[0.0, 0.5, 0.0, 0.2]]), tau=z.copy(), actions=z.copy(),
              last_actions=z.copy(), last_last_actions=z.copy(), base_height=np.array([0.9]), feet_points=pts,
              feet_ground=np.zeros((1, 2, 5)), feet_vel=np.zeros((1, 2, 3)),
              feet_force=np.array([[[0.0, 0.0, 250.0], [0.0, 0.0, 250.0]]]), contact=np.array([[True, True]]),
@@ -90,10 +90,10 @@ def test_tracking_error_and_deviations():
 
 def test_limits():
     s = state(q=np.array([[1.2, 0.5, -1.5, 0.2]]), dq=np.array([[12.0, -11.0, 0.0, 0.0]]),
-              tau_des=np.array([[60.0, -55.0, 10.0, 0.0]]))
+              tau=np.array([[50.0, -46.0, 10.0, 0.0]]))
     assert term("joint_pos_limits", s) == pytest.approx(0.2 + 0.5)
     assert term("joint_vel_limits", s) == pytest.approx(2.0 + 1.0)
-    assert term("torque_limits", s) == pytest.approx(10.0 + 5.0)
+    assert term("torque_limits", s) == pytest.approx(5.0 + 1.0)  # above 0.9 of the 50 N m effort
 
 
 def test_body_height_rewards_the_target():
