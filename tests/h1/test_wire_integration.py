@@ -60,8 +60,8 @@ def test_pimd_against_pimd_emulate(tmp_path):
     baseline = last_json(baseline_run.stdout)
     print(f"wire run {wire_s:.2f} s wall for {DURATION_S} s; driver {wire['driver']}; emulator {truth}")
 
-    # the same summary: the keys summarize() gives every run, plus one per kind of run
-    assert set(wire) - {"transport"} == set(baseline) - {"hoist_released_s"} and wire["transport"] == "zenoh"
+    # the same summary keys as an emulated run
+    assert set(wire) == set(baseline) and wire["transport"] == "zenoh"
     for key in ("robot", "variant", "policy", "policy_kind", "backend", "ticks"):
         assert wire[key] == baseline[key], key
     assert wire["final_mode"] == "damp"
