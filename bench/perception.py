@@ -67,15 +67,21 @@ def accuracy(fill: str, walls: bool = True) -> dict:
     terrain = course(walls)
     bot = ScriptedRobot(robot, terrain, PATH)
     cfg = PerceptionConfig(fill=FillConfig(rule=fill))
+    map_s: list[float] = []
+    fill_s: list[float] = []
     pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
-    errs, sample_s, edge_errs = [], [], []
+    errs, sample_s, edge_errs, truth_s = [], [], [], []
     world_from_map = None
     t_end = PATH.stand_s + PATH.goal_x / PATH.speed + 1.0
     ticks = int(t_end / DT)
     for k in range(1, ticks + 1):
         bot.set_time(k * DT)
+        mapped = pipe.core.counts["frames_mapped"]
         pipe.step()
+        if pipe.core.counts["frames_mapped"] > mapped:
+            map_s.append(pipe.core.t_map_update.values[-1])
+            fill_s.append(pipe.core.t_fill.values[-1])
         t0 = time.perf_counter()
         h = pipe.sample()
         sample_s.append(time.perf_counter() - t0)
@@ -84,7 +90,9 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         snap = pipe.snapshot()
         if world_from_map is None:  # anchor the map frame on the truth at the first pose
             world_from_map = bot.base_pos - snap.p_mb
+        t0 = time.perf_counter()
         g = truth.sample()
+        truth_s.append(time.perf_counter() - t0)
         e = (h.z - h.base_z) - (g.z - g.base_z)
         if bot.time > PATH.stand_s:
             errs.append(e)
@@ -106,9 +114,11 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         "samples_compared": int(len(errs_a)),
         "sample_p50_ms": pct(sample_s, 50) * 1e3,
         "sample_p99_ms": pct(sample_s, 99) * 1e3,
-        "map_update_p50_ms": st["map_update"].get("p50_ms"),
-        "map_update_p99_ms": st["map_update"].get("p99_ms"),
-        "fill_p99_ms": st["fill"].get("p99_ms"),
+        "ground_truth_sample_p99_ms": pct(truth_s, 99) * 1e3,
+        "map_update_p50_ms": pct(map_s, 50) * 1e3,
+        "map_update_p99_ms": pct(map_s, 99) * 1e3,
+        "fill_p50_ms": pct(fill_s, 50) * 1e3,
+        "fill_p99_ms": pct(fill_s, 99) * 1e3,
         "odometry_inline_p50_ms": st["odometry"].get("p50_ms"),
         "odometry_drift_m": [round(float(v), 4) for v in final_err],
         "path_length_m": PATH.goal_x,
@@ -189,6 +199,20 @@ def wire(seconds: float) -> dict:
     }
 
 
+def reference_ms() -> float:
+    """A fixed numpy workload of the map update's kind (20k points: bincount, sort), median
+    ms: how fast this machine is right now (it is shared)."""
+    rng = np.random.default_rng(0)
+    z, cell = rng.normal(size=20000), rng.integers(0, 10000, 20000)
+    ts = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        np.bincount(cell, z, 10000)
+        np.sort(z)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds-wire", type=float, default=12.0)
@@ -197,16 +221,21 @@ def main() -> None:
     ap.add_argument("--bare", action="store_true", help="accuracy on the course without the hall's walls")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    load = os.getloadavg()[0]
+    ref = reference_ms()
+    print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")
     out = accuracy(args.fill, walls=not args.bare)
+    out.update(load_average=load, reference_workload_ms=ref)
     print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}): "
           f"RMSE {out['height_rmse_m'] * 100:.2f} cm (target <= 2), p95 |err| {out['height_p95_abs_err_m'] * 100:.2f} cm "
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
           f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
     print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
           f"map drift compensation applied {out['drift_compensation_total_m']} m")
-    print(f"map update p50 {out['map_update_p50_ms']} ms, p99 {out['map_update_p99_ms']} ms (target <= 5); "
-          f"hole fill p99 {out['fill_p99_ms']} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
-          f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1); KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
+    print(f"map update p50 {out['map_update_p50_ms']:.3f} ms, p99 {out['map_update_p99_ms']:.3f} ms (target <= 5); "
+          f"hole fill + edges p50 {out['fill_p50_ms']:.3f} ms, p99 {out['fill_p99_ms']:.3f} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
+          f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "
+          f"KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
     if not args.skip_wire:
         w = wire(args.seconds_wire)
         out.update(w)

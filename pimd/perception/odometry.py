@@ -40,6 +40,8 @@ class OdometryConfig:
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
     max_in_flight: int = 2  # frames queued to the odometry process; later ones are dropped
     nice: int = 5  # the odometry process yields to the control loop
+    position_std: tuple[float, float, float] = (0.05, 0.05, 0.04)  # m, KISS-ICP position per frame, x y z (map)
+    acc_std: float = 0.5  # m/s^2, the position filter's acceleration noise
 
 
 def make_kiss(cfg: OdometryConfig):
@@ -224,9 +226,10 @@ class PositionFilter:
     """Sensor position and velocity in the map frame: a Kalman filter per axis driven by the
     accelerometer (gravity removed) at IMU rate and corrected by LiDAR positions. Those come
     late (KISS-ICP takes tens of ms): the filter steps back to the LiDAR time, corrects, and
-    replays the IMU since. It smooths KISS-ICP's frame-to-frame jitter with the IMU's motion."""
+    replays the IMU since. It smooths KISS-ICP's frame-to-frame jitter (centimetres on the
+    emulated course) with the IMU's motion; meas_std is set for that jitter."""
 
-    def __init__(self, meas_std: tuple[float, float, float] = (0.03, 0.03, 0.02), acc_std: float = 1.0,
+    def __init__(self, meas_std: tuple[float, float, float] = (0.05, 0.05, 0.04), acc_std: float = 0.5,
                  history: int = 200):
         self.r = np.asarray(meas_std, dtype=float) ** 2
         self.q = acc_std ** 2
@@ -286,7 +289,8 @@ class PoseTracker:
 
     `t_base_sensor` is the sensor pose in the base frame (4x4, from the model's kinematics)."""
 
-    def __init__(self, t_base_sensor: np.ndarray, gravity_samples: int = 100, history_s: float = 1.0):
+    def __init__(self, t_base_sensor: np.ndarray, gravity_samples: int = 100, history_s: float = 1.0,
+                 position: PositionFilter | None = None):
         self.aligner = GravityAligner(gravity_samples)
         self.t_sb = inv_pose(t_base_sensor)  # base in the sensor frame
         self.r_bs = t_base_sensor[:3, :3]
@@ -297,7 +301,7 @@ class PoseTracker:
         self._t_prop: int | None = None
         self._r_prop = np.eye(3)
         self._omega_s = np.zeros(3)
-        self.position = PositionFilter()
+        self.position = position or PositionFilter()
         self._g = 1.0  # accelerometer reading at rest (g), from the alignment
 
     @property

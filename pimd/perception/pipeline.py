@@ -32,7 +32,8 @@ from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
 from pimd.perception.geometry import inv_pose, pose, rot_rpy
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
-from pimd.perception.odometry import InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, deskew
+from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
+                                     deskew)
 from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
@@ -103,17 +104,19 @@ class PerceptionCore:
 
     def __init__(self, cfg: PerceptionConfig, t_base_sensor: np.ndarray, odometry):
         self.cfg = cfg
-        self.tracker = PoseTracker(t_base_sensor, cfg.odometry.gravity_samples)
+        o = cfg.odometry
+        self.tracker = PoseTracker(t_base_sensor, o.gravity_samples, position=PositionFilter(o.position_std, o.acc_std))
         self.map = ElevationMap(cfg.map)
         self.odometry = odometry
         self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
         self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
         self.counts = {"frames": 0, "frames_mapped": 0, "frames_before_gravity": 0, "frames_empty": 0,
                        "frames_dropped": 0, "nonfinite_points": 0, "outlier_cells": 0, "face_points": 0}
-        self.t_map_update = Percentiles()
-        self.t_fill = Percentiles()
-        self.t_odometry = Percentiles()
-        self.t_end_to_end = Percentiles()
+        # timings over the last 100 frames (10 s): what the pipeline does now, not at its start
+        self.t_map_update = Percentiles(100)
+        self.t_fill = Percentiles(100)
+        self.t_odometry = Percentiles(100)
+        self.t_end_to_end = Percentiles(100)
         self.last_map_stats = None
 
     def on_imu(self, s: ImuSample) -> None:
