@@ -79,8 +79,10 @@ class ControlLoop:
 
     def request(self, name: str) -> bool:
         if name == "reset":
+            cleared = self.safety.latched is not None
             self.safety.reset()
-        elif name in ("stand", "walk") and self.safety.latched is not None:
+            return self.modes.request(name, self.clock.now()) or cleared
+        if name in ("stand", "walk") and self.safety.latched is not None:
             log.warning("request '%s' refused: %s is latched until an operator reset", name, self.safety.latched.monitor)
             return False
         return self.modes.request(name, self.clock.now())
@@ -131,7 +133,8 @@ class ControlLoop:
                    (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", s.imu.quat), ("imu_gyro", s.imu.gyro)))
 
     def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
-        """Observe in hold and walk (so the history is warm when walking starts); infer in walk."""
+        """Observe in hold and walk (so the history is warm and checked before walking starts);
+        infer in walk."""
         mode = self.modes.mode
         if mode not in (Mode.HOLD, Mode.WALK):
             return None, 0.0
@@ -139,15 +142,14 @@ class ControlLoop:
         q = self.policy_joints.gather(s.q)
         dq = self.policy_joints.gather(s.dq)
         obs = self.observer.push(command, s.imu.gyro, self.gravity, q, dq)
-        if mode != Mode.WALK:
-            return None, 0.0
+        obs_ok = self.safety.check_finite("observation", obs, self.ticks)
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
             self.safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, self.ticks)
             heights = self.contract.heights.encode(h.z, h.base_z)
             self.last_heights = heights
-        if not self.safety.check_finite("observation", obs, self.ticks):
+        if mode != Mode.WALK or not obs_ok:
             return None, 0.0
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)
@@ -178,6 +180,7 @@ class ControlLoop:
                                      self.ticks)
                     self.modes.enter(Mode.DAMP, self.clock.now(), str(e))
                     self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
+                    self.ticks += 1
                 if on_tick is not None:
                     on_tick(self)
                 await self.clock.wait()
