@@ -1,19 +1,30 @@
-"""Per-tick compute of the GR-1 driver. Ankle part: both parallel ankles mapped per 50 Hz tick
-(forward of the measured motor angles and inverse of the commanded pose, each returning its
-velocity/torque Jacobian), along a moving walking-like trajectory, next to a baseline timed in
-the same run: a plain numpy closed-form inverse of both ankles (no Pinocchio, no forward solve,
-no Jacobian), the least any mapping has to do per tick.
+"""Per-tick cost of the GR-1 driver.
 
-    python bench/gr1_driver.py [--variant T1|T2|T3] [--ticks N] [--json]
+Ankle part: both parallel ankles mapped per 50 Hz tick (forward of the measured motor angles and
+inverse of the commanded pose, each returning its velocity/torque Jacobian), along a moving
+walking-like trajectory, next to a baseline timed in the same run: a plain numpy closed-form
+inverse of both ankles (no Pinocchio, no forward solve, no Jacobian), the least any mapping has
+to do per tick.
 
-With --json the last stdout line is one JSON object; `ankle_p99_ms` is the figure to hold
-(target <= 0.2 ms). `driver_tick_p99_ms` joins it once the FSA-over-UDP driver exists.
+Driver part: the whole GR-1 driver over FSA-UDP on loopback, ``read()`` + ``write()`` per tick
+(32 state requests and replies, the IMU, the ankle mapping both ways, 32 setpoints), paced at
+50 Hz against the FSA face in a separate process serving a still robot; baseline, interleaved
+tick by tick against the same server: the bare datagrams (32 pre-encoded read requests, their
+32 replies received but not decoded, 32 pre-encoded setpoints).
+
+    python bench/gr1_driver.py [--variant T1|T2|T3] [--ticks N] [--driver-ticks N] [--json]
+
+With --json the last stdout line is one JSON object; `ankle_p99_ms` (target <= 0.2 ms) and
+`driver_tick_p99_ms` are the figures to hold.
 """
 from __future__ import annotations
 
 import argparse
 import gc
 import json
+import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -102,18 +113,121 @@ def measure_ankle(variant: str, ticks: int) -> dict:
     }
 
 
+def serve_still_robot(variant: str) -> None:
+    """Child process: the FSA face serving a robot standing still in the default pose; prints
+    its endpoints, serves until stdin closes."""
+    from pimd.drivers.base import ImuState, RobotState
+    from pimd.drivers.gr1.fsa_face import FsaFace
+    from pimd.robot_config import load_robot_config
+
+    robot = load_robot_config("gr1", variant)
+    face = FsaFace(robot)
+    endpoints = face.open()
+    q = np.array([robot.default_pose[j] for j in robot.joint_names])
+    n = len(q)
+    face.publish(RobotState(0.0, q, np.zeros(n), np.zeros(n),
+                            ImuState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 9.81]))))
+    print(json.dumps({"robot": "gr1", "transport": "fsa-udp", **endpoints}), flush=True)
+    sys.stdin.read()
+    face.close()
+
+
+class BareExchange:
+    """Baseline: the datagrams of one tick and nothing else."""
+
+    def __init__(self, endpoints: dict):
+        from pimd.drivers.gr1.fsa_protocol import FsaCommand, encode_position_setpoint, encode_request
+
+        self.addresses = [(a["ip"], a["port"]) for a in endpoints["actuators"].values()]
+        self.read = encode_request(FsaCommand.READ_PVC)
+        self.setpoint = encode_position_setpoint(0.0)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.lost = 0
+
+    def tick(self) -> None:
+        for a in self.addresses:
+            self.sock.sendto(self.read, a)
+        for _ in self.addresses:
+            try:
+                self.sock.recvfrom(64)
+            except socket.timeout:
+                self.lost += 1
+                break
+        for a in self.addresses:
+            self.sock.sendto(self.setpoint, a)
+
+
+def measure_driver(variant: str, ticks: int) -> dict:
+    from pimd.drivers.base import JointCommand
+    from pimd.drivers.gr1.driver import make_fsa_driver
+    from pimd.robot_config import load_robot_config
+
+    robot = load_robot_config("gr1", variant)
+    server = subprocess.Popen([sys.executable, __file__, "--serve-still-robot", "--variant", variant],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        endpoints = json.loads(server.stdout.readline())
+        driver = make_fsa_driver(robot, endpoints)
+        driver.start()
+        bare = BareExchange(endpoints)
+        names = robot.joint_names
+        q = np.array([robot.default_pose[j] for j in names])
+        cmd = JointCommand(q=q, dq=np.zeros(len(q)), kp=np.array([robot.stand.kp[j] for j in names]),
+                           kd=np.array([robot.stand.kd[j] for j in names]), tau_ff=np.zeros(len(q)))
+        tick_s, bare_s, none = [], [], 0
+        gc.collect()
+        next_at = time.monotonic()
+        for i in range(ticks + 25):  # the first 25: warm-up
+            t0 = time.perf_counter()
+            state = driver.read()
+            driver.write(cmd)
+            t1 = time.perf_counter()
+            bare.tick()
+            t2 = time.perf_counter()
+            if i >= 25:
+                tick_s.append(t1 - t0)
+                bare_s.append(t2 - t1)
+                none += state is None
+            next_at += DT
+            time.sleep(max(0.0, next_at - time.monotonic()))
+        stats = driver.stats()
+        driver.stop()
+    finally:
+        server.stdin.close()
+        server.wait(timeout=10)
+    ms = 1e3
+    return {
+        "driver_ticks": ticks,
+        "driver_tick_p50_ms": pct(tick_s, 50) * ms,
+        "driver_tick_p99_ms": pct(tick_s, 99) * ms,
+        "driver_tick_max_ms": max(tick_s) * ms,
+        "baseline_bare_udp_p50_ms": pct(bare_s, 50) * ms,
+        "baseline_bare_udp_p99_ms": pct(bare_s, 99) * ms,
+        "driver_reply_timeouts": stats["timeouts"],
+        "driver_empty_reads": none,
+        "baseline_lost": bare.lost,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", default="T2", choices=["T1", "T2", "T3"])
     ap.add_argument("--ticks", type=int, default=5000)
+    ap.add_argument("--driver-ticks", type=int, default=500, help="paced at 50 Hz: 500 ticks take 10 s")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--serve-still-robot", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.ticks < 1:
-        ap.error("--ticks must be at least 1")
+    if args.serve_still_robot:
+        serve_still_robot(args.variant)
+        return
+    if args.ticks < 1 or args.driver_ticks < 1:
+        ap.error("--ticks and --driver-ticks must be at least 1")
 
     results = measure_ankle(args.variant, args.ticks)
-    # The driver part (FSA-over-UDP read/write of all 32 actuators plus the ankle mapping)
-    # comes with the UDP driver and will add driver_tick_p50_ms / driver_tick_p99_ms here.
+    driver_variant = "T2" if args.variant == "T3" else args.variant  # the robot config has T1 and T2
+    results.update(measure_driver(driver_variant, args.driver_ticks))
     print(f"GR-1 {results['variant']} ankles, {results['ticks']} ticks along a moving trajectory")
     print(f"  forward + inverse (+ J), both ankles: p50 {results['ankle_p50_ms']:.3f} ms  "
           f"p99 {results['ankle_p99_ms']:.3f} ms  max {results['ankle_max_ms']:.3f} ms  (target p99 <= 0.2 ms)")
@@ -121,6 +235,12 @@ def main() -> None:
           f"p99 {results['baseline_closed_form_p99_ms']:.3f} ms")
     print(f"  forward error vs trajectory: {results['forward_max_error_rad']:.1e} rad, "
           f"clamped ticks: {results['clamped_ticks']}")
+    print(f"GR-1 {driver_variant} driver over FSA-UDP on loopback, {results['driver_ticks']} ticks at 50 Hz")
+    print(f"  read + write, 32 actuators + IMU:    p50 {results['driver_tick_p50_ms']:.3f} ms  "
+          f"p99 {results['driver_tick_p99_ms']:.3f} ms  max {results['driver_tick_max_ms']:.3f} ms  "
+          f"(reply timeouts {results['driver_reply_timeouts']})")
+    print(f"  baseline, bare datagrams:            p50 {results['baseline_bare_udp_p50_ms']:.3f} ms  "
+          f"p99 {results['baseline_bare_udp_p99_ms']:.3f} ms  (lost {results['baseline_lost']})")
     if args.json:
         print(json.dumps(results))
 

@@ -50,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         terrain = make_terrain(args.terrain)
         module, factory = faces[transport].split(":")
         face = getattr(importlib.import_module(module), factory)(robot, args)
-        emulator = Emulator(robot, terrain)
+        # a face whose robot model differs from the config's (GR-1: closed-chain ankles) builds it
+        make_emulator = getattr(face, "make_emulator", None)
+        emulator = make_emulator(terrain) if make_emulator is not None else Emulator(robot, terrain)
         endpoints = face.open()
         if args.write_endpoints:
             write_endpoints(args.write_endpoints, robot.robot, transport, endpoints)

@@ -100,4 +100,102 @@ lidar:
   pos: [0.08, 0.0, 0.1]
   rpy: [3.141592653589793, 0.0, 0.0]
 safety: {state_timeout_s: 0.1, max_tilt_rad: 0.8, base_height_min: 0.5, soft_limit_margin: 0.02}
-transports: {}
+# Actuator links. fsa-udp: GR-1 as shipped (facts: fourier-gr1.md; host 192.168.137.1, actuators on the fast port
+# 2335). Torque constants (N*m/A at the output) are approximations: check them against the actuators' labels.
+# can: a GR-1 rebuilt on MIT-mode CAN actuators (facts: can-mit-actuators.md); buses, ids and motor models are an
+# assumed layout, the ranges typical of such motors, sized so the stand and policy gains fit. The ankle slots
+# hold the ankle motors (pitch slot: upper motor, roll slot: lower). pimd-emulate serves both on loopback and writes
+# the addresses it serves (--write-endpoints), which then replace the ones here.
+transports:
+  fsa-udp:
+    firmware: v1
+    bind_ip: 0.0.0.0
+    reply_timeout_s: 0.006
+    loss_limit: 5
+    error_poll_ticks: 50
+    discovery_timeout_s: 0.2
+    discovery_tries: 3
+    stop_damping_s: 0.5
+    imu: {kind: hipnuc, device: /dev/ttyUSB0}
+    actuators:
+      l_hip_roll: {ip: 192.168.137.70, torque_constant: 1.8}
+      l_hip_yaw: {ip: 192.168.137.71, torque_constant: 1.8}
+      l_hip_pitch: {ip: 192.168.137.72, torque_constant: 2.5}
+      l_knee_pitch: {ip: 192.168.137.73, torque_constant: 2.5}
+      l_ankle_pitch: {ip: 192.168.137.74, torque_constant: 0.9}
+      l_ankle_roll: {ip: 192.168.137.75, torque_constant: 0.9}
+      r_hip_roll: {ip: 192.168.137.50, torque_constant: 1.8}
+      r_hip_yaw: {ip: 192.168.137.51, torque_constant: 1.8}
+      r_hip_pitch: {ip: 192.168.137.52, torque_constant: 2.5}
+      r_knee_pitch: {ip: 192.168.137.53, torque_constant: 2.5}
+      r_ankle_pitch: {ip: 192.168.137.54, torque_constant: 0.9}
+      r_ankle_roll: {ip: 192.168.137.55, torque_constant: 0.9}
+      waist_yaw: {ip: 192.168.137.90, torque_constant: 1.8}
+      waist_pitch: {ip: 192.168.137.91, torque_constant: 1.8}
+      waist_roll: {ip: 192.168.137.92, torque_constant: 1.8}
+      head_yaw: {ip: 192.168.137.93, torque_constant: 0.6}
+      head_roll: {ip: 192.168.137.94, torque_constant: 0.6}
+      head_pitch: {ip: 192.168.137.95, torque_constant: 0.6}
+      l_shoulder_pitch: {ip: 192.168.137.10, torque_constant: 1.2}
+      l_shoulder_roll: {ip: 192.168.137.11, torque_constant: 1.2}
+      l_shoulder_yaw: {ip: 192.168.137.12, torque_constant: 1.2}
+      l_elbow_pitch: {ip: 192.168.137.13, torque_constant: 1.2}
+      l_wrist_yaw: {ip: 192.168.137.14, torque_constant: 0.6}
+      l_wrist_pitch: {ip: 192.168.137.15, torque_constant: 0.6}
+      l_wrist_roll: {ip: 192.168.137.16, torque_constant: 0.6}
+      r_shoulder_pitch: {ip: 192.168.137.30, torque_constant: 1.2}
+      r_shoulder_roll: {ip: 192.168.137.31, torque_constant: 1.2}
+      r_shoulder_yaw: {ip: 192.168.137.32, torque_constant: 1.2}
+      r_elbow_pitch: {ip: 192.168.137.33, torque_constant: 1.2}
+      r_wrist_yaw: {ip: 192.168.137.34, torque_constant: 0.6}
+      r_wrist_pitch: {ip: 192.168.137.35, torque_constant: 0.6}
+      r_wrist_roll: {ip: 192.168.137.36, torque_constant: 0.6}
+  can:
+    reply_timeout_s: 0.006
+    loss_limit: 5
+    discovery_timeout_s: 0.2
+    discovery_tries: 3
+    stop_damping_s: 0.5
+    imu: {kind: hipnuc, device: /dev/ttyUSB0}
+    buses:
+      can0: {interface: socketcan, channel: can0, bitrate: 1000000}
+      can1: {interface: socketcan, channel: can1, bitrate: 1000000}
+      can2: {interface: socketcan, channel: can2, bitrate: 1000000}
+      can3: {interface: socketcan, channel: can3, bitrate: 1000000}
+    models:
+      large: {position: [-12.5, 12.5], velocity: [-45.0, 45.0], kp: [0.0, 1500.0], kd: [0.0, 50.0], torque: [-250.0, 250.0]}
+      medium: {position: [-12.5, 12.5], velocity: [-50.0, 50.0], kp: [0.0, 500.0], kd: [0.0, 10.0], torque: [-60.0, 60.0]}
+      small: {position: [-12.5, 12.5], velocity: [-65.0, 65.0], kp: [0.0, 500.0], kd: [0.0, 5.0], torque: [-18.0, 18.0]}
+    motors:
+      l_hip_roll: {bus: can0, id: 1, model: large}
+      l_hip_yaw: {bus: can0, id: 2, model: large}
+      l_hip_pitch: {bus: can0, id: 3, model: large}
+      l_knee_pitch: {bus: can0, id: 4, model: large}
+      l_ankle_pitch: {bus: can0, id: 5, model: medium}
+      l_ankle_roll: {bus: can0, id: 6, model: medium}
+      r_hip_roll: {bus: can1, id: 7, model: large}
+      r_hip_yaw: {bus: can1, id: 8, model: large}
+      r_hip_pitch: {bus: can1, id: 9, model: large}
+      r_knee_pitch: {bus: can1, id: 10, model: large}
+      r_ankle_pitch: {bus: can1, id: 11, model: medium}
+      r_ankle_roll: {bus: can1, id: 12, model: medium}
+      waist_yaw: {bus: can2, id: 13, model: large}
+      waist_pitch: {bus: can2, id: 14, model: large}
+      waist_roll: {bus: can2, id: 15, model: large}
+      head_yaw: {bus: can2, id: 16, model: small}
+      head_roll: {bus: can2, id: 17, model: small}
+      head_pitch: {bus: can2, id: 18, model: small}
+      l_shoulder_pitch: {bus: can2, id: 19, model: medium}
+      l_shoulder_roll: {bus: can2, id: 20, model: medium}
+      l_shoulder_yaw: {bus: can2, id: 21, model: medium}
+      l_elbow_pitch: {bus: can2, id: 22, model: medium}
+      l_wrist_yaw: {bus: can2, id: 23, model: small}
+      l_wrist_pitch: {bus: can2, id: 24, model: small}
+      l_wrist_roll: {bus: can2, id: 25, model: small}
+      r_shoulder_pitch: {bus: can3, id: 26, model: medium}
+      r_shoulder_roll: {bus: can3, id: 27, model: medium}
+      r_shoulder_yaw: {bus: can3, id: 28, model: medium}
+      r_elbow_pitch: {bus: can3, id: 29, model: medium}
+      r_wrist_yaw: {bus: can3, id: 30, model: small}
+      r_wrist_pitch: {bus: can3, id: 31, model: small}
+      r_wrist_roll: {bus: can3, id: 32, model: small}
