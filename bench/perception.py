@@ -1,19 +1,22 @@
 """Perception figures per 20k-point frame (a Mid-360 at 200,000 points/s, 10 Hz).
 
-1. Accuracy (lockstep emulation, simulated Mid-360 with range noise, KISS-ICP odometry, not
-   ground truth): the H1 is moved kinematically (its root qpos set each tick, joints at the
-   default pose, a walking sway added) along a scripted path toward, up and down 15 cm stairs
-   and onto a 0.4 m platform; every tick the 96 sampled heights (relative to the estimated
-   base) are compared with the exact terrain heights (relative to the true base), stair edges
-   included. Map update and sampling times come from the same run; odometry drift is the
-   final base position error against ground truth.
+1. Accuracy (lockstep emulation, simulated Mid-360 with 2 cm range noise, KISS-ICP odometry,
+   not ground truth): the H1 is moved kinematically (its root qpos set each tick, joints at
+   the default pose, a walking sway and a slow heading oscillation added) along a scripted
+   path toward, up and down 15 cm stairs and onto a 0.4 m platform, inside a hall of walls
+   (--bare: without them; KISS-ICP then cannot see motion along the floor and fails). Every
+   tick the 96 sampled heights relative to the estimated base are compared with the exact
+   terrain heights relative to the true base, stair edges included. Map update and sampling
+   times come from the same run; the baseline for sampling is the ground-truth height source
+   (GroundTruthHeights) timed in the same ticks. Odometry drift: final base position error.
 2. Wire run (real time): the same robot and sensor in a separate process sending SDK2 packets
    to 127.0.0.1, the perception worker and the KISS-ICP process running, and a light 50 Hz
-   control loop on a RealtimeClock in this process calling sample() every tick: its period
-   jitter p99, and frame -> heights end-to-end p95 (KISS-ICP included) from the worker.
-   Baseline in the same run: the same light loop with perception not running.
+   loop on a RealtimeClock in this process calling sample() every tick: its period jitter
+   p99, with the same loop without perception as the baseline; frame -> heights end-to-end
+   p50/p95 (KISS-ICP included) over the last 100 frames, from the worker.
+The machine is shared: its load average and a fixed reference workload are printed first.
 
-    python bench/perception.py [--seconds-wire 12] [--fill nearest|min|max] [--json]
+    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--skip-wire] [--json]
 """
 from __future__ import annotations
 

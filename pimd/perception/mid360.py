@@ -106,9 +106,6 @@ class Mid360Driver:
         """Bound (cmd, point, imu) ports: port 0 in the config picks free ones."""
         return self.cmd.getsockname()[1], self.point.getsockname()[1], self.imu.getsockname()[1]
 
-    def fileno_list(self) -> list[socket.socket]:
-        return [self.point, self.imu]
-
     # --- control ----------------------------------------------------------------------
     def _request(self, cmd_id: int, data: bytes, addr: tuple[str, int]) -> livox.ControlFrame | None:
         c = self.cfg

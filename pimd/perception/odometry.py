@@ -320,9 +320,6 @@ class PoseTracker:
             acc_m = (self._r_prop @ s.acc - (0.0, 0.0, self._g)) * G
             self.position.predict(s.t_ns, acc_m)
 
-    def omega_sensor(self) -> np.ndarray:
-        return self._omega_s.copy()
-
     def rotation_to(self, t_ns: np.ndarray, t_ref_ns: int) -> np.ndarray:
         """Per time in t_ns, the gyro rotation vector from that time to t_ref (sensor frame):
         the integral of the bias-corrected rate."""

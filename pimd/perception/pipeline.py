@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from pimd.contract import HeightGrid
+from pimd.errors import ConfigError
 from pimd.heights import HeightSample
 from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
@@ -61,7 +62,7 @@ def base_from_sensor(robot: RobotConfig) -> np.ndarray:
     """The LiDAR pose in the base frame (4x4) with the joints at the default pose; the
     mount body may sit behind joints (torso, head) that are assumed to hold that pose."""
     if robot.lidar is None:
-        raise ValueError(f"{robot.source}: robot config has no 'lidar' mount")
+        raise ConfigError(f"{robot.source}: robot config has no 'lidar' mount")
     model = mujoco.MjModel.from_xml_path(str(robot.model_path))
     data = mujoco.MjData(model)
     for name, q in robot.default_pose.items():
@@ -73,7 +74,7 @@ def base_from_sensor(robot: RobotConfig) -> np.ndarray:
     def body_pose(name: str) -> np.ndarray:
         bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
         if bid < 0:
-            raise ValueError(f"{robot.model_path}: model has no body '{name}'")
+            raise ConfigError(f"{robot.model_path}: model has no body '{name}' (config {robot.source})")
         return pose(data.xmat[bid].reshape(3, 3), data.xpos[bid])
 
     mount = pose(rot_rpy(*robot.lidar.rpy), np.asarray(robot.lidar.pos, dtype=float))

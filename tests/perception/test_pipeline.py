@@ -105,3 +105,19 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         pipe.close()
         sensor.close()
     assert not pipe.stats().get("worker_alive", False)
+
+
+def test_lockstep_face_on_the_physics_emulator(h1):
+    """As the daemon would use it: the clock's advance steps physics, then perception."""
+    grid = PolicyContract.for_robot(h1, "pim").heights
+    emu = Emulator(h1, hall(make_terrain("flat")))  # hanging on the hoist, limp
+    pipe = PerceptionPipeline.lockstep(h1, grid, emu)
+    for _ in range(60):  # 1.2 s
+        emu.step_tick()
+        pipe.step()
+    h = pipe.sample()
+    assert h.age_s < 0.15 and np.isfinite(h.z).all()
+    rel = h.z - h.base_z
+    truth = emu.terrain.height(0.0, 0.0) - emu.base_pos[2]
+    assert abs(np.median(rel) - truth) < 0.05  # the floor about a metre below the pelvis
+    assert pipe.stats()["frames_mapped"] >= 5
