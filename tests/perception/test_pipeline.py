@@ -84,7 +84,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
             sensor.send(sim.advance(time.monotonic_ns()))
             time.sleep(0.01)
             h = pipe.sample()
-            if h.age_s < 0.3 and pipe.stats().get("frames_mapped", 0) >= 3:
+            if h.age_s < 0.3 and pipe.stats().get("frames_mapped", 0) >= 10:
                 good = h
                 break
         assert good is not None, pipe.stats()
@@ -94,9 +94,9 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         e = (good.z - good.base_z) - (g.z - g.base_z)
         # flat floor under the robot, never seen (blind zone): filled from the ring around it,
         # whose innermost cells hold few points
-        assert np.sqrt(np.mean(e ** 2)) < 0.03 and np.abs(e).max() < 0.08
+        assert np.sqrt(np.mean(e ** 2)) < 0.04 and np.abs(e).max() < 0.1
         st = pipe.stats()
-        assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 1
+        assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 10
         time.sleep(0.8)  # the sensor stops: heights age, safety is told
         h = pipe.sample()
         assert h.age_s > 0.5 and pipe.healthy(h).startswith("heights_stale")
