@@ -38,7 +38,7 @@ class OdometryConfig:
     min_motion_th: float = 0.05
     fixed_threshold: float | None = None
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
-    max_in_flight: int = 2  # frames queued to the odometry process; later ones are dropped
+    max_in_flight: int = 1  # frames at the odometry process; a frame that finds it busy is dropped (fresh beats complete)
     nice: int = 5  # the odometry process yields to the control loop
     position_std: tuple[float, float, float] = (0.05, 0.05, 0.04)  # m, KISS-ICP position per frame, x y z (map)
     acc_std: float = 0.5  # m/s^2, the position filter's acceleration noise
