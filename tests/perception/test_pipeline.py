@@ -121,3 +121,22 @@ def test_lockstep_face_on_the_physics_emulator(h1):
     truth = emu.terrain.height(0.0, 0.0) - emu.base_pos[2]
     assert abs(np.median(rel) - truth) < 0.05  # the floor about a metre below the pelvis
     assert pipe.stats()["frames_mapped"] >= 5
+
+
+def test_empty_and_nan_frames_are_counted_not_fatal(h1):
+    from pimd.perception.frames import ImuSample, LidarFrame
+    from pimd.perception.odometry import InlineOdometry, OdometryConfig
+    from pimd.perception.pipeline import PerceptionConfig, PerceptionCore
+
+    cfg = PerceptionConfig()
+    core = PerceptionCore(cfg, base_from_sensor(h1), InlineOdometry(cfg.odometry))
+    nan_frame = LidarFrame(np.full((3000, 3), np.nan), np.arange(3000, dtype=np.int64), 0, 100_000_000, seq=0)
+    core.on_frame(nan_frame, 0.0)  # before gravity alignment: skipped, counted
+    for k in range(cfg.odometry.gravity_samples):
+        core.on_imu(ImuSample(k * 5_000_000, np.zeros(3), np.array([0.0, 0.0, -1.0])))
+    core.on_frame(LidarFrame(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), 0, 100_000_000, seq=1), 0.0)
+    core.on_frame(nan_frame, 0.0)
+    assert not core.poll()
+    c = core.counts
+    assert c["frames"] == 3 and c["frames_before_gravity"] == 1 and c["frames_empty"] == 2
+    assert c["nonfinite_points"] == 3000 and c["frames_mapped"] == 0
