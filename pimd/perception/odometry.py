@@ -160,7 +160,8 @@ class OdometryProcess:
         self.in_flight += 1
         return True
 
-    def poll(self) -> list[tuple[int, np.ndarray, float]]:
+    def poll(self) -> list[tuple[int, np.ndarray | None, float]]:
+        """Finished frames: (seq, pose or None when registration failed, seconds)."""
         out = []
         while self.in_flight and self.conn.poll():
             try:
@@ -169,8 +170,9 @@ class OdometryProcess:
                 self.in_flight = 0
                 break
             self.in_flight -= 1
-            if vals[1] < 0:
+            if vals[1] < 0:  # not registered: handed back without a pose, so it is not waited for
                 self.failed += 1
+                out.append((int(vals[0]), None, 0.0))
                 continue
             out.append((int(vals[0]), np.array(vals[2:]).reshape(4, 4), float(vals[1])))
         return out

@@ -147,7 +147,7 @@ class PerceptionCore:
         changed = False
         for seq, t_s0_s, took in self.odometry.poll():
             item = self.pending.pop(seq, None)
-            if item is None:
+            if item is None or t_s0_s is None:
                 continue
             t1_ns, pts, ready_wall = item
             self.t_odometry.add(took)
