@@ -4,8 +4,8 @@ of the same model, the same batch and the same states, measured in the same run.
 bare: the physics backend alone replaying the timed iterations' physics: every control period
 is stepped again from the state it started from, with the targets and pushes it had (one
 rollout call per period, the same per-env models), so the bare run does exactly the physics work
-of the training run and nothing else. It is replayed twice, before and after (the mean evens out
-the load of a shared machine). ratio = train / bare; collect_ratio leaves the learning out
+of the training run and nothing else. Each iteration is replayed right after it ran, so both see
+the same load on a shared machine. ratio = train / bare; collect_ratio leaves the learning out
 (physics + observations + rewards + policy inference).
 
     python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat] [--json]
@@ -63,18 +63,17 @@ def main() -> None:
         r.iterate()  # warm-up: first allocations, robots off their spawn
         steps = cfg.ppo.steps_per_env * a.iterations
         rec = Recorder(r.env.backend)
-        collect = learn = 0.0
-        for _ in range(a.iterations):
-            rec.on = True
+        collect = learn = bare_s = 0.0
+        for _ in range(a.iterations):  # each iteration's physics replayed right after it: the same machine load
+            rec.periods, rec.on = [], True
             row = r.iterate()
             rec.on = False
             collect += row["collect_s"]
             learn += row["learn_s"]
-        bare_before = rec.replay()
-        bare_after = rec.replay()
+            bare_s += a.num_envs * len(rec.periods) / rec.replay()
         r.close()
     samples = a.num_envs * steps
-    bare_rate = (bare_before + bare_after) / 2
+    bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
         "train_samples_per_s": round(samples / (collect + learn), 1),
@@ -85,7 +84,7 @@ def main() -> None:
         "learn_share": round(learn / (collect + learn), 3),
     }
     print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed")
-    print(f"  bare MuJoCo stepping : {bare_rate:9.0f} env-steps/s (replays {bare_before:.0f}, {bare_after:.0f})")
+    print(f"  bare MuJoCo stepping : {bare_rate:9.0f} env-steps/s (the same periods replayed)")
     print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")

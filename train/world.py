@@ -101,6 +101,9 @@ def _add_foot_sensors(spec: mujoco.MjSpec, feet: tuple[str, ...]) -> None:
         s.intprm[0], s.intprm[1], s.intprm[2] = 2, 3, 1  # data: force; reduce: net force; one slot
 
 
+_STANCES: dict[tuple, dict] = {}  # per process: the stance is simulated once per robot config
+
+
 def settled_stance(robot: RobotConfig, hold_s: float = 1.0) -> dict[str, np.ndarray | float]:
     """Joint angles and root pose of the robot standing in its default pose on flat ground after
     the emulator's hoist has lowered it and let go (what the daemon walks from). Starting
@@ -108,6 +111,10 @@ def settled_stance(robot: RobotConfig, hold_s: float = 1.0) -> dict[str, np.ndar
     ankles (GR-1 kp 11) in the stance's basin of balance."""
     from pimd.drivers.base import JointCommand
     from pimd.drivers.emulator import Emulator, EmulatorConfig
+
+    key = (robot.source, robot.variant, robot.model.file, hold_s)
+    if key in _STANCES:
+        return _STANCES[key]
 
     emu = Emulator(robot, make_terrain("flat"), EmulatorConfig(joint_pos_noise=0.0, joint_vel_noise=0.0))
     names = robot.joint_names
@@ -130,6 +137,7 @@ def settled_stance(robot: RobotConfig, hold_s: float = 1.0) -> dict[str, np.ndar
                                           np.concatenate([[0.0, 0.0], d.qpos[2:3], d.qpos[3:7]])}
     for j in names:
         out[j] = float(d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]])
+    _STANCES[key] = out
     return out
 
 
