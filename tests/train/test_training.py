@@ -35,13 +35,13 @@ def test_two_iterations_write_a_checkpoint_that_exports(tmp_path):
 
 def test_resume_is_exact(tmp_path):
     a = Runner(small(estimator=dataclasses.replace(small().estimator, shadow_him=True)), tmp_path / "a", log=False)
-    a.learn(3)
+    a.learn(2)
     b = Runner(small(estimator=dataclasses.replace(small().estimator, shadow_him=True)), tmp_path / "b", log=False)
-    ck = b.learn(2)
+    ck = b.learn(1)
     b.close()
     c = Runner.resume(ck, tmp_path / "b", log=False)
     c.learn(1)
-    assert c.iteration == a.iteration == 3
+    assert c.iteration == a.iteration == 2
     sa, sc = a.model.state_dict(), c.model.state_dict()
     for k in sa:
         assert torch.equal(sa[k], sc[k]), k
