@@ -34,6 +34,7 @@ from pimd.clock import RealtimeClock
 from pimd.contract import PolicyContract
 from pimd.heights import GroundTruthHeights
 from pimd.perception.mid360 import Mid360Config
+from pimd.perception.odometry import OdometryConfig
 from pimd.perception.pipeline import PerceptionConfig, PerceptionPipeline
 from pimd.perception.sampler import FillConfig
 from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
@@ -131,11 +132,13 @@ def accuracy(fill: str, walls: bool = True) -> dict:
 
 
 # --- wire run ---------------------------------------------------------------------------
-def _sensor_process(ports: EmulatorPorts, seconds: float, ready) -> None:
+def _sensor_process(ports: EmulatorPorts, seconds: float, ready, pin: bool) -> None:
     """The robot side: scripted robot + simulated Mid-360 sending SDK2 packets in real time,
     in 5 ms chunks (the real sensor sends a packet every ~0.5 ms). Niced: on the robot the
     sensor is its own hardware, not a process on the control computer."""
     os.nice(10)
+    if pin and os.cpu_count() > 1:
+        os.sched_setaffinity(0, (os.cpu_count() - 1,))
     robot = load_robot_config("h1")
     bot = ScriptedRobot(robot, course(), PATH)
     sim = SimulatedMid360(bot.model, bot.data, robot.lidar, SimulatedMid360Config(seed=2), t0_ns=time.monotonic_ns())
@@ -164,19 +167,21 @@ async def _light_loop(seconds: float, pipe: PerceptionPipeline | None) -> list[f
     return list(np.diff(stamps[5:]) - DT)  # the first ticks include the loop's start
 
 
-def wire(seconds: float) -> dict:
+def wire(seconds: float, pin: bool) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
     baseline = asyncio.run(_light_loop(min(5.0, seconds), None))
     ports = EmulatorPorts("127.0.0.1", 57000, 57100, 57300, 57400)
     ctx = mp.get_context("spawn")
     ready = ctx.Event()
-    sensor = ctx.Process(target=_sensor_process, args=(ports, seconds + 8.0, ready), daemon=True)
+    sensor = ctx.Process(target=_sensor_process, args=(ports, seconds + 8.0, ready, pin), daemon=True)
     sensor.start()
     ready.wait(20.0)
     dcfg = Mid360Config(discovery_addr=("127.0.0.1", ports.discovery), host_cmd_port=57101, host_point_port=57301,
                         host_imu_port=57401, host_push_port=57201)
-    pipe = PerceptionPipeline.wire(robot, grid, PerceptionConfig(), dcfg)
+    cpus = (os.cpu_count() - 1,) if pin and os.cpu_count() > 1 else ()
+    cfg = PerceptionConfig(cpus=cpus, odometry=OdometryConfig(cpus=cpus))
+    pipe = PerceptionPipeline.wire(robot, grid, cfg, dcfg)
     try:
         deadline = time.monotonic() + 20.0
         while pipe.stats().get("frames_mapped", 0) < 5 and time.monotonic() < deadline:
@@ -222,6 +227,8 @@ def main() -> None:
     ap.add_argument("--fill", default="min", choices=("nearest", "min", "max"))
     ap.add_argument("--skip-wire", action="store_true")
     ap.add_argument("--bare", action="store_true", help="accuracy on the course without the hall's walls")
+    ap.add_argument("--no-pin", action="store_true", help="wire run: do not keep perception (and the emulated sensor) "
+                    "off the first CPU")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     load = os.getloadavg()[0]
@@ -240,7 +247,7 @@ def main() -> None:
           f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "
           f"KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
     if not args.skip_wire:
-        w = wire(args.seconds_wire)
+        w = wire(args.seconds_wire, pin=not args.no_pin)
         out.update(w)
         print(f"wire: end-to-end frame -> heights p50 {w['end_to_end_p50_ms']} ms, p95 {w['end_to_end_p95_ms']} ms "
               f"(target <= 60; KISS-ICP process p50 {w['odometry_process_p50_ms']} ms); frames mapped "

@@ -40,6 +40,7 @@ class OdometryConfig:
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
     max_in_flight: int = 1  # frames at the odometry process; a frame that finds it busy is dropped (fresh beats complete)
     nice: int = 5  # the odometry process yields to the control loop
+    cpus: tuple[int, ...] = ()  # pin the odometry process to these CPUs (empty: any)
     position_std: tuple[float, float, float] = (0.05, 0.05, 0.04)  # m, KISS-ICP position per frame, x y z (map)
     acc_std: float = 0.5  # m/s^2, the position filter's acceleration noise
 
@@ -109,11 +110,18 @@ _REQ = struct.Struct("<qI")  # seq, n points
 _RES = struct.Struct("<qd16d")  # seq, compute seconds (negative: failed), 4x4 pose
 
 
-def _odometry_main(conn, cfg: OdometryConfig) -> None:
+def yield_cpu(nice: int, cpus: tuple[int, ...]) -> None:
+    """Lower this process's priority and keep it to `cpus`, away from the control loop."""
     try:
-        os.nice(cfg.nice)
-    except OSError:
-        pass
+        os.nice(nice)
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+    except (OSError, ValueError) as e:
+        log.warning("perception process priority/affinity not set: %s", e)
+
+
+def _odometry_main(conn, cfg: OdometryConfig) -> None:
+    yield_cpu(cfg.nice, cfg.cpus)
     kiss = make_kiss(cfg)
     while True:
         try:

@@ -34,7 +34,7 @@ from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
 from pimd.perception.geometry import inv_pose, pose, rot_rpy
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
-                                     deskew)
+                                     deskew, yield_cpu)
 from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
@@ -56,6 +56,7 @@ class PerceptionConfig:
     min_frame_points: int = 500  # fewer points: the frame is skipped (counted as empty)
     max_pending_frames: int = 4
     nice: int = 5  # the worker process yields to the control loop
+    cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
 def base_from_sensor(robot: RobotConfig) -> np.ndarray:
@@ -200,10 +201,7 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor:
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
-    try:
-        os.nice(cfg.nice)
-    except OSError:
-        pass
+    yield_cpu(cfg.nice, cfg.cpus)
     shared = SharedSnapshot(n, name=shm_name)
     stats_out = SharedText(name=stats_name)
     driver = Mid360Driver(driver_cfg)
