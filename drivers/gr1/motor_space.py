@@ -49,10 +49,11 @@ class MotorSpace:
     def state_from_motors(self, q_m: np.ndarray, dq_m: np.ndarray, tau_m: np.ndarray) -> Mapped:
         s = self.slots
         sol = self.pair.forward(q_m[s])
+        j = self.pair.jacobian(sol.pose)  # at the pose itself, not the solve's last iterate
         q, dq, tau = q_m.copy(), dq_m.copy(), tau_m.copy()
         q[s] = sol.pose
-        dq[s] = ankle_rates(sol.jacobian, dq_m[s])
-        tau[s] = ankle_torque(sol.jacobian, tau_m[s])
+        dq[s] = ankle_rates(j, dq_m[s])
+        tau[s] = ankle_torque(j, tau_m[s])
         return Mapped(q, dq, tau, sol.clamped, np.abs(sol.motors - q_m[s]).max(axis=1))
 
     def command_to_motors(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray,
@@ -82,7 +83,7 @@ class MotorSpace:
         model cannot represent), feed-forward through J^T."""
         s = self.slots
         sol = self.pair.forward(q_m[s])
-        j = sol.jacobian  # (2 sides, 2 motors, 2 joints)
+        j = self.pair.jacobian(sol.pose)  # (2 sides, 2 motors, 2 joints)
         q, dq, kp, kd, tau = q_m.copy(), dq_m.copy(), kp_m.copy(), kd_m.copy(), tau_m.copy()
         q[s] = sol.pose
         dq[s] = ankle_rates(j, dq_m[s])

@@ -1,0 +1,87 @@
+"""`pimd --robot gr1 --endpoints FILE` against `pimd-emulate --robot gr1` as two processes, over
+FSA-UDP and over CAN (slcan on pseudo-terminals): stand up, hold 10 s, damp; the same summary
+as the in-process emulated run, and the emulated robot (closed-chain ankles) stood."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+DURATION_S = 13.0
+SEQUENCE = "stand@0.5,damp@12.5"
+START_S = 60.0  # bound on the emulator coming up (MuJoCo model, servers)
+CLEAN = {"fsa-udp": ("short", "long", "nan", "implausible", "unknown_source", "send_errors"),
+         "can": ("short", "long", "unknown_id", "error_frames", "bus_errors", "command_clamped")}
+
+
+def last_json(stdout: str) -> dict:
+    return json.loads(stdout.strip().splitlines()[-1])
+
+
+def pimd(*args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "gr1", *args, "--json"],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def baseline() -> dict:
+    run = pimd("--emulate", "--duration", str(DURATION_S), "--sequence", SEQUENCE, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return last_json(run.stdout)
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("transport", ["fsa-udp", "can"])
+def test_pimd_against_pimd_emulate(tmp_path, baseline, transport):
+    endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
+    emu_log = (tmp_path / "emulator.err").open("w")
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "pimd.drivers.emulate_cli", "--robot", "gr1", "--transport", transport,
+         "--write-endpoints", str(endpoints), "--summary", str(truth_file), "--duration", "120"],
+        stdout=subprocess.DEVNULL, stderr=emu_log,
+    )
+    try:
+        deadline = time.monotonic() + START_S
+        while not endpoints.exists() and emulator.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert endpoints.exists(), f"pimd-emulate wrote no endpoints file (exit {emulator.poll()})"
+        served = json.loads(endpoints.read_text())
+        assert served["transport"] == transport and all(
+            ep["ip"].startswith("127.") for ep in served.get("actuators", {}).values())
+        run = pimd("--endpoints", str(endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
+                   timeout=DURATION_S + 60)
+        emulator.send_signal(signal.SIGTERM)  # serve() stops, writes the summary, exits 0
+        assert emulator.wait(timeout=30) == 0
+    finally:
+        if emulator.poll() is None:
+            emulator.kill()
+            emulator.wait(timeout=10)
+        emu_log.close()
+    assert run.returncode == 0, run.stderr[-2000:]
+    wire = last_json(run.stdout)
+    truth = json.loads(truth_file.read_text())
+    print(f"{transport}: overruns {wire['overruns']}; driver {wire['driver']}; emulator {truth}")
+
+    # the same summary as the in-process emulated run
+    assert set(wire) == set(baseline) and wire["transport"] == transport
+    for key in ("robot", "variant", "policy", "policy_kind", "backend", "ticks"):
+        assert wire[key] == baseline[key], key
+    assert [m["mode"] for m in wire["modes"]] == ["standup", "hold", "damp"] == [m["mode"] for m in baseline["modes"]]
+    assert wire["final_mode"] == "damp" and wire["modes"][-1]["why"] == "operator"
+    assert wire["trips"] == [] and not wire["fell"], wire["trips"]
+
+    # the wire: nothing garbled either way, no loss long enough to matter, ankles in reach
+    drv = wire["driver"]
+    assert drv["transport"] == transport and {k: drv[k] for k in CLEAN[transport]} == dict.fromkeys(CLEAN[transport], 0)
+    assert drv["timeout_streaks"] == 0 and drv["bad_commands"] == 0 and drv["ankle_clamped"] == 0
+    assert drv["replies"] > 0.95 * 32 * wire["ticks"]
+    assert truth["commands"] > 0 and not truth["hoist_attached"]  # lowered and let go, seconds before the damp
+    assert truth["max_tilt_controlled"] < 0.2  # stood while the joints held a pose (the robot falls once disabled)
+    if transport == "fsa-udp":
+        assert truth["rejected"] == 0 and truth["enables"] == 32 and truth["enabled_at_exit"] == 0  # disabled on exit
+    else:
+        assert truth["rejected_lines"] == 0 and truth["enter"] == 32 and truth["motor_mode_at_exit"] == 0
