@@ -76,6 +76,7 @@ def accuracy(fill: str, walls: bool = True) -> dict:
     pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
     errs, sample_s, edge_errs, truth_s = [], [], [], []
+    jumps, valid = [], []
     world_from_map = None
     t_end = PATH.stand_s + PATH.goal_x / PATH.speed + 1.0
     ticks = int(t_end / DT)
@@ -100,6 +101,8 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         e = (h.z - h.base_z) - (g.z - g.base_z)
         if bot.time > PATH.stand_s:
             errs.append(e)
+            jumps.append(h.pose_jump_m)
+            valid.append(h.valid_fraction)
             pts = grid.points()
             yaw = math.atan2(2 * (bot.base_quat[0] * bot.base_quat[3]), 1 - 2 * bot.base_quat[3] ** 2)
             x = bot.base_pos[0] + math.cos(yaw) * pts[:, 0] - math.sin(yaw) * pts[:, 1]
@@ -126,6 +129,8 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         "odometry_inline_p50_ms": st["odometry"].get("p50_ms"),
         "odometry_drift_m": [round(float(v), 4) for v in final_err],
         "path_length_m": PATH.goal_x,
+        "pose_jump_max_m": float(np.max(jumps)),
+        "ticks_valid_below_half": float(np.mean(np.asarray(valid) < 0.5)),
         "frames_mapped": st["frames_mapped"],
         "drift_compensation_total_m": st["drift_compensation_total_m"],
     }
@@ -241,7 +246,8 @@ def main() -> None:
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
           f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
     print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
-          f"map drift compensation applied {out['drift_compensation_total_m']} m")
+          f"map drift compensation applied {out['drift_compensation_total_m']} m; largest pose jump "
+          f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}")
     print(f"map update p50 {out['map_update_p50_ms']:.3f} ms, p99 {out['map_update_p99_ms']:.3f} ms (target <= 5); "
           f"hole fill + edges p50 {out['fill_p50_ms']:.3f} ms, p99 {out['fill_p99_ms']:.3f} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
           f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "

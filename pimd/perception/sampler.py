@@ -170,6 +170,7 @@ class HeightSampler:
         self.pts = grid.points()  # (n, 2)
         self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
+        self._last: tuple[float, float, float, float] | None = None  # t, x, y, z of the previous sample
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
         # a tick-time path: few numpy calls on 96 values, flat gathers, no copies of the map
@@ -212,4 +213,12 @@ class HeightSampler:
         valid = np.count_nonzero(measured) / self.n
         if now - s.pose_t > c.pose_timeout_s:
             valid = 0.0
-        return HeightSample(z=z.astype(np.float64), base_z=pz, age_s=age, valid_fraction=float(valid))
+        # a jump: the pose moved more than its velocity explains since the previous sample
+        # (a LiDAR correction, an odometry failure)
+        jump = 0.0
+        if self._last is not None and now >= self._last[0]:
+            t0, x0, y0, z0 = self._last
+            d = now - t0
+            jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
+        self._last = (now, px, py, pz)
+        return HeightSample(z=z.astype(np.float64), base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump)

@@ -161,3 +161,16 @@ def test_a_sample_in_a_cell_across_a_stair_edge_takes_its_side():
         z = sampler.sample(s, 1.0).z
         np.testing.assert_allclose(z, expected(stairs, 0.0, (dx, 0.0)), atol=1e-6)
         assert z[8 * 8] == (0.0 if dx < 0.06 else np.float32(0.15))  # column 8 is x = 0.25
+
+
+def test_pose_jumps_are_reported():
+    sampler = HeightSampler(GRID)
+    s = snapshot(ramp)
+    s.v_m = np.array([0.5, 0.0, 0.0])
+    assert sampler.sample(s, 1.0).pose_jump_m == 0.0
+    s.p_mb = np.array([0.01, 0.0, 1.0])  # 1 cm in 20 ms at 0.5 m/s: explained by the motion
+    s.pose_t = 1.02
+    assert sampler.sample(s, 1.02).pose_jump_m < 1e-9
+    s.p_mb = np.array([0.20, 0.0, 1.0])  # 19 cm more in the next 20 ms: a correction
+    s.pose_t = 1.04
+    assert abs(sampler.sample(s, 1.04).pose_jump_m - 0.18) < 1e-9
