@@ -26,6 +26,8 @@ def parser() -> OneLineParser:
     p.add_argument("--duration", type=float,
                    help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
+    p.add_argument("--heights", choices=("ground-truth", "perception"), default="ground-truth",
+                   help="terrain heights for a perceptive policy in emulation: exact (default) or the LiDAR pipeline")
     p.add_argument("--backend", choices=("onnx", "torchscript"), help="policy runtime (default from the file suffix)")
     p.add_argument("--vx", type=float, default=0.0, help="forward velocity command, m/s")
     p.add_argument("--vy", type=float, default=0.0, help="lateral velocity command, m/s")
@@ -106,7 +108,8 @@ def run(args) -> int:
             from pimd.emulated_run import run_emulated
 
             result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=(args.vx, args.vy, args.wz),
-                                  realtime=args.realtime, status=status, sequence=sequence, services=services)
+                                  realtime=args.realtime, status=status, sequence=sequence, services=services,
+                                  heights=args.heights)
         else:
             from pimd.hardware_run import run_hardware
 

@@ -16,6 +16,9 @@ from pimd.modes import Mode
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.summary import summarize
+from pimd.errors import PimdError
+from pimd.perception.pipeline import PerceptionPipeline
+from pimd.perception.scripted_motion import hall
 from pimd.terrain import Terrain
 
 PASSIVE_S = 0.5  # hang limp on the hoist this long before standing up
@@ -29,6 +32,7 @@ class Operator:
     emulator: Emulator
     walk: bool = True  # False: only watch the hoist, a Sequence gives the requests
     released_at: float | None = None
+    asked_walk: bool = False  # once: a refused request (latched trip) is the operator's to resolve
 
     def __call__(self, loop: ControlLoop) -> None:
         t = loop.clock.now() - loop.started_at
@@ -37,8 +41,9 @@ class Operator:
             loop.request("stand")
         if self.released_at is None and not self.emulator.hoist.attached:
             self.released_at = t
-        if (self.walk and mode == Mode.HOLD and self.released_at is not None
+        if (self.walk and not self.asked_walk and mode == Mode.HOLD and self.released_at is not None
                 and t - self.released_at >= WALK_AFTER_RELEASE_S):
+            self.asked_walk = True
             loop.request("walk")
 
 
@@ -62,22 +67,41 @@ class GroundTruthLog:
 
 
 def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *, realtime: bool = False,
-                        emulator_cfg: EmulatorConfig | None = None) -> tuple[ControlLoop, Emulator]:
-    emu = Emulator(robot, terrain, emulator_cfg)
+                        emulator_cfg: EmulatorConfig | None = None,
+                        heights: str = "ground-truth") -> tuple[ControlLoop, Emulator]:
+    """`heights` for a perceptive policy: "ground-truth" (exact terrain heights) or "perception"
+    (simulated Mid-360, KISS-ICP, elevation map). Ground truth is the default until the
+    pipeline holds its map through stand-up (see README, Perception)."""
+    grid = policy.contract.heights
+    perceive = grid is not None and heights == "perception" and robot.lidar is not None
+    if perceive and realtime:
+        raise PimdError("--realtime with in-process perception would run KISS-ICP inside the tick's wait: "
+                        "use --heights ground-truth, or pimd-emulate with the wire drivers")
+    # LiDAR odometry needs walls to see motion along a floor plane and a few boxes
+    emu = Emulator(robot, hall(terrain) if perceive else terrain, emulator_cfg)
     period = policy.contract.dt
-    clock = RealtimeClock(period, emu.step_tick) if realtime else LockstepClock(period, emu.step_tick)
-    heights = None
-    if policy.contract.heights is not None:
-        heights = GroundTruthHeights(terrain, policy.contract.heights, lambda: (emu.base_pos, emu.base_quat))
-    return ControlLoop(robot, EmulatedDriver(emu), policy, clock, heights), emu
+    source = None
+    advance = emu.step_tick
+    if perceive:
+        source = PerceptionPipeline.lockstep(robot, grid, emu)
+
+        def advance() -> None:  # perception between ticks, never inside one
+            emu.step_tick()
+            source.step()
+    elif grid is not None:
+        source = GroundTruthHeights(terrain, grid, lambda: (emu.base_pos, emu.base_quat))
+    clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
+    return ControlLoop(robot, EmulatedDriver(emu), policy, clock, source), emu
 
 
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
                  velocity: tuple[float, float, float] = (0.0, 0.0, 0.0), realtime: bool = False,
-                 status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None, services=None) -> dict:
+                 status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None, services=None,
+                 heights: str = "ground-truth") -> dict:
     """`sequence` (a pimd.sequence.Sequence) replaces the default operator script; `services`
     (pimd.daemon_services.DaemonServices) runs after each tick."""
-    loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg)
+    loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg,
+                                    heights=heights)
     loop.set_velocity(*velocity)
     operator = Operator(emu, walk=sequence is None)
     truth = GroundTruthLog(emu, robot.safety.base_height_min, robot.safety.max_tilt_rad)
@@ -91,7 +115,11 @@ def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_
             status(lp, emu)
 
     ticks = int(round(duration_s / policy.contract.dt))
-    asyncio.run(loop.run(ticks, on_tick))
+    try:
+        asyncio.run(loop.run(ticks, on_tick))
+    finally:
+        if hasattr(loop.heights, "close"):
+            loop.heights.close()
     return summary(loop, emu, terrain, truth, operator)
 
 

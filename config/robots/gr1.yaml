@@ -96,7 +96,7 @@ imu:
   pos: [-0.0648, 0.0, -0.0596]
   rpy: [3.141592653589793, 0.0, 0.0]
 lidar:
-  body: head_pitch_link
+  body: head_pitch
   pos: [0.08, 0.0, 0.1]
   rpy: [3.141592653589793, 0.0, 0.0]
 safety: {state_timeout_s: 0.1, max_tilt_rad: 0.8, base_height_min: 0.5, soft_limit_margin: 0.02}

@@ -108,6 +108,17 @@ class ElevationMap:
                 shifted[:, :-d[1]] = empty
             layer[:] = shifted
 
+    def seed(self, xy_min: np.ndarray, xy_max: np.ndarray, z: float, variance: float, t: float) -> None:
+        """Give the invalid cells inside the rectangle the height z with `variance` (a prior)."""
+        n = self.n
+        lo = np.clip(np.floor((np.asarray(xy_min) - self.origin) / self.res).astype(int), 0, n)
+        hi = np.clip(np.ceil((np.asarray(xy_max) - self.origin) / self.res).astype(int), 0, n)
+        region = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
+        unseen = ~self.valid[region]
+        self.elevation[region][unseen] = z
+        self.variance[region][unseen] = variance
+        self.time[region][unseen] = t
+
     # --- update --------------------------------------------------------------------
     def age(self, t: float) -> None:
         """Variance grows with time; cells beyond max_variance become invalid."""

@@ -13,6 +13,8 @@ Two faces, as for the robot emulator:
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import logging
 import math
@@ -56,6 +58,12 @@ class PerceptionConfig:
     min_frame_points: int = 500  # fewer points: the frame is skipped (counted as empty)
     max_pending_frames: int = 4
     nice: int = 5  # the worker process yields to the control loop
+    # Footprint prior: the LiDAR cannot see the ground under a standing robot, so the first
+    # mapped frame seeds the cells around the base (unseen ones only) with the ground the feet
+    # stand on: base z - standing height. Measurements replace it; time variance retires it.
+    standing_height_m: float | None = None  # None: no prior (set from the robot config by the faces)
+    footprint_half_m: tuple[float, float] = (0.7, 0.5)
+    footprint_variance: float = 0.002
     cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
@@ -164,6 +172,10 @@ class PerceptionCore:
         est = self.tracker.estimate()
         pts_m = pts_s @ t_ms[:3, :3].T + t_ms[:3, 3]
         self.map.move_to(est.p_mb[:2])
+        if self.counts["frames_mapped"] == 0 and self.cfg.standing_height_m is not None:
+            half = np.asarray(self.cfg.footprint_half_m)
+            self.map.seed(est.p_mb[:2] - half, est.p_mb[:2] + half, float(est.p_mb[2]) - self.cfg.standing_height_m,
+                          self.cfg.footprint_variance, t1_ns * 1e-9)
         st = self.map.update(pts_m, t_ms[:3, 3], t1_ns * 1e-9)
         t1 = time.perf_counter()
         self.last_map_stats = st
@@ -237,6 +249,12 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor:
         stats_out.close()
 
 
+def _with_robot(cfg: PerceptionConfig, robot: RobotConfig) -> PerceptionConfig:
+    if cfg.standing_height_m is None:
+        return dataclasses.replace(cfg, standing_height_m=robot.nominal_base_height)
+    return cfg
+
+
 class PerceptionPipeline:
     """The control loop's height source when the robot has a LiDAR. Build with `wire()` or
     `lockstep()`; `sample()` is cheap and never blocks; `close()` when done."""
@@ -265,7 +283,7 @@ class PerceptionPipeline:
                  sensor_cfg: SimulatedMid360Config | None = None) -> "PerceptionPipeline":
         """Simulated Mid-360 on `emulator` (pimd.drivers.emulator.Emulator or anything with
         .model, .data and .time); call step() after each emulator tick."""
-        cfg = cfg or PerceptionConfig()
+        cfg = _with_robot(cfg or PerceptionConfig(), robot)
         p = cls(grid, cfg, lambda: emulator.time)
         p._emu = emulator
         p.sensor = SimulatedMid360(emulator.model, emulator.data, robot.lidar, sensor_cfg, t0_ns=_ns(emulator.time))
@@ -277,7 +295,7 @@ class PerceptionPipeline:
     def wire(cls, robot: RobotConfig, grid: HeightGrid, cfg: PerceptionConfig | None = None,
              driver_cfg: Mid360Config | None = None) -> "PerceptionPipeline":
         """Start the perception process against a Mid-360 (real, or the wire emulator)."""
-        cfg = cfg or PerceptionConfig()
+        cfg = _with_robot(cfg or PerceptionConfig(), robot)
         driver_cfg = driver_cfg or Mid360Config(frame_period_s=cfg.frame_period_s)
         p = cls(grid, cfg, time.monotonic)
         n = cfg.map.cells

@@ -88,12 +88,12 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
                 good = h
                 break
         assert good is not None, pipe.stats()
-        # standing still, the sensor has never seen the ground within 1.3 m: filled, not valid
-        assert good.valid_fraction < 0.5 and pipe.healthy(good).startswith("heights_invalid")
+        # standing still, the sensor has never seen the ground within 1.3 m: the footprint prior
+        # (the ground the feet stand on) covers it
+        assert good.valid_fraction > 0.9 and pipe.healthy(good) is None
         g = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat)).sample()
         e = (good.z - good.base_z) - (g.z - g.base_z)
-        # flat floor under the robot, never seen (blind zone): filled from the ring around it,
-        # whose innermost cells hold few points
+        # flat floor under the robot, never seen (blind zone): the prior, at the nominal height
         assert np.sqrt(np.mean(e ** 2)) < 0.04 and np.abs(e).max() < 0.1
         st = pipe.stats()
         assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 10
