@@ -81,7 +81,7 @@ def measure_ankle(variant: str, ticks: int) -> dict:
     # The measured motors trail the command by one tick, as a tracking actuator would.
     measured = np.array([pair.inverse(p).motors for p in poses])
     baseline = closed_form_inverse(geometry)
-    for i in range(50):  # warm-up (and the warm start)
+    for i in range(min(50, ticks)):  # warm-up (and the warm start)
         pair.forward(measured[i])
         pair.inverse(poses[i])
         baseline(poses[i])

@@ -113,6 +113,12 @@ class FsaTransportConfig:
             other = seen.setdefault((a.ip, a.port), joint)
             if other != joint:
                 raise _fail(where, path, f"actuators.{joint}", f"{a.ip}:{a.port} is also {other}'s address")
+        loopback = {j: ipaddress.IPv4Address(a.ip).is_loopback for j, a in self.actuators.items()}
+        if len(set(loopback.values())) > 1:  # e.g. an endpoints file naming only some actuators
+            local = next(j for j, v in loopback.items() if v)
+            remote = next(j for j, v in loopback.items() if not v)
+            raise _fail(where, path, "actuators", f"mixes loopback ({local}: {self.actuators[local].ip}) and "
+                        f"robot addresses ({remote}: {self.actuators[remote].ip}): all must be one or the other")
 
 
 # -- MIT-mode CAN ----------------------------------------------------------------------------

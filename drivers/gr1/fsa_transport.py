@@ -93,7 +93,7 @@ class FsaTransport:
         """Find every actuator (read its state, a few tries), clear faults, select the mode with
         zero torque, enable."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        bind = "127.0.0.1" if all(ip.startswith("127.") for ip, _ in self.addresses) else self.cfg.bind_ip
+        bind = "127.0.0.1" if self.addresses and self.addresses[0][0].startswith("127.") else self.cfg.bind_ip
         try:
             sock.bind((bind, 0))
         except OSError as e:

@@ -47,23 +47,44 @@ def remap_upside_down(quat_xyzw: Sequence[float], gyro_dps: Sequence[float], acc
 # -- the emulator's IMU link -------------------------------------------------------------------
 
 IMU_READ = 0x51
-_REQUEST = bytes((IMU_READ,))
-_REPLY = struct.Struct(">BI10f")  # status, sample counter, quat wxyz, gyro rad/s, acc m/s^2 (base frame)
-REPLY_LENGTH = _REPLY.size
+_REQUEST = struct.Struct(">BI")  # command, token (echoed: a late reply cannot pass for this tick's)
+_HEAD = struct.Struct(">BI")  # status, token
+_SAMPLE = struct.Struct(">I10f")  # sample counter, quat wxyz, gyro rad/s, acc m/s^2 (base frame)
+REQUEST_LENGTH = _REQUEST.size
+REPLY_LENGTH = _HEAD.size + _SAMPLE.size
 
 
-def encode_imu_reply(seq: int, imu: ImuState) -> bytes:
+def encode_imu_request(token: int) -> bytes:
+    return _REQUEST.pack(IMU_READ, token & 0xFFFFFFFF)
+
+
+def decode_imu_request(data: bytes) -> int:
+    """The request's token."""
+    if len(data) != REQUEST_LENGTH or data[0] != IMU_READ:
+        raise ProtocolError(f"IMU request: expected 0x{IMU_READ:02X} and a 4-byte token, got {data[:8].hex()} "
+                            f"({len(data)} bytes)", frame="IMU request")
+    return _REQUEST.unpack(data)[1]
+
+
+def encode_imu_sample(seq: int, imu: ImuState) -> bytes:
+    """The part of a reply that is the same for every request until the next sample."""
     values = [float(v) for v in (*imu.quat, *imu.gyro, *imu.acc)]
     if not all(math.isfinite(v) for v in values):
         raise ProtocolError(f"IMU reply: non-finite value in {values!r}", frame="IMU reply")
-    return _REPLY.pack(IMU_READ, seq & 0xFFFFFFFF, *values)
+    return _SAMPLE.pack(seq & 0xFFFFFFFF, *values)
 
 
-def decode_imu_reply(data: bytes) -> tuple[int, ImuState]:
+def encode_imu_reply(token: int, seq: int, imu: ImuState) -> bytes:
+    return _HEAD.pack(IMU_READ, token & 0xFFFFFFFF) + encode_imu_sample(seq, imu)
+
+
+def decode_imu_reply(data: bytes) -> tuple[int, int, ImuState]:
+    """(token, sample counter, state)."""
     if len(data) != REPLY_LENGTH:
         raise ProtocolError(f"IMU reply: expected {REPLY_LENGTH} bytes, got {len(data)}", frame="IMU reply",
                             expected=REPLY_LENGTH, actual=len(data))
-    status, seq, *v = _REPLY.unpack(data)
+    status, token = _HEAD.unpack_from(data)
+    seq, *v = _SAMPLE.unpack_from(data, _HEAD.size)
     if status != IMU_READ:
         raise ProtocolError(f"IMU reply: status byte 0x{status:02X}, expected 0x{IMU_READ:02X}", frame="IMU reply")
     if not all(math.isfinite(x) for x in v):
@@ -71,7 +92,7 @@ def decode_imu_reply(data: bytes) -> tuple[int, ImuState]:
     norm = math.sqrt(sum(x * x for x in v[:4]))
     if abs(norm - 1.0) > 0.01:
         raise ProtocolError(f"IMU reply: quaternion norm {norm:.4f}, expected 1", frame="IMU reply")
-    return seq, ImuState(quat=np.array(v[:4]) / norm, gyro=np.array(v[4:7]), acc=np.array(v[7:10]))
+    return token, seq, ImuState(quat=np.array(v[:4]) / norm, gyro=np.array(v[4:7]), acc=np.array(v[7:10]))
 
 
 class ImuServer:
@@ -82,7 +103,7 @@ class ImuServer:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((ip, 0))
         self.sock.setblocking(False)
-        self._reply: bytes | None = None
+        self._sample: bytes | None = None
         self._seq = 0
         self.replies = 0
         self.rejected = 0
@@ -93,7 +114,7 @@ class ImuServer:
 
     def set(self, imu: ImuState) -> None:
         self._seq += 1
-        self._reply = encode_imu_reply(self._seq, imu)
+        self._sample = encode_imu_sample(self._seq, imu)
 
     def serve(self) -> None:
         while True:
@@ -101,10 +122,14 @@ class ImuServer:
                 data, addr = self.sock.recvfrom(64)
             except BlockingIOError:
                 return
-            if data != _REQUEST or self._reply is None:
+            try:
+                token = decode_imu_request(data)
+            except ProtocolError:
                 self.rejected += 1
                 continue
-            self.sock.sendto(self._reply, addr)
+            if self._sample is None:  # no sample yet: nothing to say
+                continue
+            self.sock.sendto(_HEAD.pack(IMU_READ, token) + self._sample, addr)
             self.replies += 1
 
     def close(self) -> None:
@@ -120,6 +145,7 @@ class ImuUdpClient:
         self.faults = faults
         self.sock: socket.socket | None = None
         self._pending = False
+        self._token = 0
         self._last_seq: int | None = None
         self.counts = dict.fromkeys(("requests", "replies", "late", "rejected", "timeouts", "stale_samples"), 0)
 
@@ -137,11 +163,12 @@ class ImuUdpClient:
         return self.sock.fileno()
 
     def request(self) -> None:
-        """Drop what came after the last deadline (too old now), then ask again."""
+        """Drop what came after the last deadline (too old now), then ask again with a new token."""
         while self._receive() is not None:
             self.counts["late"] += 1
+        self._token = (self._token + 1) & 0xFFFFFFFF
         try:
-            self.sock.sendto(_REQUEST, self.address)
+            self.sock.sendto(encode_imu_request(self._token), self.address)
         except OSError as e:
             self.faults.note(IMU_SOURCE, "send_error", f"IMU: send to {self.address} failed: {e}")
             self._pending = False
@@ -160,10 +187,13 @@ class ImuUdpClient:
             if data is None:
                 return None
             try:
-                seq, imu = decode_imu_reply(data)
+                token, seq, imu = decode_imu_reply(data)
             except ProtocolError as e:
                 self.counts["rejected"] += 1
                 self.faults.note(IMU_SOURCE, "bad_reply", str(e))
+                continue
+            if token != self._token:  # the answer to an earlier tick's request
+                self.counts["late"] += 1
                 continue
             self._pending = False
             self.counts["replies"] += 1

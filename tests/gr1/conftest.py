@@ -16,7 +16,7 @@ from pimd.drivers.base import ImuState, RobotState
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.config import load_can_config
 from pimd.drivers.gr1.fsa_face import FsaFace
-from pimd.drivers.gr1.fsa_protocol import decode_request
+from pimd.drivers.gr1.fsa_protocol import decode_request, encode_error_reply
 from pimd.drivers.gr1.imu import ImuServer
 from pimd.drivers.gr1.motor_space import MotorSpace
 from pimd.drivers.gr1.mit_can import SET_ZERO, MitSpecial, pack_reply, special_frame, unpack_command
@@ -57,6 +57,7 @@ class FaultyFsaFace(FsaFace):
         self.stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.stranger.bind(("127.0.0.1", 0))
         self.requests_seen: list[tuple[int, bytes]] = []  # (actuator, datagram), every one
+        self.error_codes: dict[int, int] = {}  # actuator -> what it answers to READ_ERROR
 
     def inject(self, joint: str, kinds) -> None:
         with self.motors.lock:
@@ -87,7 +88,9 @@ class FaultyFsaFace(FsaFace):
                 if is_read and i in self.silent:
                     fault = "silent"
                 good = self._read_reply(i, data == b"\x1d") if is_read else None
-                if not is_read:
+                if data == b"\x1b" and i in self.error_codes:
+                    good = encode_error_reply(self.error_codes[i])
+                elif not is_read:
                     good = self._request(i, decode_request(data))
             if fault is not None:
                 self.injected += 1

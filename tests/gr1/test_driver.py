@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import mujoco
 import numpy as np
@@ -27,8 +28,15 @@ from pimd.runtime import load_policy
 from pimd.sequence import Sequence
 from pimd.terrain import make_terrain
 
-QUICK = {"stop_damping_s": 0.04, "discovery_timeout_s": 0.1}
+QUICK = {"stop_damping_s": 0.04, "discovery_timeout_s": 0.1, "reply_timeout_s": 0.03}  # lenient: a busy test machine
 ANKLES = ("l_ankle_pitch", "l_ankle_roll", "r_ankle_pitch", "r_ankle_roll")
+
+
+def wait_for(pred, timeout: float = 5.0):
+    end = time.monotonic() + timeout
+    while not (value := pred()) and time.monotonic() < end:
+        time.sleep(0.002)
+    return value
 
 
 def stand_command(robot, **q_over) -> JointCommand:
@@ -68,12 +76,12 @@ def test_ankle_targets_go_out_as_motor_angles_and_gains_unchanged(fsa_face, gr1)
         cmd = stand_command(gr1, **target)
         d.read()
         d.write(cmd)
-        d.read()
         names = gr1.joint_names
         idx = [names.index(j) for j in ANKLES]
         space = MotorSpace(names, d.space.pair.geometry)
         want = space.command_to_motors(cmd.q, cmd.dq, cmd.kp, cmd.kd, cmd.tau_ff).q[idx]
-        assert np.allclose(np.radians(face.setpoint_deg[idx]), want, atol=1e-6)
+        assert wait_for(lambda: np.allclose(np.radians(face.setpoint_deg[idx]), want, atol=1e-6)
+                        and np.array_equal(face.pd_gains[idx, 0], cmd.kp[idx]))
         assert np.array_equal(face.pd_gains[idx, 0], cmd.kp[idx]) and np.array_equal(face.pd_gains[idx, 1], cmd.kd[idx])
         # and what the serial-ankle face makes of those motor laws is the commanded pose
         seen = face.poll()
@@ -93,11 +101,15 @@ def test_targets_outside_the_ankle_workspace_are_clamped_and_reported(fsa_face, 
         faults = {f.source: f for f in d.poll_faults() if f.kind == "ankle_clamped"}
         assert set(faults) == {"fsa:left_ankle", "fsa:right_ankle"}
         assert "pitch 1.5000" in faults["fsa:left_ankle"].message and d.stats()["ankle_clamped"] == 2
-        d.read()
-        seen = face.poll()
         names = gr1.joint_names
-        assert math.isclose(seen.q[names.index("l_ankle_pitch")], gr1.limits["l_ankle_pitch"].upper, abs_tol=1e-5)
-        assert math.isclose(seen.q[names.index("r_ankle_roll")], gr1.limits["r_ankle_roll"].lower, abs_tol=1e-5)
+        lp, rr = names.index("l_ankle_pitch"), names.index("r_ankle_roll")
+
+        def clamped_pose_applied():
+            seen = face.poll()
+            return seen is not None and math.isclose(seen.q[lp], gr1.limits["l_ankle_pitch"].upper, abs_tol=1e-5) \
+                and math.isclose(seen.q[rr], gr1.limits["r_ankle_roll"].lower, abs_tol=1e-5)
+
+        assert wait_for(clamped_pose_applied)
     finally:
         d.stop()
 
@@ -111,17 +123,15 @@ def test_a_bad_command_is_reported_and_damping_sent(fsa_face, gr1, bad):
     try:
         d.read()
         d.write(stand_command(gr1))
-        d.read()
-        assert all(m is FsaCommand.POSITION_MODE for m in face.mode)
+        assert wait_for(lambda: all(m is FsaCommand.POSITION_MODE for m in face.mode))
         cmd = stand_command(gr1)
         if bad == "nan":
             cmd.q[3] = math.nan
         else:
             cmd.kd = cmd.kd[:5]
         d.write(cmd)
-        d.read()
         assert [f.kind for f in d.poll_faults()] == ["bad_command"] and d.stats()["bad_commands"] == 1
-        assert all(m is FsaCommand.CURRENT_MODE for m in face.mode)  # kp 0 everywhere: damping, from the host (v1)
+        assert wait_for(lambda: all(m is FsaCommand.CURRENT_MODE for m in face.mode))  # kp 0: host damping (v1)
     finally:
         d.stop()
 

@@ -21,7 +21,7 @@ from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.fsa_protocol import FsaCommand
 from pimd.drivers.gr1.fsa_transport import PLAUSIBLE, FsaTransport, FsaTransportError
 
-QUICK = {"stop_damping_s": 0.04, "discovery_timeout_s": 0.1}
+QUICK = {"stop_damping_s": 0.04, "discovery_timeout_s": 0.1, "reply_timeout_s": 0.03}  # lenient: a busy test machine
 
 
 def driver_for(face, robot, **over):
@@ -118,9 +118,9 @@ def test_v1_position_mode_and_host_damping_in_current_mode(fsa_face, gr1):
         cmd.dq[hip], cmd.tau_ff[hip] = 0.2, 5.0
         d.read()
         d.write(cmd)
-        d.read()  # the setpoints went out before these reads: the face has them now
         kt = load_fsa_config(gr1).actuators
-        assert face.mode[knee] is FsaCommand.CURRENT_MODE
+        assert wait_for(lambda: face.mode[knee] is FsaCommand.CURRENT_MODE and face.setpoint_deg[hip] != 0.0
+                        and all(face.mode[i] is FsaCommand.POSITION_MODE for i in range(len(names)) if i != knee))
         assert math.isclose(face.current_a[knee], (3.0 * (0.5 - 0.0) + 2.0) / kt["l_knee_pitch"].torque_constant, rel_tol=1e-6)
         assert all(face.mode[i] is FsaCommand.POSITION_MODE for i in range(len(names)) if i != knee)
         assert math.isclose(face.setpoint_deg[hip], math.degrees(cmd.q[hip]), rel_tol=1e-6)
@@ -143,7 +143,7 @@ def test_v2_pd_mode_gains_sent_when_they_change(fsa_face, gr1):
         softer = stand_command(gr1, l_hip_roll=100.0)
         d.read()
         d.write(softer)
-        d.read()
+        assert wait_for(lambda: all(commands(face, j).count(FsaCommand.PD_SETPOINT) == 5 for j in gr1.joint_names))
         names = gr1.joint_names
         assert all(m is FsaCommand.PD_MODE for m in face.mode)
         for joint in ("l_hip_roll", "r_knee_pitch"):
@@ -208,6 +208,24 @@ def test_consecutive_losses_become_timeout_streak_until_the_actuator_answers(fsa
         face.silence("l_knee_pitch")
         d.read()
         assert [f.kind for f in d.poll_faults()] == ["timeout"]  # the count starts again
+    finally:
+        d.stop()
+
+
+def test_actuator_error_codes_are_read_periodically_and_reported(fsa_face, gr1):
+    face = fsa_face()
+    face.error_codes[gr1.joint_names.index("r_elbow_pitch")] = 0x21
+    d = driver_for(face, gr1, error_poll_ticks=4)
+    d.start()  # discovery reads the error codes once
+    try:
+        first = [f for f in d.poll_faults() if f.kind == "error_code"]
+        assert [(f.source, f.value) for f in first] == [("fsa:r_elbow_pitch", 33.0)] and "0x00000021" in first[0].message
+        reads = []
+        for _ in range(9):  # error codes asked on the 4th and 8th; an answer may land in the next tick
+            d.read()
+            reads.append(len([f for f in d.poll_faults() if f.kind == "error_code"]))
+        assert sum(reads) == 2 and d.stats()["error_codes"] == {"r_elbow_pitch": 33}
+        assert commands(face, "l_hip_roll").count(FsaCommand.READ_ERROR) == 1 + 2
     finally:
         d.stop()
 

@@ -16,8 +16,8 @@ from pimd.drivers.base import ImuState
 from pimd.drivers.gr1.config import ImuLinkConfig
 from pimd.drivers.gr1.errors import ProtocolError
 from pimd.drivers.gr1.faults import FaultLog
-from pimd.drivers.gr1.imu import (IMU_READ, REPLY_LENGTH, ImuServer, ImuUdpClient, decode_imu_reply, encode_imu_reply,
-                                  make_imu, remap_upside_down)
+from pimd.drivers.gr1.imu import (IMU_READ, REPLY_LENGTH, ImuServer, ImuUdpClient, decode_imu_reply, decode_imu_request,
+                                  encode_imu_reply, encode_imu_request, make_imu, remap_upside_down)
 from pimd.errors import ConfigError
 from pimd.observation import projected_gravity
 
@@ -122,31 +122,34 @@ def test_remapped_quaternion_turns_at_the_remapped_gyro_rate():
 
 def test_imu_codec_round_trip_and_refusals():
     imu = ImuState(quat=np.array([0.0, 0.6, 0.0, 0.8]), gyro=np.array([0.1, -0.2, 0.3]), acc=np.array([0.0, 1.0, 9.7]))
-    data = encode_imu_reply(7, imu)
-    assert len(data) == REPLY_LENGTH == 45 and data[0] == IMU_READ
-    seq, back = decode_imu_reply(data)
-    assert seq == 7 and np.allclose(back.quat, imu.quat, atol=1e-7) and np.allclose(back.acc, imu.acc, atol=1e-6)
-    with pytest.raises(ProtocolError, match="expected 45 bytes, got 44"):
+    assert encode_imu_request(9) == b"\x51\x00\x00\x00\x09" and decode_imu_request(encode_imu_request(9)) == 9
+    with pytest.raises(ProtocolError, match="IMU request"):
+        decode_imu_request(b"\x51")
+    data = encode_imu_reply(9, 7, imu)
+    assert len(data) == REPLY_LENGTH == 49 and data[0] == IMU_READ
+    token, seq, back = decode_imu_reply(data)
+    assert (token, seq) == (9, 7) and np.allclose(back.quat, imu.quat, atol=1e-7) and np.allclose(back.acc, imu.acc, atol=1e-6)
+    with pytest.raises(ProtocolError, match="expected 49 bytes, got 48"):
         decode_imu_reply(data[:-1])
     with pytest.raises(ProtocolError, match="status byte"):
         decode_imu_reply(b"\x1a" + data[1:])
     with pytest.raises(ProtocolError, match="non-finite"):
-        decode_imu_reply(data[:9] + struct.pack(">f", math.nan) + data[13:])
+        decode_imu_reply(data[:13] + struct.pack(">f", math.nan) + data[17:])
     with pytest.raises(ProtocolError, match="norm"):
-        decode_imu_reply(encode_imu_reply(1, ImuState(np.array([1.0, 1.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))))
+        decode_imu_reply(encode_imu_reply(1, 1, ImuState(np.array([1.0, 1.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))))
     with pytest.raises(ProtocolError, match="non-finite"):
-        encode_imu_reply(1, ImuState(np.array([1.0, 0.0, 0.0, math.inf]), np.zeros(3), np.zeros(3)))
+        encode_imu_reply(1, 1, ImuState(np.array([1.0, 0.0, 0.0, math.inf]), np.zeros(3), np.zeros(3)))
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.one_of(st.binary(max_size=60), st.binary(min_size=45, max_size=45),
-                 st.binary(min_size=44, max_size=44).map(lambda b: b"\x51" + b)))
+@given(st.one_of(st.binary(max_size=60), st.binary(min_size=49, max_size=49),
+                 st.binary(min_size=48, max_size=48).map(lambda b: b"\x51" + b)))
 def test_imu_decoder_fuzzed(data):
     try:
-        seq, imu = decode_imu_reply(data)
+        _, _, imu = decode_imu_reply(data)
     except ProtocolError:
         return
-    assert len(data) == 45 and np.isfinite(imu.quat).all() and abs(np.linalg.norm(imu.quat) - 1) < 1e-9
+    assert len(data) == 49 and np.isfinite(imu.quat).all() and abs(np.linalg.norm(imu.quat) - 1) < 1e-9
 
 
 def test_hipnuc_imu_is_refused_with_one_line():
@@ -154,16 +157,17 @@ def test_hipnuc_imu_is_refused_with_one_line():
         make_imu(ImuLinkConfig(kind="hipnuc"), FaultLog(), "gr1.yaml")
 
 
-def test_imu_client_counts_bad_replies_and_timeouts():
-    server = ImuServer()
-    server.set(ImuState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])))
+def test_imu_client_counts_bad_replies_late_replies_and_timeouts():
+    server = ImuServer()  # serves only when told to, here
     faults = FaultLog()
     client = ImuUdpClient(*server.address, faults)
     client.open()
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stranger.bind(("127.0.0.1", 0))
+    sample = ImuState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 9.81]))
     try:
-        def tick(reply: bytes | None = None, from_stranger: bool = False):
+        def tick(answer=None, from_stranger: bool = False, token_offset: int = 0):
+            """One request; ``answer(token)`` builds the reply sent back (None: no reply)."""
             client.request()
             deadline = time.monotonic() + 1.0
             data, addr = None, None
@@ -172,25 +176,38 @@ def test_imu_client_counts_bad_replies_and_timeouts():
                     data, addr = server.sock.recvfrom(64)
                 except BlockingIOError:
                     time.sleep(0.001)
-            assert data == bytes((IMU_READ,))
-            if reply is not None:
-                (stranger if from_stranger else server.sock).sendto(reply, addr)
+            token = decode_imu_request(data)
+            if answer is not None:
+                (stranger if from_stranger else server.sock).sendto(answer(token + token_offset), addr)
             got = None
-            end = time.monotonic() + (1.0 if reply is not None and not from_stranger else 0.05)
+            end = time.monotonic() + (1.0 if answer is not None and not from_stranger and not token_offset else 0.05)
             while got is None and client.waiting and time.monotonic() < end:
                 got = client.take()
                 time.sleep(0.001)
             client.finish()
             return got
 
-        good = encode_imu_reply(3, ImuState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])))
+        def good(token):
+            return encode_imu_reply(token, 3, sample)
+
         assert tick(good) is not None
-        assert tick(good[:-2]) is None and tick(good[:13] + struct.pack(">f", math.nan) + good[17:]) is None
+        assert tick(lambda t: good(t)[:-2]) is None
+        assert tick(lambda t: good(t)[:17] + struct.pack(">f", math.nan) + good(t)[21:]) is None
         assert tick(good, from_stranger=True) is None and tick(None) is None
+        assert tick(good, token_offset=-1) is None  # the answer to the previous request, arriving now
         c = client.counts
-        assert c["replies"] == 1 and c["rejected"] == 3 and c["timeouts"] == 4
+        assert c["replies"] == 1 and c["rejected"] == 3 and c["late"] == 1 and c["timeouts"] == 5
         kinds = {(f.source, f.kind) for f in faults.drain()}
         assert kinds == {("gr1:imu", "bad_reply"), ("gr1:imu", "unknown_source"), ("gr1:imu", "timeout")}
+        server.set(sample)  # and the server answers requests with their own token
+        client.request()
+        end = time.monotonic() + 1.0
+        got = None
+        while got is None and time.monotonic() < end:
+            server.serve()
+            got = client.take()
+            time.sleep(0.001)
+        assert got is not None and server.replies == 1
     finally:
         stranger.close()
         client.close()

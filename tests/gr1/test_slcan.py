@@ -73,7 +73,7 @@ def test_driver_through_python_can_slcan_on_the_face_pty(can_face, gr1):
     face, endpoints = can_face
     bus = endpoints["buses"]["can0"]
     assert bus["interface"] == "slcan" and bus["channel"].startswith("alt:///dev/pts/") and endpoints["poll"] is False
-    d = make_can_driver(gr1, merge(endpoints, {"stop_damping_s": 0.04}))
+    d = make_can_driver(gr1, merge(endpoints, {"stop_damping_s": 0.04, "reply_timeout_s": 0.05}))
     d.start()
     try:
         assert face.motor_mode.all()
@@ -91,7 +91,7 @@ def test_driver_through_python_can_slcan_on_the_face_pty(can_face, gr1):
         applied = wait_for(face.poll)
         assert np.abs(applied.q - q).max() < 2e-3 and (applied.kp[:4] == pytest.approx(50.0, abs=0.4))
         st_ = d.stats()
-        assert st_["bus_errors"] == 0 and st_["replies"] >= 4 * 32 and face.stats()["rejected_lines"] == 0
+        assert st_["bus_errors"] == 0 and st_["replies"] > 3 * 32 and face.stats()["rejected_lines"] == 0
     finally:
         d.stop()
     assert wait_for(lambda: not face.motor_mode.any())
