@@ -20,10 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pimd.contract import PolicyContract
 from pimd.emulated_run import Operator, build_emulated_loop
-from pimd.export.artifact import write_artifacts
-from pimd.export.networks import PimActorCritic, PimDims, deployable
+from pimd.export.quiet_policy import quiet_pim_artifacts
 from pimd.modes import Mode
 from pimd.robot_config import load_robot_config
 from pimd.runtime import load_policy
@@ -32,17 +30,7 @@ from pimd.terrain import make_terrain
 
 def pim_policy(robot_name: str, out_dir: Path):
     robot = load_robot_config(robot_name)
-    contract = PolicyContract.for_robot(robot, "pim", gains="stand")  # random weights cannot balance: hold stiffly
-    torch.manual_seed(0)
-    dims = PimDims(one_step=contract.one_step_dim, history_length=contract.history_length,
-                   n_actions=contract.n_actions, critic_obs=contract.one_step_dim + 3 + 3 + 187,
-                   n_heights=contract.n_heights)
-    model = PimActorCritic(dims, contract.history_order)
-    with torch.no_grad():
-        model.actor[-1].weight.mul_(1e-3)
-        model.actor[-1].bias.zero_()
-    onnx_path, _ = write_artifacts(deployable(model).eval(), contract, out_dir / f"{robot_name}_bench")
-    return robot, load_policy(onnx_path)
+    return robot, load_policy(quiet_pim_artifacts(robot, out_dir / f"{robot_name}_bench")[0])
 
 
 def pct(values, q) -> float:

@@ -193,7 +193,7 @@ class Emulator:
 
     # --- what the sensors see -------------------------------------------------------
     def state(self, stamp: float) -> RobotState:
-        d, cfg, n = self.data, self.cfg, self.n
+        d, n = self.data, self.n
         noise = self.rng.standard_normal(6 + 2 * n) * self._noise_scale  # one draw: this runs every tick
         rot = d.xmat[self.base_id].reshape(3, 3)
         gyro = d.qvel[3:6] + noise[0:3]  # free joint: body-frame angular velocity

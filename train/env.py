@@ -63,7 +63,7 @@ class TrainEnv:
         c = world.contract
         self.contract = c
         self.N = N = cfg.num_envs
-        self.n = n = world.n_policy
+        self.n = world.n_policy
         self.substeps = c.decimation
         self.dt = c.dt
         self.rng = np.random.default_rng(seed)

@@ -14,20 +14,17 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
 
 from fault_injectors import FaultyClock, FaultyDriver, FaultyHeights, FaultyPolicy
 from pimd.clock import LockstepClock
-from pimd.contract import PolicyContract
 from pimd.drivers.emulated import EmulatedDriver
 from pimd.drivers.emulator import Emulator
 from pimd.emulated_run import PASSIVE_S, build_emulated_loop
-from pimd.export.artifact import write_artifacts
-from pimd.export.networks import PimActorCritic, PimDims, deployable
 from pimd.heights import GroundTruthHeights
 from pimd.loop import ControlLoop
 from pimd.modes import Mode
 from pimd.robot_config import RobotConfig
+from pimd.export.quiet_policy import quiet_pim_artifacts
 from pimd.runtime import Policy, load_policy
 from pimd.safety import Reaction
 from pimd.terrain import Terrain
@@ -58,19 +55,8 @@ def stand_alone(robot: RobotConfig, terrain: Terrain, policy: Policy) -> Emulato
 
 
 def pim_policy(robot: RobotConfig, out_dir: Path) -> Policy:
-    """A perceptive PIM network with random weights and near-zero output (stand gains), so the
-    robot keeps standing while the walk path, with heights, runs."""
-    contract = PolicyContract.for_robot(robot, "pim", gains="stand")
-    torch.manual_seed(0)
-    dims = PimDims(one_step=contract.one_step_dim, history_length=contract.history_length,
-                   n_actions=contract.n_actions, critic_obs=contract.one_step_dim + 3 + 3 + 187,
-                   n_heights=contract.n_heights)
-    model = PimActorCritic(dims, contract.history_order)
-    with torch.no_grad():
-        model.actor[-1].weight.mul_(1e-3)
-        model.actor[-1].bias.zero_()
-    onnx_path, _ = write_artifacts(deployable(model).eval(), contract, out_dir / f"{robot.robot}_fault_pim")
-    return load_policy(onnx_path)
+    """A perceptive network with near-zero output: the robot stands while the walk path runs."""
+    return load_policy(quiet_pim_artifacts(robot, out_dir / f"{robot.robot}_fault_pim")[0])
 
 
 @dataclass

@@ -10,7 +10,6 @@ import time
 
 import pytest
 
-from pimd.robot_config import load_robot_config
 
 DURATION_S = 13.0
 SEQUENCE = "stand@0.5,damp@12.5"
@@ -28,7 +27,6 @@ def pimd(*args: str, timeout: float) -> subprocess.CompletedProcess:
 
 @pytest.mark.timeout(180)
 def test_pimd_against_pimd_emulate(tmp_path):
-    robot = load_robot_config("h1")
     endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
     emu_log = (tmp_path / "emulator.err").open("w")
     emulator = subprocess.Popen(

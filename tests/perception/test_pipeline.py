@@ -125,7 +125,7 @@ def test_lockstep_face_on_the_physics_emulator(h1):
 
 def test_empty_and_nan_frames_are_counted_not_fatal(h1):
     from pimd.perception.frames import ImuSample, LidarFrame
-    from pimd.perception.odometry import InlineOdometry, OdometryConfig
+    from pimd.perception.odometry import InlineOdometry
     from pimd.perception.pipeline import PerceptionConfig, PerceptionCore
 
     cfg = PerceptionConfig()
