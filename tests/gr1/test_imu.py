@@ -179,9 +179,12 @@ def test_imu_client_counts_bad_replies_late_replies_and_timeouts():
             token = decode_imu_request(data)
             if answer is not None:
                 (stranger if from_stranger else server.sock).sendto(answer(token + token_offset), addr)
-            got = None
-            end = time.monotonic() + (1.0 if answer is not None and not from_stranger and not token_offset else 0.05)
-            while got is None and client.waiting and time.monotonic() < end:
+            def refused() -> int:
+                return client.counts["rejected"] + client.counts["late"]
+
+            before, got = refused(), None
+            end = time.monotonic() + (1.0 if answer is not None else 0.05)
+            while got is None and client.waiting and refused() == before and time.monotonic() < end:
                 got = client.take()
                 time.sleep(0.001)
             client.finish()
