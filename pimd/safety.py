@@ -16,7 +16,7 @@ log = logging.getLogger("pimd.safety")
 # Driver fault kinds after which the robot no longer follows commands: damp at once. Any other
 # kind (one bad packet, one lost reply) is a warning. "stale" is not here: the loop's own
 # state-age check trips on it, and only once a state has arrived (take-over waits for one).
-UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak"})
+UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak", "error_code"})  # error_code: an actuator stopped
 FAULT_WARN_EVERY_TICKS = 50  # a repeating fault is logged at most this often per source and kind
 
 
