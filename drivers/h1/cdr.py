@@ -3,7 +3,7 @@
 zenoh-bridge-dds carries each DDS sample as its serialized bytes: a 4-byte encapsulation
 header (``00 01`` little-endian CDR, or ``00 07`` little-endian plain CDR2: identical body
 here because no field is 8 bytes wide) and then the body. Offsets follow
-/work/shared/facts/unitree-h1.md; the module constants below are *wire* offsets (body + 4).
+shared/facts/unitree-h1.md; the module constants below are *wire* offsets (body + 4).
 
 Decoders take bytes-like input and raise a :class:`CodecError` subclass (never anything
 else) naming the message, the field and the value. Message arrays keep their wire dtypes

@@ -2,7 +2,7 @@
 
 Run `python -m pimd.drivers.models.gr1` to rewrite config/models/gr1_t1.xml and gr1_t2.xml, and
 their closed-chain-ankle twins gr1_t{1,2}_closed.xml (drivers/models/gr1_closed.py).
-Figures: /work/shared/facts/fourier-gr1.md. The ankle is pitch (y) then roll (x), both
+Figures: shared/facts/fourier-gr1.md. The ankle is pitch (y) then roll (x), both
 actuated directly, their axes meeting at the ankle centre (as in the public models).
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Approximate Unitree H1 model (capsules and boxes) from the published figures.
 
 Run `python -m pimd.drivers.models.h1` to rewrite config/models/h1.xml.
-Figures: /work/shared/facts/unitree-h1.md (older 51.5 kg URDF masses).
+Figures: shared/facts/unitree-h1.md (older 51.5 kg URDF masses).
 """
 from __future__ import annotations
 

@@ -1,0 +1,72 @@
+"""`pimd` bad input: exit code 2 and one line naming the problem, before anything starts."""
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from pimd.cli import main
+from pimd.robot_config import configs_dir
+
+
+def _run(args: list[str], capsys) -> tuple[int, list[str]]:
+    with pytest.raises(SystemExit) as e:
+        raise SystemExit(main(args))
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    return e.value.code, err
+
+
+def test_unknown_robot(capsys):
+    code, err = _run(["--robot", "go1", "--emulate"], capsys)
+    assert code == 2 and len(err) == 1 and "unknown robot 'go1'" in err[0]
+
+
+def test_unknown_terrain(capsys):
+    code, err = _run(["--robot", "h1", "--emulate", "--terrain", "lava"], capsys)
+    assert code == 2 and len(err) == 1 and "unknown terrain 'lava'" in err[0] and "stairs_up" in err[0]
+
+
+def test_missing_and_malformed_config(tmp_path, capsys):
+    code, err = _run(["--robot", str(tmp_path / "none.yaml"), "--emulate"], capsys)
+    assert code == 2 and len(err) == 1 and "none.yaml: robot config not found" in err[0]
+    bad = tmp_path / "bad.yaml"
+    data = yaml.safe_load((configs_dir() / "robots" / "h1.yaml").read_text())
+    data["policy"]["action_scale"] = "quarter"
+    bad.write_text(yaml.safe_dump(data))
+    code, err = _run(["--robot", str(bad), "--emulate"], capsys)
+    assert code == 2 and len(err) == 1
+    assert str(bad) in err[0] and "policy.action_scale" in err[0] and "'quarter'" in err[0]
+
+
+def test_artifact_for_the_wrong_robot(capsys):
+    gr1_policy = configs_dir() / "policies" / "gr1_stand.onnx"
+    code, err = _run(["--robot", "h1", "--emulate", "--policy", str(gr1_policy)], capsys)
+    assert code == 2 and len(err) == 1 and "policy is for robot 'gr1', config is 'h1'" in err[0]
+
+
+def test_not_a_policy_file(tmp_path, capsys):
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    code, err = _run(["--robot", "h1", "--emulate", "--policy", str(junk)], capsys)
+    assert code == 2 and len(err) == 1 and "junk.onnx: not a loadable ONNX model" in err[0]
+
+
+def test_bad_flags_are_one_line_exit_2(capsys):
+    code, err = _run(["--robot", "h1", "--emulate", "--duration", "soon"], capsys)
+    assert code == 2 and len(err) == 1 and "--duration" in err[0]
+    code, err = _run(["--robot", "h1", "--emulate", "--sequence", "jump@1"], capsys)
+    assert code == 2 and len(err) == 1 and "bad step 'jump@1'" in err[0]
+
+
+def test_main_job_runs_as_a_process():
+    """The README's main command, short: a subprocess with --json, the summary on the last line."""
+    import json
+
+    out = subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "gr1", "--emulate", "--duration", "6", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    for key in ("robot", "terrain", "ticks", "overruns", "fell", "final_mode", "base_height_min", "distance_x"):
+        assert key in summary
+    assert summary["robot"] == "gr1" and summary["ticks"] == 300 and not summary["fell"]
+    assert summary["final_mode"] == "walk"
