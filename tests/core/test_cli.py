@@ -62,7 +62,7 @@ def test_main_job_runs_as_a_process():
     """The README's main command, short: a subprocess with --json, the summary on the last line."""
     import json
 
-    out = subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "gr1", "--emulate", "--duration", "6", "--json"],
+    out = subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "gr1", "--emulate", "--duration", "6", "--json"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])

@@ -23,7 +23,7 @@ def last_json(stdout: str) -> dict:
 
 
 def pimd(*args: str, timeout: float) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "gr1", *args, "--json"],
+    return subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "gr1", *args, "--json"],
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -40,7 +40,7 @@ def test_pimd_against_pimd_emulate(tmp_path, baseline, transport):
     endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
     emu_log = (tmp_path / "emulator.err").open("w")
     emulator = subprocess.Popen(
-        [sys.executable, "-m", "pimd.drivers.emulate_cli", "--robot", "gr1", "--transport", transport,
+        [sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", "gr1", "--transport", transport,
          "--write-endpoints", str(endpoints), "--summary", str(truth_file), "--duration", "120"],
         stdout=subprocess.DEVNULL, stderr=emu_log,
     )
