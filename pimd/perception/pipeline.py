@@ -43,9 +43,6 @@ from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
 from pimd.robot_config import RobotConfig
 
 log = logging.getLogger("pimd.perception")
-# What safety should treat as unusable heights (stepit disables heights beyond 0.5 s).
-MAX_HEIGHTS_AGE_S = 0.5
-MIN_VALID_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -349,14 +346,6 @@ class PerceptionPipeline:
         self.last = h
         self.samples += 1
         return h
-
-    def healthy(self, h: HeightSample) -> str | None:
-        """Why these heights should not be trusted (for safety), or None."""
-        if not math.isfinite(h.age_s) or h.age_s > MAX_HEIGHTS_AGE_S:
-            return f"heights_stale:{h.age_s:.3g}s"
-        if h.valid_fraction < MIN_VALID_FRACTION:
-            return f"heights_invalid:{h.valid_fraction:.2f}"
-        return None
 
     def stats(self) -> dict:
         out: dict = {"samples": self.samples}

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pimd.contract import PolicyContract
+from pimd.safety import Safety
 from pimd.drivers.emulator import Emulator
 from pimd.heights import GroundTruthHeights
 from pimd.perception.mid360 import Mid360Config
@@ -54,6 +55,13 @@ def test_heights_on_stairs_match_ground_truth(h1):
     assert np.ptp(truth.sample().z) > 0.4  # the samples really span several steps
 
 
+def height_trip(robot, h) -> str | None:
+    """The safety monitor these heights trip, if any (the daemon's own check)."""
+    safety = Safety(robot)
+    safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, 0)
+    return None if safety.latched is None else safety.latched.monitor
+
+
 def test_before_gravity_alignment_heights_are_invalid(h1):
     grid = PolicyContract.for_robot(h1, "pim").heights
     bot = ScriptedRobot(h1, make_terrain("flat"), WalkPath(stand_s=10.0))
@@ -63,7 +71,7 @@ def test_before_gravity_alignment_heights_are_invalid(h1):
         pipe.step()
     h = pipe.sample()
     assert h.valid_fraction == 0.0 and math.isinf(h.age_s)
-    assert pipe.healthy(h).startswith("heights_stale")
+    assert height_trip(h1, h) == "perception_stale"
 
 
 def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
@@ -90,7 +98,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         assert good is not None, pipe.stats()
         # standing still, the sensor has never seen the ground within 1.3 m: the footprint prior
         # (the ground the feet stand on) covers it
-        assert good.valid_fraction > 0.9 and pipe.healthy(good) is None
+        assert good.valid_fraction > 0.9 and height_trip(h1, good) is None
         g = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat)).sample()
         e = (good.z - good.base_z) - (g.z - g.base_z)
         # flat floor under the robot, never seen (blind zone): the prior, at the nominal height
@@ -99,7 +107,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 10
         time.sleep(0.8)  # the sensor stops: heights age, safety is told
         h = pipe.sample()
-        assert h.age_s > 0.5 and pipe.healthy(h).startswith("heights_stale")
+        assert h.age_s > 0.5 and height_trip(h1, h) == "perception_stale"
         assert pipe.stats()["sensor_stale"]
     finally:
         pipe.close()
