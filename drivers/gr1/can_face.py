@@ -18,14 +18,13 @@ import tty
 
 import numpy as np
 
-from pimd.drivers.base import JointCommand, RobotState
+from pimd.drivers.base import JointCommand
 from pimd.drivers.gr1.config import load_can_config
 from pimd.drivers.gr1.errors import ProtocolError
-from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors
+from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, MotorFace
 from pimd.drivers.gr1.imu import ImuServer
 from pimd.drivers.gr1.mit_can import MitSpecial, pack_reply, special_frame, unpack_command
 from pimd.drivers.gr1.slcan import ERROR, SlcanFrame, command_reply, encode_frame, parse_line
-from pimd.drivers.wire_emulator import WireFace
 
 REPLY_ID = 0x000  # the host's id: where MIT motors answer
 USB_FRAME_S = 0.001  # a USB adapter moves data once per (full-speed) USB frame: so does this one
@@ -55,7 +54,7 @@ class _Adapter:
         os.close(self.slave)
 
 
-class CanFace(WireFace):
+class CanFace(MotorFace):
     def __init__(self, robot, ankles: AnkleSpace = "joint"):
         self.cfg = load_can_config(robot)
         self.motors = EmulatedMotors(robot, ankles)
@@ -178,13 +177,6 @@ class CanFace(WireFace):
                           s * float(m.tau[i]) / float(self._tau_scale[i]))
 
     # -- the emulator's side -------------------------------------------------------------------
-    def make_emulator(self, terrain):
-        return self.motors.make_emulator(terrain)
-
-    def publish(self, state: RobotState) -> None:
-        self.motors.set_state(state)
-        self.imu.set(state.imu)
-
     def poll(self) -> JointCommand | None:
         with self.motors.lock:
             if not self._changed:

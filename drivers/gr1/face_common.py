@@ -16,6 +16,7 @@ import numpy as np
 
 from pimd.drivers.base import JointCommand, RobotState
 from pimd.drivers.emulator import Emulator
+from pimd.drivers.wire_emulator import WireFace
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.closed_chain import closed_chain_emulator
 from pimd.drivers.gr1.motor_space import MotorSpace
@@ -68,3 +69,16 @@ class EmulatedMotors:
         if self.ankles == "joint":
             q, dq, kp, kd, tau, _ = self.space.command_from_motors(q, dq, kp, kd, tau)
         return JointCommand(q=q, dq=dq, kp=kp, kd=kd, tau_ff=tau)
+
+
+class MotorFace(WireFace):
+    """What the GR-1 faces share: the emulated motors (`self.motors`) and IMU link (`self.imu`)."""
+
+    motors: EmulatedMotors
+
+    def make_emulator(self, terrain: Terrain) -> Emulator:
+        return self.motors.make_emulator(terrain)
+
+    def publish(self, state: RobotState) -> None:
+        self.motors.set_state(state)
+        self.imu.set(state.imu)

@@ -19,13 +19,12 @@ import threading
 
 import numpy as np
 
-from pimd.drivers.base import JointCommand, RobotState
+from pimd.drivers.base import JointCommand
 from pimd.drivers.gr1.config import load_fsa_config
 from pimd.drivers.gr1.errors import ProtocolError
-from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors
+from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, MotorFace
 from pimd.drivers.gr1.fsa_protocol import FsaCommand, decode_request, encode_error_reply
 from pimd.drivers.gr1.imu import ImuServer
-from pimd.drivers.wire_emulator import WireFace
 
 _DEG = math.pi / 180.0
 _READ_PVC = bytes((FsaCommand.READ_PVC,))
@@ -36,7 +35,7 @@ _MODES = (FsaCommand.POSITION_MODE, FsaCommand.VELOCITY_MODE, FsaCommand.TORQUE_
           FsaCommand.PD_MODE)
 
 
-class FsaFace(WireFace):
+class FsaFace(MotorFace):
     def __init__(self, robot, ip: str = "127.0.0.1", ankles: AnkleSpace = "joint", firmware: str | None = None):
         self.cfg = load_fsa_config(robot)
         self.firmware = firmware or self.cfg.firmware
@@ -161,13 +160,6 @@ class FsaFace(WireFace):
         return _PVC.pack(FsaCommand.READ_PVC, pos, vel, current)
 
     # -- the emulator's side -------------------------------------------------------------------
-    def make_emulator(self, terrain):
-        return self.motors.make_emulator(terrain)
-
-    def publish(self, state: RobotState) -> None:
-        self.motors.set_state(state)
-        self.imu.set(state.imu)
-
     def poll(self) -> JointCommand | None:
         """The actuators' present control laws as one command, when a request changed them."""
         with self.motors.lock:

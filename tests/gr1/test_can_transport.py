@@ -82,7 +82,8 @@ def test_commands_carry_each_motor_models_ranges(rig, gr1):
         cmd.q[head], cmd.dq[knee], cmd.tau_ff[knee], cmd.tau_ff[head] = 0.3, 1.2, 40.0, -2.5
         d.read()
         d.write(cmd)
-        assert wait_for(lambda: len(motors.commands["head_yaw"]) >= 2)
+        # knee and head sit on different buses, each served by its own thread: wait for both
+        assert wait_for(lambda: all(len(motors.commands[j]) >= 2 for j in ("head_yaw", "l_knee_pitch")))
         cfg = load_can_config(gr1)
         for joint, i in (("l_knee_pitch", knee), ("head_yaw", head)):
             got = motors.commands[joint][-1]
