@@ -56,11 +56,13 @@ class PerceptionConfig:
     max_pending_frames: int = 4
     nice: int = 5  # the worker process yields to the control loop
     # Footprint prior: the LiDAR cannot see the ground under a standing robot, so the first
-    # mapped frame seeds the cells around the base (unseen ones only) with the ground the feet
-    # stand on: base z - standing height. Measurements replace it; time variance retires it.
+    # mapped frames seed the cells around the base (unseen ones only) with the ground the feet
+    # stand on: base z - standing height. Several frames, because the first pose estimates are
+    # the roughest. Measurements replace it; time variance retires it.
     standing_height_m: float | None = None  # None: no prior (set from the robot config by the faces)
     footprint_half_m: tuple[float, float] = (0.7, 0.5)
     footprint_variance: float = 0.002
+    footprint_frames: int = 10
     cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
@@ -169,7 +171,7 @@ class PerceptionCore:
         est = self.tracker.estimate()
         pts_m = pts_s @ t_ms[:3, :3].T + t_ms[:3, 3]
         self.map.move_to(est.p_mb[:2])
-        if self.counts["frames_mapped"] == 0 and self.cfg.standing_height_m is not None:
+        if self.counts["frames_mapped"] < self.cfg.footprint_frames and self.cfg.standing_height_m is not None:
             half = np.asarray(self.cfg.footprint_half_m)
             self.map.seed(est.p_mb[:2] - half, est.p_mb[:2] + half, float(est.p_mb[2]) - self.cfg.standing_height_m,
                           self.cfg.footprint_variance, t1_ns * 1e-9)

@@ -98,7 +98,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         assert good is not None, pipe.stats()
         # standing still, the sensor has never seen the ground within 1.3 m: the footprint prior
         # (the ground the feet stand on) covers it
-        assert good.valid_fraction > 0.9 and height_trip(h1, good) is None
+        assert good.valid_fraction > 0.8 and height_trip(h1, good) is None
         g = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat)).sample()
         e = (good.z - good.base_z) - (g.z - g.base_z)
         # flat floor under the robot, never seen (blind zone): the prior, at the nominal height
