@@ -210,8 +210,8 @@ def dims_from_state_dict(state: dict[str, Tensor], where: str) -> PimDims:
 
 
 # --- deployable modules (what the artifacts hold) ------------------------------------------
-class BlindPolicy(nn.Module):
-    """forward(obs_history [B, H*one_step]) -> raw actions [B, n]."""
+class _Deployed(nn.Module):
+    """The estimator encoder and the actor of a trained model, for export."""
 
     def __init__(self, model: PimActorCritic):
         super().__init__()
@@ -220,28 +220,25 @@ class BlindPolicy(nn.Module):
         self.start = model.current_start
         self.one_step = model.dims.one_step
         self.vel_dim = VELOCITY_DIM
+
+    def current(self, obs_history: Tensor) -> Tensor:
+        return obs_history[:, self.start:self.start + self.one_step]
+
+
+class BlindPolicy(_Deployed):
+    """forward(obs_history [B, H*one_step]) -> raw actions [B, n]."""
 
     def forward(self, obs_history: Tensor) -> Tensor:
         vel, latent = split_estimate(self.encoder(obs_history), self.vel_dim)
-        current = obs_history[:, self.start:self.start + self.one_step]
-        return self.actor(torch.cat([current, vel, latent], dim=1))
+        return self.actor(torch.cat([self.current(obs_history), vel, latent], dim=1))
 
 
-class PerceptivePolicy(nn.Module):
+class PerceptivePolicy(_Deployed):
     """forward(obs_history [B, H*one_step], heights [B, n_heights]) -> raw actions [B, n]."""
-
-    def __init__(self, model: PimActorCritic):
-        super().__init__()
-        self.encoder = model.estimator.encoder
-        self.actor = model.actor
-        self.start = model.current_start
-        self.one_step = model.dims.one_step
-        self.vel_dim = VELOCITY_DIM
 
     def forward(self, obs_history: Tensor, heights: Tensor) -> Tensor:
         vel, latent = split_estimate(self.encoder(torch.cat([obs_history, heights], dim=1)), self.vel_dim)
-        current = obs_history[:, self.start:self.start + self.one_step]
-        return self.actor(torch.cat([current, heights, vel, latent], dim=1))
+        return self.actor(torch.cat([self.current(obs_history), heights, vel, latent], dim=1))
 
 
 class StandPolicy(nn.Module):
