@@ -2,6 +2,7 @@
 which safety watches."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -28,12 +29,15 @@ class GroundTruthHeights:
         self.terrain = terrain
         self.points = grid.points()
         self.pose = pose
+        # (3, n) rows px, py, 1: one (2, 3) @ (3, n) product yaws and places the whole grid
+        self._grid = np.vstack([self.points.T, np.ones(len(self.points))])
 
     def sample(self) -> HeightSample:
         pos, quat = self.pose()
+        if not self.terrain.boxes:  # the bare floor: z = 0 wherever the grid lies
+            return HeightSample(z=np.zeros(len(self.points)), base_z=float(pos[2]), age_s=0.0, valid_fraction=1.0)
         yaw = yaw_of(quat)
-        c, s = np.cos(yaw), np.sin(yaw)
-        px, py = self.points[:, 0], self.points[:, 1]
-        x = pos[0] + c * px - s * py
-        y = pos[1] + s * px + c * py
-        return HeightSample(z=self.terrain.height(x, y), base_z=float(pos[2]), age_s=0.0, valid_fraction=1.0)
+        c, s = math.cos(yaw), math.sin(yaw)
+        x0, y0 = float(pos[0]), float(pos[1])
+        x, y = np.array(((c, -s, x0), (s, c, y0))) @ self._grid
+        return HeightSample(z=self.terrain.heights_at(x, y), base_z=float(pos[2]), age_s=0.0, valid_fraction=1.0)

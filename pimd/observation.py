@@ -37,7 +37,11 @@ class Observer:
         self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
         self.clip = contract.obs_clip
         self.newest_first = contract.history_order == "newest_first"
-        self.history = np.zeros((contract.history_length, self.one_step), dtype=np.float32)
+        self.H = contract.history_length
+        # A ring of H slots stored twice (rows k and k + H): the H rows from `_p` on are always the
+        # history in contract order, contiguous, so a push writes two rows and copies nothing else.
+        self._ring = np.zeros((2 * self.H, self.one_step), dtype=np.float32)
+        self._p = 0
         self.last_action = np.zeros(self.n, dtype=np.float32)
         self._filled = False
         self._step = np.zeros(self.one_step, dtype=np.float32)
@@ -47,21 +51,30 @@ class Observer:
         for t in contract.obs_terms:
             self._slices[t.name] = slice(start, start + t.dim)
             start += t.dim
+        sl = self._slices
+        self._sl_cmd, self._sl_gyro, self._sl_grav = sl["commands"], sl["base_ang_vel"], sl["projected_gravity"]
+        self._sl_q, self._sl_dq, self._sl_act = sl["joint_pos"], sl["joint_vel"], sl["last_action"]
+
+    @property
+    def history(self) -> np.ndarray:
+        """(H, one_step) in contract order (a view: the next push changes it)."""
+        return self._ring[self._p:self._p + self.H]
 
     def reset(self) -> None:
-        self.history[:] = 0.0
+        self._ring[:] = 0.0
+        self._p = 0
         self.last_action[:] = 0.0
         self._filled = False
 
     def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
                      q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        s, sl = self._step, self._slices
-        s[sl["commands"]] = command
-        s[sl["base_ang_vel"]] = ang_vel
-        s[sl["projected_gravity"]] = gravity
-        s[sl["joint_pos"]] = q - self.default
-        s[sl["joint_vel"]] = dq
-        s[sl["last_action"]] = self.last_action
+        s = self._step
+        s[self._sl_cmd] = command
+        s[self._sl_gyro] = ang_vel
+        s[self._sl_grav] = gravity
+        np.subtract(q, self.default, out=s[self._sl_q])
+        s[self._sl_dq] = dq
+        s[self._sl_act] = self.last_action
         np.multiply(s, self.scale, out=s)
         return clip_(s, -self.clip, self.clip)
 
@@ -70,21 +83,27 @@ class Observer:
         """Add this tick's step; returns the flat history (H*one_step,) in contract order.
         The first push fills the whole history, so the policy never sees a zero-padded past."""
         step = self.one_step_obs(command, ang_vel, gravity, q, dq)
-        h = self.history
+        ring, H = self._ring, self.H
         if not self._filled:
-            h[:] = step
+            ring[:] = step
             self._filled = True
-        elif self.newest_first:
-            h[1:] = h[:-1].copy()
-            h[0] = step
         else:
-            h[:-1] = h[1:].copy()
-            h[-1] = step
-        return h.reshape(-1)
+            # newest_first: the newest slot is the window's first, so the window start moves back;
+            # newest_last: it moves on, and the slot it leaves becomes the newest at the far end
+            if self.newest_first:
+                p = self._p = (self._p - 1) % H
+                k = p
+            else:
+                p = self._p = (self._p + 1) % H
+                k = (p - 1) % H
+            ring[k] = step
+            ring[k + H] = step
+        return ring[self._p:self._p + H].reshape(-1)
 
     def record_action(self, raw_action: np.ndarray) -> None:
-        self.last_action[:] = raw_action
-        clip_(self.last_action, -self.contract.action_clip, self.contract.action_clip)
+        a = self.contract.action_clip
+        np.maximum(raw_action, -a, out=self.last_action)
+        np.minimum(self.last_action, a, out=self.last_action)
 
 
 class ActionMap:
@@ -99,7 +118,10 @@ class ActionMap:
         self.upper = np.array([robot.limits[j].upper - m for j in contract.joint_names])
 
     def targets(self, raw_action: np.ndarray) -> np.ndarray:
-        q = self.default + self.scale * clip_(np.array(raw_action, dtype=float), -self.clip, self.clip)
+        q = np.array(raw_action, dtype=float)  # clipped in float64, like the bounds
+        clip_(q, -self.clip, self.clip)
+        np.multiply(q, self.scale, out=q)
+        np.add(q, self.default, out=q)
         return clip_(q, self.lower, self.upper)
 
 

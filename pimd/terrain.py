@@ -58,6 +58,9 @@ class Terrain:
     boxes: tuple[Box, ...]
     # Non-vertical edges of every box's x-z cross-section: x0, z0, x1, z1, |y| half-width, y centre.
     _edges: np.ndarray = field(init=False, repr=False, compare=False)
+    # The same as (1, E) rows for the query (x0, z0, x1 - x0, z1 - z0, half-width, y centre): this
+    # runs every control tick for the ground-truth heights.
+    _rows: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         rows = []
@@ -67,21 +70,29 @@ class Terrain:
                 (x0, z0), (x1, z1) = pts[i], pts[(i + 1) % 4]
                 if abs(x1 - x0) > 1e-12:
                     rows.append((x0, z0, x1, z1, b.half_size[1], b.center[1]))
-        object.__setattr__(self, "_edges", np.array(rows, dtype=float).reshape(-1, 6))
+        edges = np.array(rows, dtype=float).reshape(-1, 6)
+        object.__setattr__(self, "_edges", edges)
+        x0, z0, x1, z1, hy, cy = (edges[:, i].reshape(1, -1) for i in range(6))
+        object.__setattr__(self, "_rows", (x0, z0, x1 - x0, z1 - z0, hy, cy))
 
     def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """Top surface z at the points (x, y) (arrays broadcast): the highest box surface
         above the point, 0.0 on the bare floor."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        px, py = x.reshape(-1, 1), y.reshape(-1, 1)
+        return self.heights_at(x.reshape(-1), y.reshape(-1)).reshape(x.shape)
+
+    def heights_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """`height` for 1-d float arrays of one length, without the broadcasting."""
+        if not self.boxes:
+            return np.zeros(x.shape[0])
         # A vertical line through a convex cross-section meets its boundary at the top and
         # bottom; the top is the highest of the edges that span the line.
-        x0, z0, x1, z1, hy, cy = (self._edges[:, i] for i in range(6))
-        t = (px - x0) / (x1 - x0)
-        z = z0 + t * (z1 - z0)
-        inside = (t >= 0) & (t <= 1) & (np.abs(py - cy) <= hy)
-        top = np.where(inside, z, -np.inf).max(axis=1, initial=-np.inf)
-        return np.maximum(top, 0.0).reshape(x.shape)
+        x0, z0, dx, dz, hy, cy = self._rows
+        t = (x.reshape(-1, 1) - x0) / dx
+        z = z0 + t * dz
+        inside = (t >= 0) & (t <= 1) & (np.abs(y.reshape(-1, 1) - cy) <= hy)
+        # the floor (0) is the lowest a point can be: it stands in for the edges that miss
+        return np.where(inside, z, 0.0).max(axis=1, initial=0.0)
 
 
 def _check(terrain: str, **values: float) -> None:
