@@ -39,7 +39,7 @@ def pct(values, q) -> float:
 
 def measure(robot_name: str, ticks: int, realtime: bool, seconds: float, out_dir: Path) -> dict:
     robot, policy = pim_policy(robot_name, out_dir)
-    loop, emu = build_emulated_loop(robot, make_terrain("flat"), policy)
+    loop, emu = build_emulated_loop(robot, make_terrain("flat"), policy, heights="ground-truth")
     operator = Operator(emu)
     walk_ticks = 0
 
@@ -81,7 +81,7 @@ def measure(robot_name: str, ticks: int, realtime: bool, seconds: float, out_dir
 
 
 def measure_realtime(robot, policy, seconds: float) -> dict:
-    loop, emu = build_emulated_loop(robot, make_terrain("flat"), policy, realtime=True)
+    loop, emu = build_emulated_loop(robot, make_terrain("flat"), policy, realtime=True, heights="ground-truth")
     operator = Operator(emu)
     stamps: list[float] = []
 

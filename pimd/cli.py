@@ -26,8 +26,9 @@ def parser() -> OneLineParser:
     p.add_argument("--duration", type=float,
                    help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
-    p.add_argument("--heights", choices=("ground-truth", "perception"), default="ground-truth",
-                   help="terrain heights for a perceptive policy in emulation: exact (default) or the LiDAR pipeline")
+    p.add_argument("--heights", choices=("perception", "ground-truth"),
+                   help="terrain heights for a perceptive policy: the LiDAR pipeline (default when the robot has a "
+                        "LiDAR) or, in emulation, the exact terrain")
     p.add_argument("--backend", choices=("onnx", "torchscript"), help="policy runtime (default from the file suffix)")
     p.add_argument("--vx", type=float, default=0.0, help="forward velocity command, m/s")
     p.add_argument("--vy", type=float, default=0.0, help="lateral velocity command, m/s")
@@ -97,6 +98,11 @@ def run(args) -> int:
         raise PimdError(f"--duration must be positive, got {args.duration}")
     if args.emulate and args.endpoints:
         raise PimdError("--emulate and --endpoints exclude each other")
+    if args.heights == "ground-truth" and not args.emulate:
+        raise PimdError("--heights ground-truth is an emulation option (needs --emulate)")
+    if args.heights == "perception" and robot.lidar is None:
+        raise PimdError(f"{robot.source}: --heights perception needs a 'lidar' mount in the robot config")
+    heights = args.heights or ("perception" if robot.lidar is not None else "ground-truth")
     sequence = Sequence.parse(args.sequence) if args.sequence else None
     terrain = make_terrain(args.terrain) if args.emulate else None
     policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
@@ -109,7 +115,7 @@ def run(args) -> int:
 
             result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=(args.vx, args.vy, args.wz),
                                   realtime=args.realtime, status=status, sequence=sequence, services=services,
-                                  heights=args.heights)
+                                  heights=heights)
         else:
             from pimd.hardware_run import run_hardware
 

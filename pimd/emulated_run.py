@@ -68,10 +68,12 @@ class GroundTruthLog:
 
 def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *, realtime: bool = False,
                         emulator_cfg: EmulatorConfig | None = None,
-                        heights: str = "ground-truth") -> tuple[ControlLoop, Emulator]:
-    """`heights` for a perceptive policy: "ground-truth" (exact terrain heights) or "perception"
-    (simulated Mid-360, KISS-ICP, elevation map). Ground truth is the default until the
-    pipeline holds its map through stand-up (see README, Perception)."""
+                        heights: str = "perception") -> tuple[ControlLoop, Emulator]:
+    """`heights` for a perceptive policy: "perception" (the default: simulated Mid-360,
+    KISS-ICP, elevation map, in lockstep; exact heights when the robot config has no LiDAR)
+    or "ground-truth" (exact terrain heights, an emulation option)."""
+    if heights not in ("perception", "ground-truth"):
+        raise PimdError(f"heights: unknown source '{heights}' (perception or ground-truth)")
     grid = policy.contract.heights
     perceive = grid is not None and heights == "perception" and robot.lidar is not None
     if perceive and realtime:
@@ -82,22 +84,26 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     period = policy.contract.dt
     source = None
     advance = emu.step_tick
+    loop: ControlLoop | None = None
     if perceive:
         source = PerceptionPipeline.lockstep(robot, grid, emu)
 
         def advance() -> None:  # perception between ticks, never inside one
             emu.step_tick()
+            if loop.state is not None:  # the joints the loop measured: the LiDAR's mount moves with them
+                source.set_joints(loop.state.q)
             source.step()
     elif grid is not None:
         source = GroundTruthHeights(terrain, grid, lambda: (emu.base_pos, emu.base_quat))
     clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
-    return ControlLoop(robot, EmulatedDriver(emu), policy, clock, source), emu
+    loop = ControlLoop(robot, EmulatedDriver(emu), policy, clock, source)
+    return loop, emu
 
 
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
                  velocity: tuple[float, float, float] = (0.0, 0.0, 0.0), realtime: bool = False,
                  status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None, services=None,
-                 heights: str = "ground-truth") -> dict:
+                 heights: str = "perception") -> dict:
     """`sequence` (a pimd.sequence.Sequence) replaces the default operator script; `services`
     (pimd.daemon_services.DaemonServices) runs after each tick."""
     loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg,

@@ -10,9 +10,12 @@ from pimd.clock import RealtimeClock
 from pimd.drivers.base import Driver
 from pimd.errors import PimdError
 from pimd.loop import ControlLoop
+from pimd.perception.mid360 import Mid360Config
+from pimd.perception.pipeline import PerceptionPipeline
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.summary import summarize
+from pimd.typed_config import from_dict
 
 # robot -> transport -> "module:factory"; factory(robot_cfg, endpoints: dict | None) -> Driver.
 # endpoints None: the robot config's own transport settings (the real robot).
@@ -37,6 +40,17 @@ def read_endpoints(path: str | Path, robot: RobotConfig) -> dict:
     return data
 
 
+def lidar_endpoints(endpoints: dict | None) -> Mid360Config:
+    """The Mid-360's network settings: the endpoints file's 'lidar' object (Mid360Config
+    fields), else the defaults."""
+    lidar = (endpoints or {}).get("lidar")
+    if lidar is None:
+        return Mid360Config()
+    if not isinstance(lidar, dict):
+        raise PimdError(f"endpoints file: field 'lidar' must be an object, got {type(lidar).__name__}")
+    return from_dict(Mid360Config, lidar, "endpoints file: lidar")
+
+
 def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | None) -> Driver:
     known = DRIVERS[robot.robot]
     transport = (endpoints or {}).get("transport") or transport or next(iter(known))
@@ -49,14 +63,20 @@ def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | Non
 def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *, endpoints: str | None,
                  transport: str | None, velocity=(0.0, 0.0, 0.0), sequence=None, status=None,
                  services=None) -> dict:
-    if policy.contract.heights is not None:
-        raise PimdError(f"{policy.path}: the policy needs terrain heights, and this run has no perception pipeline")
+    grid = policy.contract.heights
+    if grid is not None and robot.lidar is None:
+        raise PimdError(f"{policy.path}: the policy needs terrain heights, and {robot.source} has no 'lidar' mount")
     eps = read_endpoints(endpoints, robot) if endpoints else None
+    lidar_cfg = lidar_endpoints(eps) if grid is not None else None
     driver = make_driver(robot, eps, transport)
-    loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt))
+    # the perception process beside the loop (Mid-360 over UDP, KISS-ICP, elevation map)
+    perception = PerceptionPipeline.wire(robot, grid, driver_cfg=lidar_cfg) if grid is not None else None
+    loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
     loop.set_velocity(*velocity)
 
     def on_tick(lp: ControlLoop) -> None:
+        if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
+            perception.set_joints(lp.state.q)
         if sequence is not None:
             sequence(lp)
         if services is not None:
@@ -65,5 +85,9 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
             status(lp)
 
     ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
-    asyncio.run(loop.run(ticks, on_tick))
+    try:
+        asyncio.run(loop.run(ticks, on_tick))
+    finally:
+        if perception is not None:
+            perception.close()
     return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)

@@ -38,6 +38,7 @@ class OdometryConfig:
     min_motion_th: float = 0.05
     fixed_threshold: float | None = None
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
+    gravity_max_rate: float = 0.5  # rad/s: the averaged window has no faster turning
     max_in_flight: int = 1  # frames at the odometry process; a frame that finds it busy is dropped (fresh beats complete)
     nice: int = 5  # the odometry process yields to the control loop
     cpus: tuple[int, ...] = ()  # pin the odometry process to these CPUs (empty: any)
@@ -198,29 +199,50 @@ class OdometryProcess:
 
 
 class GravityAligner:
-    """Averages the first accelerometer (and gyro) samples of a robot standing still."""
+    """Gravity in the sensor frame from the first calm window of accelerometer samples: `n`
+    samples in a row with no rate above `max_rate` and no specific force farther than
+    `max_acc_dev` from 1 g (a limp head swinging on the hoist is not calm; the slow stand-up
+    ramp is). Each sample's specific force is turned into the frame of the window's last
+    sample with the gyro, so the sensor may turn slowly meanwhile."""
 
-    def __init__(self, n: int):
-        self.n = n
-        self._acc: list[np.ndarray] = []
-        self._gyro: list[np.ndarray] = []
-        self.r_map_s0: np.ndarray | None = None  # map <- S0
+    def __init__(self, n: int, max_rate: float = 0.5, max_acc_dev: float = 0.02, max_bias: float = 0.02):
+        self.n = max(1, n)
+        self.max_rate, self.max_acc_dev, self.max_bias = max_rate, max_acc_dev, max_bias
+        self._window: deque[ImuSample] = deque(maxlen=self.n)
+        self._calm = 0
+        self.t_ns: int | None = None  # time of the window's last sample: mean_acc is in that frame
         self.gyro_bias = np.zeros(3)
         self.mean_acc = np.array([0.0, 0.0, 1.0])
 
     @property
     def done(self) -> bool:
-        return self.r_map_s0 is not None
+        return self.t_ns is not None
 
     def add(self, s: ImuSample) -> None:
         if self.done:
             return
-        self._acc.append(s.acc)
-        self._gyro.append(s.gyro)
-        if len(self._acc) >= self.n:
-            acc = self.mean_acc = np.mean(self._acc, axis=0)
-            self.r_map_s0 = gravity_frame(acc)  # specific force at rest points up
-            self.gyro_bias = np.mean(self._gyro, axis=0)
+        self._window.append(s)
+        calm = (float(np.linalg.norm(s.gyro)) <= self.max_rate
+                and abs(float(np.linalg.norm(s.acc)) - 1.0) <= self.max_acc_dev)
+        self._calm = self._calm + 1 if calm else 0
+        if self._calm >= self.n:
+            self._align()
+
+    def _align(self) -> None:
+        w = list(self._window)
+        gyro = np.array([s.gyro for s in w])
+        mean_gyro = gyro.mean(axis=0)
+        # standing still, the mean rate is the bias; turning slowly, it is mostly motion
+        self.gyro_bias = mean_gyro if float(np.linalg.norm(mean_gyro)) <= self.max_bias else np.zeros(3)
+        r = np.eye(3)  # frame of sample k in the frame of the first sample
+        acc = np.zeros(3)
+        for k, s in enumerate(w):
+            if k:
+                r = r @ so3_exp((s.gyro - self.gyro_bias) * (s.t_ns - w[k - 1].t_ns) * 1e-9)
+            acc += r @ s.acc
+        self.mean_acc = r.T @ (acc / len(w))  # in the last sample's frame
+        self.t_ns = w[-1].t_ns
+        self._window.clear()
 
 
 @dataclass
@@ -300,10 +322,10 @@ class PoseTracker:
     `t_base_sensor` is the sensor pose in the base frame (4x4, from the model's kinematics)."""
 
     def __init__(self, t_base_sensor: np.ndarray, gravity_samples: int = 100, history_s: float = 1.0,
-                 position: PositionFilter | None = None):
-        self.aligner = GravityAligner(gravity_samples)
-        self.t_sb = inv_pose(t_base_sensor)  # base in the sensor frame
-        self.r_bs = t_base_sensor[:3, :3]
+                 position: PositionFilter | None = None, gravity_max_rate: float = 0.5):
+        self.aligner = GravityAligner(gravity_samples, gravity_max_rate)
+        self.r_map_s0: np.ndarray | None = None  # map <- S0, at the first LiDAR pose
+        self.set_extrinsic(t_base_sensor)
         self._gyro: deque[ImuSample] = deque(maxlen=int(400 * history_s))
         self.lidar: tuple[int, np.ndarray] | None = None  # t, T_map_sensor
         self._prev_lidar: tuple[int, np.ndarray] | None = None
@@ -317,6 +339,11 @@ class PoseTracker:
     @property
     def ready(self) -> bool:
         return self.aligner.done and self.lidar is not None
+
+    def set_extrinsic(self, t_base_sensor: np.ndarray) -> None:
+        """The sensor pose in the base frame now (forward kinematics of the measured joints)."""
+        self.t_sb = inv_pose(t_base_sensor)  # base in the sensor frame
+        self.r_bs = t_base_sensor[:3, :3]
 
     def on_imu(self, s: ImuSample) -> None:
         self.aligner.add(s)
@@ -360,7 +387,10 @@ class PoseTracker:
     def on_lidar(self, t_ns: int, t_s0_s: np.ndarray) -> None:
         """A LiDAR pose (KISS-ICP, S0 frame) for time t_ns; `lidar` keeps it in the map frame
         with the filtered position."""
-        t_ms = pose(self.aligner.r_map_s0, np.zeros(3)) @ t_s0_s
+        if self.r_map_s0 is None:  # S0 is the sensor frame now: gravity turned from the alignment time
+            theta = self.rotation_to(np.array([self.aligner.t_ns], dtype=np.int64), t_ns)[0]
+            self.r_map_s0 = gravity_frame(so3_exp(theta).T @ self.aligner.mean_acc)  # specific force at rest points up
+        t_ms = pose(self.r_map_s0, np.zeros(3)) @ t_s0_s
         t_ms[:3, 3] = self.position.correct(t_ns, t_ms[:3, 3])
         self._prev_lidar, self.lidar = self.lidar, (t_ns, t_ms)
         self.v_m = self.position.v.copy()

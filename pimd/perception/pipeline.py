@@ -25,7 +25,6 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
-import mujoco
 import numpy as np
 
 from pimd.contract import HeightGrid
@@ -33,13 +32,13 @@ from pimd.errors import ConfigError
 from pimd.heights import HeightSample
 from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
-from pimd.perception.geometry import inv_pose, pose, rot_rpy
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
+from pimd.perception.mount import MountKinematics
 from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
                                      deskew, yield_cpu)
 from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
-from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText
+from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText, SharedVector
 from pimd.robot_config import RobotConfig
 
 log = logging.getLogger("pimd.perception")
@@ -67,26 +66,8 @@ class PerceptionConfig:
 
 
 def base_from_sensor(robot: RobotConfig) -> np.ndarray:
-    """The LiDAR pose in the base frame (4x4) with the joints at the default pose; the
-    mount body may sit behind joints (torso, head) that are assumed to hold that pose."""
-    if robot.lidar is None:
-        raise ConfigError(f"{robot.source}: robot config has no 'lidar' mount")
-    model = mujoco.MjModel.from_xml_path(str(robot.model_path))
-    data = mujoco.MjData(model)
-    for name, q in robot.default_pose.items():
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        if jid >= 0:
-            data.qpos[model.jnt_qposadr[jid]] = q
-    mujoco.mj_kinematics(model, data)
-
-    def body_pose(name: str) -> np.ndarray:
-        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if bid < 0:
-            raise ConfigError(f"{robot.model_path}: model has no body '{name}' (config {robot.source})")
-        return pose(data.xmat[bid].reshape(3, 3), data.xpos[bid])
-
-    mount = pose(rot_rpy(*robot.lidar.rpy), np.asarray(robot.lidar.pos, dtype=float))
-    return inv_pose(body_pose(robot.model.base_body)) @ body_pose(robot.lidar.body) @ mount
+    """The LiDAR pose in the base frame (4x4) with the joints at the default pose."""
+    return MountKinematics(robot).base_from_sensor()
 
 
 class Percentiles:
@@ -107,20 +88,24 @@ class Percentiles:
 
 
 class PerceptionCore:
-    """Frames and IMU samples in, snapshots out. Odometry is InlineOdometry or
-    OdometryProcess (same submit/poll interface). Times are ns on one clock (host monotonic
-    on the wire, emulator time in lockstep)."""
+    """Frames, IMU samples and measured joint positions in, snapshots out. Odometry is
+    InlineOdometry or OdometryProcess (same submit/poll interface). Times are ns on one clock
+    (host monotonic on the wire, emulator time in lockstep). Until joint positions arrive the
+    sensor is taken at the default pose."""
 
-    def __init__(self, cfg: PerceptionConfig, t_base_sensor: np.ndarray, odometry):
+    def __init__(self, cfg: PerceptionConfig, mount: MountKinematics, odometry):
         self.cfg = cfg
         o = cfg.odometry
-        self.tracker = PoseTracker(t_base_sensor, o.gravity_samples, position=PositionFilter(o.position_std, o.acc_std))
+        self.mount = mount
+        self.tracker = PoseTracker(mount.base_from_sensor(), o.gravity_samples,
+                                   position=PositionFilter(o.position_std, o.acc_std), gravity_max_rate=o.gravity_max_rate)
         self.map = ElevationMap(cfg.map)
         self.odometry = odometry
         self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
         self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
         self.counts = {"frames": 0, "frames_mapped": 0, "frames_before_gravity": 0, "frames_empty": 0,
-                       "frames_dropped": 0, "nonfinite_points": 0, "outlier_cells": 0, "face_points": 0}
+                       "frames_dropped": 0, "nonfinite_points": 0, "outlier_cells": 0, "face_points": 0,
+                       "joint_updates": 0, "bad_joints": 0}
         # timings over the last 100 frames (10 s): what the pipeline does now, not at its start
         self.t_map_update = Percentiles(100)
         self.t_fill = Percentiles(100)
@@ -130,6 +115,15 @@ class PerceptionCore:
 
     def on_imu(self, s: ImuSample) -> None:
         self.tracker.on_imu(s)
+
+    def set_joints(self, q: np.ndarray) -> None:
+        """Measured joint positions (robot config order): the sensor's pose on the base from now."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.mount.n_joints,) or not np.isfinite(q).all():
+            self.counts["bad_joints"] += 1
+            return
+        self.tracker.set_extrinsic(self.mount.base_from_sensor(q))
+        self.counts["joint_updates"] += 1
 
     def on_frame(self, f: LidarFrame, ready_wall: float) -> None:
         """A complete frame; `ready_wall` is when it was complete (time.monotonic())."""
@@ -207,18 +201,19 @@ class PerceptionCore:
                 "drift_compensation_total_m": round(self.map.drift_total_m, 4)}
 
 
-def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor: np.ndarray, n: int,
-                 shm_name: str, stats_name: str, stop) -> None:
+def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, n: int,
+                 shm_name: str, stats_name: str, joints_name: str, stop) -> None:
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
     yield_cpu(cfg.nice, cfg.cpus)
     shared = SharedSnapshot(n, name=shm_name)
     stats_out = SharedText(name=stats_name)
+    joints = SharedVector(len(robot.joint_names), name=joints_name)
     driver = Mid360Driver(driver_cfg)
     odometry = OdometryProcess(cfg.odometry)
-    core = PerceptionCore(cfg, t_base_sensor, odometry)
-    connected, next_try, next_stats = False, 0.0, 0.0
+    core = PerceptionCore(cfg, MountKinematics(robot), odometry)
+    connected, next_try, next_stats, joints_seq = False, 0.0, 0.0, 0
     parent = os.getppid()
     try:
         while not stop.is_set() and os.getppid() == parent:
@@ -228,6 +223,10 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor:
                 next_try = now + 1.0
             wait([driver.point, driver.imu, odometry.conn], timeout=0.02)
             frames, imu = driver.receive()
+            got = joints.read(joints_seq)
+            if got is not None:
+                joints_seq, q = got
+                core.set_joints(q)
             for s in imu:
                 core.on_imu(s)
             for f in frames:
@@ -246,6 +245,7 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, t_base_sensor:
         driver.close()
         shared.close()
         stats_out.close()
+        joints.close()
 
 
 def _with_robot(cfg: PerceptionConfig, robot: RobotConfig) -> PerceptionConfig:
@@ -273,6 +273,7 @@ class PerceptionPipeline:
         # wire face
         self._shared: SharedSnapshot | None = None
         self._stats: SharedText | None = None
+        self._joints: SharedVector | None = None
         self._proc = None
         self._stop = None
 
@@ -287,7 +288,7 @@ class PerceptionPipeline:
         p._emu = emulator
         p.sensor = SimulatedMid360(emulator.model, emulator.data, robot.lidar, sensor_cfg, t0_ns=_ns(emulator.time))
         p.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
-        p.core = PerceptionCore(cfg, base_from_sensor(robot), InlineOdometry(cfg.odometry))
+        p.core = PerceptionCore(cfg, MountKinematics(robot), InlineOdometry(cfg.odometry))
         return p
 
     @classmethod
@@ -300,11 +301,12 @@ class PerceptionPipeline:
         n = cfg.map.cells
         p._shared = SharedSnapshot(n, create=True)
         p._stats = SharedText(create=True)
+        p._joints = SharedVector(len(robot.joint_names), create=True)
         ctx = mp.get_context("spawn")
         p._stop = ctx.Event()
         # not a daemon: it has a child of its own (KISS-ICP); it exits when its parent does
         p._proc = ctx.Process(target=_worker_main, name="pimd-perception",
-                              args=(cfg, driver_cfg, base_from_sensor(robot), n, p._shared.name, p._stats.name, p._stop))
+                              args=(cfg, driver_cfg, robot, n, p._shared.name, p._stats.name, p._joints.name, p._stop))
         p._proc.start()
         return p
 
@@ -320,6 +322,14 @@ class PerceptionPipeline:
         for f in self.assembler.add(scan.xyz, scan.t_ns):
             self.core.on_frame(f, wall)
         self.core.poll()
+
+    def set_joints(self, q: np.ndarray) -> None:
+        """The measured joint positions (robot config order), each tick: the LiDAR's mount
+        moves with them (GR-1's head and waist, H1's torso). Never blocks."""
+        if self.core is not None:
+            self.core.set_joints(q)
+        elif self._joints is not None:
+            self._joints.write(q)
 
     def snapshot(self) -> MapSnapshot | None:
         """The current snapshot (wire face: views into shared memory, for inspection)."""
@@ -374,7 +384,8 @@ class PerceptionPipeline:
         if self._shared is not None:
             self._shared.close(unlink=True)
             self._stats.close(unlink=True)
-            self._shared = self._stats = None
+            self._joints.close(unlink=True)
+            self._shared = self._stats = self._joints = None
 
     def __enter__(self) -> "PerceptionPipeline":
         return self

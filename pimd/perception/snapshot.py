@@ -172,3 +172,46 @@ class SharedText:
         self.shm.close()
         if unlink:
             self.shm.unlink()
+
+
+class SharedVector:
+    """A float64 vector (the measured joint positions) from the control process to the
+    perception worker, same seqlock discipline; the writer never waits."""
+
+    def __init__(self, n: int, name: str | None = None, create: bool = False):
+        self.n = n
+        self.shm = shared_memory.SharedMemory(name=name, create=create, size=(n + 1) * 8 if create else 0)
+        self.buf = np.ndarray((n + 1,), dtype=np.float64, buffer=self.shm.buf)  # seq, values
+        if create:
+            self.buf[:] = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    def write(self, values: np.ndarray) -> None:
+        v = np.asarray(values, dtype=np.float64).ravel()
+        if len(v) != self.n:  # the reader counts bad vectors; this one has no room for it
+            v = np.full(self.n, np.nan)
+        self.buf[0] += 1.0
+        self.buf[1:] = v
+        self.buf[0] += 1.0
+
+    def read(self, last_seq: int, tries: int = 4) -> tuple[int, np.ndarray] | None:
+        """(seq, values) when a write newer than last_seq is complete, else None."""
+        for _ in range(tries):
+            s0 = int(self.buf[0])
+            if s0 % 2 or s0 == last_seq:
+                if s0 == last_seq:
+                    return None
+                continue
+            v = self.buf[1:].copy()
+            if int(self.buf[0]) == s0:
+                return s0, v
+        return None
+
+    def close(self, unlink: bool = False) -> None:
+        del self.buf
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()

@@ -11,6 +11,7 @@ from pimd.safety import Safety
 from pimd.drivers.emulator import Emulator
 from pimd.heights import GroundTruthHeights
 from pimd.perception.mid360 import Mid360Config
+from pimd.perception.mount import MountKinematics
 from pimd.perception.pipeline import PerceptionPipeline, base_from_sensor
 from pimd.perception.scripted_motion import ScriptedRobot, WalkPath, hall
 from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
@@ -84,10 +85,12 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
                               host_imu_port=0)
     sim = SimulatedMid360(bot.model, bot.data, h1.lidar, SimulatedMid360Config(seed=4), t0_ns=time.monotonic_ns())
     pipe = PerceptionPipeline.wire(h1, grid, driver_cfg=driver_cfg)
+    q = np.array([h1.default_pose[n] for n in h1.joint_names])
     try:
         deadline = time.monotonic() + 30.0
         good = None
         while time.monotonic() < deadline:
+            pipe.set_joints(q)  # as the daemon does each tick: the worker takes the mount's pose from them
             sensor.poll_control()
             sensor.send(sim.advance(time.monotonic_ns()))
             time.sleep(0.01)
@@ -105,6 +108,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         assert np.sqrt(np.mean(e ** 2)) < 0.04 and np.abs(e).max() < 0.1
         st = pipe.stats()
         assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 10
+        assert st["joint_updates"] > 0 and st["bad_joints"] == 0
         time.sleep(0.8)  # the sensor stops: heights age, safety is told
         h = pipe.sample()
         assert h.age_s > 0.5 and height_trip(h1, h) == "perception_stale"
@@ -120,7 +124,7 @@ def test_lockstep_face_on_the_physics_emulator(h1):
     grid = PolicyContract.for_robot(h1, "pim").heights
     emu = Emulator(h1, hall(make_terrain("flat")))  # hanging on the hoist, limp
     pipe = PerceptionPipeline.lockstep(h1, grid, emu)
-    for _ in range(60):  # 1.2 s
+    for _ in range(75):  # 1.5 s: gravity is aligned once the limp swing on the hoist has calmed
         emu.step_tick()
         pipe.step()
     h = pipe.sample()
@@ -137,7 +141,7 @@ def test_empty_and_nan_frames_are_counted_not_fatal(h1):
     from pimd.perception.pipeline import PerceptionConfig, PerceptionCore
 
     cfg = PerceptionConfig()
-    core = PerceptionCore(cfg, base_from_sensor(h1), InlineOdometry(cfg.odometry))
+    core = PerceptionCore(cfg, MountKinematics(h1), InlineOdometry(cfg.odometry))
     nan_frame = LidarFrame(np.full((3000, 3), np.nan), np.arange(3000, dtype=np.int64), 0, 100_000_000, seq=0)
     core.on_frame(nan_frame, 0.0)  # before gravity alignment: skipped, counted
     for k in range(cfg.odometry.gravity_samples):

@@ -1,0 +1,53 @@
+"""Where the LiDAR is on the robot: its pose in the base frame through the measured joint
+angles (forward kinematics of the robot config's MuJoCo model). The mount body may sit behind
+joints (GR-1: waist and head; H1: torso) that move during stand-up and walking, so a fixed
+extrinsic at the default pose would put the base in the wrong place."""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from pimd.errors import ConfigError
+from pimd.perception.geometry import inv_pose, pose, rot_rpy
+from pimd.robot_config import RobotConfig
+
+
+class MountKinematics:
+    """`base_from_sensor(q)`: the sensor pose in the base frame (4x4) for the joint positions
+    `q` in the robot config's joint order (None: the default pose). A few microseconds."""
+
+    def __init__(self, robot: RobotConfig):
+        if robot.lidar is None:
+            raise ConfigError(f"{robot.source}: robot config has no 'lidar' mount")
+        self.model = mujoco.MjModel.from_xml_path(str(robot.model_path))
+        self.data = mujoco.MjData(self.model)
+        self.base = self._body(robot, robot.model.base_body)
+        self.mount_body = self._body(robot, robot.lidar.body)
+        self.mount = pose(rot_rpy(*robot.lidar.rpy), np.asarray(robot.lidar.pos, dtype=float))
+        # the config's joints that the model has (indices into q, qpos addresses)
+        idx, adr = [], []
+        for i, name in enumerate(robot.joint_names):
+            jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if jid >= 0:
+                idx.append(i)
+                adr.append(self.model.jnt_qposadr[jid])
+        self.n_joints = len(robot.joint_names)
+        self._idx, self._adr = np.array(idx, dtype=np.intp), np.array(adr, dtype=np.intp)
+        self.default_q = np.array([robot.default_pose[n] for n in robot.joint_names], dtype=float)
+
+    def _body(self, robot: RobotConfig, name: str) -> int:
+        bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            raise ConfigError(f"{robot.model_path}: model has no body '{name}' (config {robot.source})")
+        return bid
+
+    def base_from_sensor(self, q: np.ndarray | None = None) -> np.ndarray:
+        q = self.default_q if q is None else np.asarray(q, dtype=float)
+        if q.shape != (self.n_joints,):
+            raise ValueError(f"joint positions: expected {self.n_joints} values, got shape {q.shape}")
+        self.data.qpos[self._adr] = q[self._idx]
+        mujoco.mj_kinematics(self.model, self.data)
+        d = self.data
+        t_wb = pose(d.xmat[self.base].reshape(3, 3), d.xpos[self.base])
+        t_wm = pose(d.xmat[self.mount_body].reshape(3, 3), d.xpos[self.mount_body])
+        return inv_pose(t_wb) @ t_wm @ self.mount
