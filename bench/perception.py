@@ -65,7 +65,40 @@ def pct(a, q) -> float:
     return float(np.percentile(np.asarray(a), q)) if len(a) else float("nan")
 
 
-def accuracy(fill: str, walls: bool = True) -> dict:
+class TruthOdometry:
+    """In place of KISS-ICP: the true sensor pose at each frame's end (relative to the first),
+    so the same map and sampler run on exact poses; the difference to the KISS-ICP run is the
+    odometry's share of the height error."""
+
+    def __init__(self, bot: ScriptedRobot, period_s: float):
+        self.bot, self.period = bot, period_s
+        self.sensor = None  # the pipeline's SimulatedMid360, set after it is built
+        self._done: list = []
+        self._t_w_s0 = None
+        self.dropped = self.failed = 0
+
+    def submit(self, seq: int, points: np.ndarray) -> bool:
+        from pimd.perception.geometry import inv_pose, pose
+
+        now = self.bot.time
+        t1 = math.floor(now / self.period + 1e-9) * self.period  # the frame that just completed ends here
+        self.bot.set_time(t1)
+        t_ws = pose(*self.sensor.pose())
+        self.bot.set_time(now)
+        if self._t_w_s0 is None:
+            self._t_w_s0 = t_ws
+        self._done.append((seq, inv_pose(self._t_w_s0) @ t_ws, 0.0))
+        return True
+
+    def poll(self) -> list:
+        out, self._done = self._done, []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def accuracy(fill: str, walls: bool = True, truth_poses: bool = False) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
     terrain = course(walls)
@@ -74,9 +107,12 @@ def accuracy(fill: str, walls: bool = True) -> dict:
     map_s: list[float] = []
     fill_s: list[float] = []
     pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
+    if truth_poses:
+        pipe.core.odometry = TruthOdometry(bot, cfg.frame_period_s)
+        pipe.core.odometry.sensor = pipe.sensor
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
     errs, sample_s, edge_errs, truth_s = [], [], [], []
-    jumps, valid = [], []
+    jumps, valid, pose_errs = [], [], []
     world_from_map = None
     t_end = PATH.stand_s + PATH.goal_x / PATH.speed + 1.0
     ticks = int(t_end / DT)
@@ -102,6 +138,8 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         if bot.time > PATH.stand_s:
             errs.append(e)
             jumps.append(h.pose_jump_m)
+            dt_s = min(max(bot.time - snap.pose_t, 0.0), cfg.sampler.max_extrapolation_s)  # as the sampler does
+            pose_errs.append(snap.p_mb + snap.v_m * dt_s + world_from_map - bot.base_pos)
             valid.append(h.valid_fraction)
             pts = grid.points()
             yaw = math.atan2(2 * (bot.base_quat[0] * bot.base_quat[3]), 1 - 2 * bot.base_quat[3] ** 2)
@@ -130,6 +168,8 @@ def accuracy(fill: str, walls: bool = True) -> dict:
         "odometry_drift_m": [round(float(v), 4) for v in final_err],
         "path_length_m": PATH.goal_x,
         "pose_jump_max_m": float(np.max(jumps)),
+        # the base position the sampler used vs the truth, while moving (x, y, z)
+        "sampled_pose_rms_err_m": [round(float(v), 4) for v in np.sqrt(np.mean(np.square(pose_errs), axis=0))],
         "ticks_valid_below_half": float(np.mean(np.asarray(valid) < 0.5)),
         "frames_mapped": st["frames_mapped"],
         "drift_compensation_total_m": st["drift_compensation_total_m"],
@@ -234,20 +274,24 @@ def main() -> None:
     ap.add_argument("--bare", action="store_true", help="accuracy on the course without the hall's walls")
     ap.add_argument("--no-pin", action="store_true", help="wire run: do not keep perception (and the emulated sensor) "
                     "off the first CPU")
+    ap.add_argument("--truth-poses", action="store_true", help="accuracy with the true sensor poses in place of "
+                    "KISS-ICP: the map's own share of the error")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     ref = reference_ms()
     print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")
-    out = accuracy(args.fill, walls=not args.bare)
+    out = accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses)
     out.update(load_average=load, reference_workload_ms=ref)
-    print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}): "
+    print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}, "
+          f"poses: {'true' if args.truth_poses else 'KISS-ICP'}): "
           f"RMSE {out['height_rmse_m'] * 100:.2f} cm (target <= 2), p95 |err| {out['height_p95_abs_err_m'] * 100:.2f} cm "
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
           f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
     print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
           f"map drift compensation applied {out['drift_compensation_total_m']} m; largest pose jump "
-          f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}")
+          f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}; "
+          f"sampled base position RMS error {out['sampled_pose_rms_err_m']} m (x, y, z)")
     print(f"map update p50 {out['map_update_p50_ms']:.3f} ms, p99 {out['map_update_p99_ms']:.3f} ms (target <= 5); "
           f"hole fill + edges p50 {out['fill_p50_ms']:.3f} ms, p99 {out['fill_p99_ms']:.3f} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
           f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "

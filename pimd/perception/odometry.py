@@ -28,7 +28,7 @@ log = logging.getLogger("pimd.perception.odometry")
 @dataclass(frozen=True)
 class OdometryConfig:
     voxel_size: float = 0.5  # m (KISS-ICP: the file loader would use max_range / 100)
-    max_range: float = 20.0
+    max_range: float = 12.0  # m: farther returns (a hall's far wall) made KISS-ICP drift in z while standing
     min_range: float = 0.3
     max_points_per_voxel: int = 5  # few: the correspondence search dominates the time
     max_num_iterations: int = 30
