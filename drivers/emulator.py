@@ -130,7 +130,24 @@ class Emulator:
         self._push_ticks = 0
         self._noise_scale = np.concatenate([np.full(3, cfg.gyro_noise), np.full(3, cfg.acc_noise),
                                             np.full(self.n, cfg.joint_pos_noise), np.full(self.n, cfg.joint_vel_noise)])
+        self._q_at, self._dq_at = _slice_or_index(self.qadr), _slice_or_index(self.vadr)
+        self._bind_views()
         self.reset()
+
+    # state() runs every tick: it reads through views on MjData's buffers (fixed for the MjData's
+    # lifetime). A copy (deepcopy, pickle) has a new MjData: its views are bound anew.
+    _VIEWS = ("_qpos", "_qvel", "_base_xmat")
+
+    def _bind_views(self) -> None:
+        d = self.data
+        self._qpos, self._qvel, self._base_xmat = d.qpos, d.qvel, d.xmat[self.base_id]
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     # --- setup -----------------------------------------------------------------
     def reset(self) -> None:
@@ -193,15 +210,23 @@ class Emulator:
 
     # --- what the sensors see -------------------------------------------------------
     def state(self, stamp: float) -> RobotState:
-        d, n = self.data, self.n
-        noise = self.rng.standard_normal(6 + 2 * n) * self._noise_scale  # one draw: this runs every tick
-        rot = d.xmat[self.base_id].reshape(3, 3)
-        gyro = d.qvel[3:6] + noise[0:3]  # free joint: body-frame angular velocity
-        acc = rot.T @ (self._acc_world + (0.0, 0.0, GRAVITY)) + noise[3:6]
-        q = d.qpos[self.qadr] + noise[6:6 + n]
-        dq = d.qvel[self.vadr] + noise[6 + n:]
-        return RobotState(stamp=stamp, q=q, dq=dq, tau=self.tau.copy(),
-                          imu=ImuState(quat=d.qpos[3:7].copy(), gyro=gyro, acc=acc), seq=self.ticks)
+        n, qpos, qvel = self.n, self._qpos, self._qvel
+        # gyro, acc, q, dq in one fresh buffer (the arrays are views on it), plus one noise draw
+        sensed = np.empty(6 + 2 * n)
+        # free joint: body-frame angular velocity; specific force rot.T @ (a + g), in floats (the
+        # same products and sums as the matrix product)
+        ax, ay, az = self._acc_world.tolist()
+        az += GRAVITY
+        r = self._base_xmat.tolist()
+        sensed[0:6] = qvel[3:6].tolist() + [r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
+                                            r[2] * ax + r[5] * ay + r[8] * az]
+        sensed[6:6 + n] = qpos[self._q_at]
+        sensed[6 + n:] = qvel[self._dq_at]
+        noise = self.rng.standard_normal(6 + 2 * n)
+        noise *= self._noise_scale
+        sensed += noise
+        return RobotState(stamp=stamp, q=sensed[6:6 + n], dq=sensed[6 + n:], tau=self.tau.copy(),
+                          imu=ImuState(quat=qpos[3:7].copy(), gyro=sensed[0:3], acc=sensed[3:6]), seq=self.ticks)
 
     # --- ground truth ------------------------------------------------------------
     def joint_positions(self, names: Sequence[str]) -> np.ndarray:
@@ -235,3 +260,10 @@ class Emulator:
         """Angle between the base z axis and the world z axis."""
         rot = self.data.xmat[self.base_id].reshape(3, 3)
         return float(np.arccos(np.clip(rot[2, 2], -1.0, 1.0)))
+
+
+def _slice_or_index(adr: np.ndarray) -> slice | np.ndarray:
+    """A slice where the addresses are consecutive (a view, not a gather), else the index array."""
+    if len(adr) and np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr))):
+        return slice(int(adr[0]), int(adr[0]) + len(adr))
+    return adr.astype(np.intp)

@@ -22,6 +22,25 @@ class HeightSample:
     pose_jump_m: float = 0.0  # odometry correction larger than the motion explains, since the last sample
 
 
+class HeightEncoder:
+    """`HeightGrid.encode` with the same float64 arithmetic in the same order, in a reused scratch
+    buffer with the bounds as arrays (cheaper ufunc calls): this runs every control tick."""
+
+    def __init__(self, grid: HeightGrid):
+        n = grid.size
+        self.offset = grid.offset
+        self._rel = np.empty(n)
+        self._low, self._high = np.full(n, -grid.clip), np.full(n, grid.clip)
+        self._scale = np.full(n, grid.scale)
+
+    def __call__(self, terrain_z: np.ndarray, base_z: float) -> np.ndarray:
+        rel = np.subtract(terrain_z, np.float64(base_z), out=self._rel)  # a float64 scalar: in float64 for float32 z too
+        rel -= self.offset
+        np.maximum(rel, self._low, out=rel)
+        np.minimum(rel, self._high, out=rel)
+        return np.multiply(rel, self._scale, out=np.empty(rel.shape[0], dtype=np.float32))
+
+
 class GroundTruthHeights:
     """Exact terrain heights around the emulated robot's true pose (emulation option)."""
 

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from pimd.drivers.base import Driver, JointCommand, RobotState
-from pimd.heights import HeightSample
+from pimd.heights import HeightEncoder, HeightSample
 from pimd.kinematics import BaseHeight
 from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer, projected_gravity
@@ -21,6 +21,9 @@ from pimd.runtime import Policy
 from pimd.safety import Reaction, Safety
 
 log = logging.getLogger("pimd.loop")
+
+UNGUARDED = (Mode.PASSIVE, Mode.DAMP)  # no joint, tilt or torque checks: nothing is commanded to move
+OBSERVED = (Mode.HOLD, Mode.WALK)  # the policy observes (and the base height is checked)
 
 
 class Clock(Protocol):
@@ -62,6 +65,15 @@ class ControlLoop:
         self.base_height = BaseHeight(robot, hw)
         self.policy_joints = JointMap(hw, c.joint_names)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
+        self._no_command = np.zeros(3, dtype=np.float32)  # what the policy sees while safety stops it
+        self._encode_heights = HeightEncoder(c.heights) if c.heights is not None else None
+        n = len(hw)
+        self._tau, self._tau_d = np.empty(n), np.empty(n)  # commanded torque, per tick
+        # zeros to test finiteness with one product (see Safety.check_finite): the named checks,
+        # and their trips, run only when a product is not 0
+        self._zeros_n, self._zeros_quat, self._zeros_gyro = np.zeros(n), np.zeros(4), np.zeros(3)
+        self._zeros_obs = np.zeros(c.obs_history_dim, dtype=np.float32)
+        self._zeros_act = np.zeros(c.n_actions, dtype=np.float32)
         self.state: RobotState | None = None
         self.state_time: float | None = None
         self.gravity = np.array([0.0, 0.0, -1.0])
@@ -91,30 +103,32 @@ class ControlLoop:
     def tick(self) -> None:
         t0 = time.perf_counter()
         now = self.clock.now()
+        safety, ticks = self.safety, self.ticks
         state = self.driver.read()
         for fault in self.driver.poll_faults():
-            self.safety.driver_fault(fault, self.ticks)
+            safety.driver_fault(fault, ticks)
         if state is not None and self._state_ok(state):
             self.state, self.state_time = state, now
-        self.safety.check_state_age(now, self.state_time, self.ticks)
-        if self.state is None:  # nothing from the robot yet: send nothing (take-over rule)
+        safety.check_state_age(now, self.state_time, ticks)
+        s = self.state
+        if s is None:  # nothing from the robot yet: send nothing (take-over rule)
             self.ticks += 1
             return
-        s = self.state
         self.gravity = projected_gravity(s.imu.quat)
-        mode = self.modes.mode
-        if mode not in (Mode.PASSIVE, Mode.DAMP):
-            self.safety.check_tilt(self.gravity, self.ticks)
-            self.safety.check_joints(s.q, s.dq, self.ticks)
-            if mode in (Mode.HOLD, Mode.WALK):  # on the hoist the feet may hang in the air
-                self.safety.check_base_height(self.base_height(s.q, s.imu.quat), self.ticks)
-        self.safety.check_overruns(self.clock.late_streak, self.ticks)
-        if self.safety.reaction == Reaction.DAMP and self.modes.mode != Mode.DAMP:
-            self.modes.enter(Mode.DAMP, now, str(self.safety.latched))
+        modes = self.modes
+        mode = modes.mode
+        if mode not in UNGUARDED:
+            safety.check_tilt(self.gravity, ticks)
+            safety.check_joints(s.q, s.dq, ticks)
+            if mode in OBSERVED:  # on the hoist the feet may hang in the air
+                safety.check_base_height(self.base_height(s.q, s.imu.quat), ticks)
+        safety.check_overruns(self.clock.late_streak, ticks)
+        if safety.reaction == Reaction.DAMP and modes.mode != Mode.DAMP:
+            modes.enter(Mode.DAMP, now, str(safety.latched))
         policy_q, t_inf = self._policy_step(s)
-        cmd = self.modes.command(s.q, now, self.clock.period, policy_q)
-        if self.modes.mode not in (Mode.PASSIVE, Mode.DAMP):
-            self.safety.check_torque(cmd.kp * (cmd.q - s.q) + cmd.kd * (cmd.dq - s.dq) + cmd.tau_ff, self.ticks)
+        cmd = modes.command(s.q, now, self.clock.period, policy_q)
+        if modes.mode not in UNGUARDED:
+            safety.check_torque(self._torque(cmd, s), ticks)
         self.driver.write(cmd)
         self.last_command = cmd
         self.ticks += 1
@@ -128,33 +142,49 @@ class ControlLoop:
             self.times.compute.append(time.perf_counter() - t0)
             self.times.inference.append(t_inf)
 
+    def _torque(self, cmd: JointCommand, s: RobotState) -> np.ndarray:
+        """kp (q - q_m) + kd (dq - dq_m) + tau_ff, the motors' PD law, in two scratch buffers."""
+        tau, tau_d = self._tau, self._tau_d
+        np.subtract(cmd.q, s.q, out=tau)
+        tau *= cmd.kp
+        np.subtract(cmd.dq, s.dq, out=tau_d)
+        tau_d *= cmd.kd
+        tau += tau_d
+        tau += cmd.tau_ff
+        return tau
+
     def _state_ok(self, s: RobotState) -> bool:
-        return all(self.safety.check_finite(name, v, self.ticks) for name, v in
-                   (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", s.imu.quat), ("imu_gyro", s.imu.gyro)))
+        zn, imu = self._zeros_n, s.imu
+        if (s.q.dot(zn) == 0 and s.dq.dot(zn) == 0 and imu.quat.dot(self._zeros_quat) == 0
+                and imu.gyro.dot(self._zeros_gyro) == 0):
+            return True
+        finite, ticks = self.safety.check_finite, self.ticks
+        return (finite("state_q", s.q, ticks) and finite("state_dq", s.dq, ticks)
+                and finite("imu_quat", s.imu.quat, ticks) and finite("imu_gyro", s.imu.gyro, ticks))
 
     def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
         """Observe in hold and walk (so the history is warm and checked before walking starts);
         infer in walk."""
         mode = self.modes.mode
-        if mode not in (Mode.HOLD, Mode.WALK):
+        if mode not in OBSERVED:
             return None, 0.0
-        command = self.command if self.safety.reaction is None else np.zeros(3, dtype=np.float32)
-        q = self.policy_joints.gather(s.q)
-        dq = self.policy_joints.gather(s.dq)
-        obs = self.observer.push(command, s.imu.gyro, self.gravity, q, dq)
-        obs_ok = self.safety.check_finite("observation", obs, self.ticks)
+        safety, ticks = self.safety, self.ticks
+        command = self.command if safety.reaction is None else self._no_command
+        idx = self.policy_joints.idx
+        obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q[idx], s.dq[idx])
+        obs_ok = obs.dot(self._zeros_obs) == 0 or safety.check_finite("observation", obs, ticks)
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
-            self.safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, self.ticks)
-            heights = self.contract.heights.encode(h.z, h.base_z)
+            safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
+            heights = self._encode_heights(h.z, h.base_z)
             self.last_heights = heights
         if mode != Mode.WALK or not obs_ok:
             return None, 0.0
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)
         t_inf = time.perf_counter() - t0
-        if not self.safety.check_finite("action", raw, self.ticks):
+        if not (raw.dot(self._zeros_act) == 0 or safety.check_finite("action", raw, ticks)):
             return None, t_inf
         self.observer.record_action(raw)
         return self.actions.targets(raw), t_inf

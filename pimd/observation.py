@@ -36,10 +36,12 @@ class Observer:
         self.default = np.asarray(contract.default_joint_pos, dtype=np.float32)
         self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
         self.clip = contract.obs_clip
+        self._low = np.full(self.one_step, -self.clip, dtype=np.float32)  # array bounds: cheaper ufunc calls
+        self._high = np.full(self.one_step, self.clip, dtype=np.float32)
         self.newest_first = contract.history_order == "newest_first"
         self.H = contract.history_length
         # A ring of H slots stored twice (rows k and k + H): the H rows from `_p` on are always the
-        # history in contract order, contiguous, so a push writes two rows and copies nothing else.
+        # history in contract order, contiguous, so a push writes two rows and shifts nothing.
         self._ring = np.zeros((2 * self.H, self.one_step), dtype=np.float32)
         self._p = 0
         self.last_action = np.zeros(self.n, dtype=np.float32)
@@ -54,6 +56,9 @@ class Observer:
         sl = self._slices
         self._sl_cmd, self._sl_gyro, self._sl_grav = sl["commands"], sl["base_ang_vel"], sl["projected_gravity"]
         self._sl_q, self._sl_dq, self._sl_act = sl["joint_pos"], sl["joint_vel"], sl["last_action"]
+        # commands, ang vel, gravity side by side (the default layout): one 9-value write
+        c, g = self._sl_cmd, self._sl_grav
+        self._sl_head = slice(c.start, g.stop) if self._sl_gyro.start == c.stop and g.start == self._sl_gyro.stop else None
 
     @property
     def history(self) -> np.ndarray:
@@ -67,38 +72,40 @@ class Observer:
         self._filled = False
 
     def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
-                     q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        s = self._step
-        s[self._sl_cmd] = command
-        s[self._sl_gyro] = ang_vel
-        s[self._sl_grav] = gravity
+                     q: np.ndarray, dq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        s = self._step if out is None else out
+        if self._sl_head is not None:
+            s[self._sl_head] = command.tolist() + ang_vel.tolist() + gravity.tolist()
+        else:
+            s[self._sl_cmd] = command
+            s[self._sl_gyro] = ang_vel
+            s[self._sl_grav] = gravity
         np.subtract(q, self.default, out=s[self._sl_q])
         s[self._sl_dq] = dq
         s[self._sl_act] = self.last_action
         np.multiply(s, self.scale, out=s)
-        return clip_(s, -self.clip, self.clip)
+        np.maximum(s, self._low, out=s)
+        return np.minimum(s, self._high, out=s)
 
     def push(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
              q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Add this tick's step; returns the flat history (H*one_step,) in contract order.
         The first push fills the whole history, so the policy never sees a zero-padded past."""
-        step = self.one_step_obs(command, ang_vel, gravity, q, dq)
         ring, H = self._ring, self.H
         if not self._filled:
-            ring[:] = step
+            ring[:] = self.one_step_obs(command, ang_vel, gravity, q, dq)
             self._filled = True
+            return ring[self._p:self._p + H].reshape(-1)
+        # newest_first: the newest slot is the window's first, so the window start moves back;
+        # newest_last: it moves on, and the slot it leaves becomes the newest at the far end
+        if self.newest_first:
+            p = self._p = (self._p - 1) % H
+            k = p
         else:
-            # newest_first: the newest slot is the window's first, so the window start moves back;
-            # newest_last: it moves on, and the slot it leaves becomes the newest at the far end
-            if self.newest_first:
-                p = self._p = (self._p - 1) % H
-                k = p
-            else:
-                p = self._p = (self._p + 1) % H
-                k = (p - 1) % H
-            ring[k] = step
-            ring[k + H] = step
-        return ring[self._p:self._p + H].reshape(-1)
+            p = self._p = (self._p + 1) % H
+            k = (p - 1) % H
+        ring[k + H] = self.one_step_obs(command, ang_vel, gravity, q, dq, out=ring[k])
+        return ring[p:p + H].reshape(-1)
 
     def record_action(self, raw_action: np.ndarray) -> None:
         a = self.contract.action_clip
@@ -116,10 +123,13 @@ class ActionMap:
         m = robot.safety.soft_limit_margin
         self.lower = np.array([robot.limits[j].lower + m for j in contract.joint_names])
         self.upper = np.array([robot.limits[j].upper - m for j in contract.joint_names])
+        n = len(contract.joint_names)
+        # float64 array bounds: the clip runs in float64 whatever the network's dtype, one call each
+        self._low, self._high = np.full(n, -float(self.clip)), np.full(n, float(self.clip))
 
     def targets(self, raw_action: np.ndarray) -> np.ndarray:
-        q = np.array(raw_action, dtype=float)  # clipped in float64, like the bounds
-        clip_(q, -self.clip, self.clip)
+        q = np.maximum(raw_action, self._low, out=np.empty(self._low.shape[0]))
+        np.minimum(q, self._high, out=q)
         np.multiply(q, self.scale, out=q)
         np.add(q, self.default, out=q)
         return clip_(q, self.lower, self.upper)
