@@ -1,5 +1,8 @@
 """The in-process emulated driver: the daemon's Driver interface over an Emulator, stepped in
-lockstep by the loop's clock. State comes in hardware joint order, as from the real robot."""
+lockstep by the loop's clock. State comes in hardware joint order, as from the real robot.
+
+Like a real robot's state packet, the sample is taken when the physics period ends (the
+emulator calls back after each step_tick), so read() only hands over what arrived."""
 from __future__ import annotations
 
 import time
@@ -13,6 +16,11 @@ class EmulatedDriver(Driver):
         self.emulator = emulator
         self.joint_names = emulator.robot.joint_names
         self._last_tick = -1
+        self._arrived: RobotState | None = None
+        emulator.on_tick = self._sample
+
+    def _sample(self) -> None:
+        self._arrived = self.emulator.state(time.monotonic())
 
     def start(self) -> None:
         self._last_tick = -1
@@ -21,10 +29,14 @@ class EmulatedDriver(Driver):
         self.emulator.apply(JointCommand.damping(len(self.joint_names), self.emulator.robot.stand.damping_kd))
 
     def read(self) -> RobotState | None:
-        if self.emulator.ticks == self._last_tick:
+        emu = self.emulator
+        if emu.ticks == self._last_tick:
             return None
-        self._last_tick = self.emulator.ticks
-        return self.emulator.state(time.monotonic())
+        self._last_tick = emu.ticks
+        s, self._arrived = self._arrived, None
+        if s is None or s.seq != emu.ticks:  # no sample of this period yet (the first read, after a reset)
+            s = emu.state(time.monotonic())
+        return s
 
     def write(self, cmd: JointCommand) -> None:
         self.emulator.apply(cmd)

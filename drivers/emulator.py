@@ -4,7 +4,7 @@ physics rate, IMU with noise, a virtual hoist, and ground truth for tests.
 Both emulator faces use it: the in-process driver (lockstep) and the wire emulators."""
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,6 +131,7 @@ class Emulator:
         self._noise_scale = np.concatenate([np.full(3, cfg.gyro_noise), np.full(3, cfg.acc_noise),
                                             np.full(self.n, cfg.joint_pos_noise), np.full(self.n, cfg.joint_vel_noise)])
         self._q_at, self._dq_at = _slice_or_index(self.qadr), _slice_or_index(self.vadr)
+        self.on_tick: Callable[[], None] | None = None  # called after each step_tick (the sensors' sample)
         self._bind_views()
         self.reset()
 
@@ -142,8 +143,8 @@ class Emulator:
         d = self.data
         self._qpos, self._qvel, self._base_xmat = d.qpos, d.qvel, d.xmat[self.base_id]
 
-    def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+    def __getstate__(self) -> dict:  # a copy has no listener: its own driver sets one
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS} | {"on_tick": None}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -177,6 +178,8 @@ class Emulator:
     def step_tick(self) -> None:
         """One control period of physics."""
         self.step(self.cfg.decimation)
+        if self.on_tick is not None:
+            self.on_tick()
 
     def step(self, n: int) -> None:
         """`n` physics steps (wire emulators publish state more often than once per tick)."""

@@ -43,6 +43,7 @@ class Observer:
         # A ring of H slots stored twice (rows k and k + H): the H rows from `_p` on are always the
         # history in contract order, contiguous, so a push writes two rows and shifts nothing.
         self._ring = np.zeros((2 * self.H, self.one_step), dtype=np.float32)
+        self._flat = self._ring.reshape(-1)  # the window as a slice of this: no reshape per push
         self._p = 0
         self.last_action = np.zeros(self.n, dtype=np.float32)
         self._filled = False
@@ -95,7 +96,7 @@ class Observer:
         if not self._filled:
             ring[:] = self.one_step_obs(command, ang_vel, gravity, q, dq)
             self._filled = True
-            return ring[self._p:self._p + H].reshape(-1)
+            return self._flat[self._p * self.one_step:(self._p + H) * self.one_step]
         # newest_first: the newest slot is the window's first, so the window start moves back;
         # newest_last: it moves on, and the slot it leaves becomes the newest at the far end
         if self.newest_first:
@@ -105,7 +106,8 @@ class Observer:
             p = self._p = (self._p + 1) % H
             k = (p - 1) % H
         ring[k + H] = self.one_step_obs(command, ang_vel, gravity, q, dq, out=ring[k])
-        return ring[p:p + H].reshape(-1)
+        d = self.one_step
+        return self._flat[p * d:(p + H) * d]
 
     def record_action(self, raw_action: np.ndarray) -> None:
         a = self.contract.action_clip

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -19,6 +20,9 @@ log = logging.getLogger("pimd.safety")
 # state-age check trips on it, and only once a state has arrived (take-over waits for one).
 UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak", "error_code"})  # error_code: an actuator stopped
 FAULT_WARN_EVERY_TICKS = 50  # a repeating fault is logged at most this often per source and kind
+# The finiteness tests multiply by zeros: inf * 0 sets numpy's 'invalid' flag, which is the answer
+# here, not a problem to warn of (nor to raise, under -W error).
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, r"pimd\.(safety|loop)$")
 
 
 class Reaction(IntEnum):

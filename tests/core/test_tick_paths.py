@@ -1,0 +1,168 @@
+"""The control tick's cheap paths give what the plain formulations give: terrain heights, height
+encoding, the observation ring, the safety checks' fused passes, MjData views of copies."""
+import copy
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+
+from pimd.contract import HeightGrid, PolicyContract
+from pimd.drivers.emulated import EmulatedDriver
+from pimd.drivers.emulator import Emulator
+from pimd.heights import GroundTruthHeights, HeightEncoder
+from pimd.kinematics import BaseHeight
+from pimd.observation import Observer
+from pimd.robot_config import load_robot_config
+from pimd.safety import Safety
+from pimd.terrain import TERRAIN_NAMES, make_terrain
+
+GRID = HeightGrid(nx=12, ny=8, length_x=1.6, length_y=1.0, offset=0.5, scale=5.0, clip=1.0)
+
+
+@pytest.fixture(scope="module")
+def h1():
+    return load_robot_config("h1")
+
+
+def plain_height(terrain, x, y):
+    """The highest edge spanning each point, by broadcasting over every edge, floor 0."""
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    px, py = x.reshape(-1, 1), y.reshape(-1, 1)
+    x0, z0, x1, z1, hy, cy = (terrain._edges[:, i] for i in range(6))
+    t = (px - x0) / (x1 - x0)
+    z = z0 + t * (z1 - z0)
+    inside = (t >= 0) & (t <= 1) & (np.abs(py - cy) <= hy)
+    return np.maximum(np.where(inside, z, -np.inf).max(axis=1, initial=-np.inf), 0.0).reshape(x.shape)
+
+
+@pytest.mark.parametrize("name", TERRAIN_NAMES)
+def test_terrain_heights_match_the_plain_formulation(name):
+    terrain = make_terrain(name)
+    rng = np.random.default_rng(0)
+    e = terrain._edges
+    # random points plus the edges' own end points and side faces, where the boundary tests bite
+    x = np.concatenate([rng.uniform(-3, 20, 4000), e[:, 0], e[:, 2]])
+    y = np.concatenate([rng.uniform(-2, 2, 4000), e[:, 5] + e[:, 4], e[:, 5] - e[:, 4]])
+    assert np.array_equal(terrain.height(x, y), plain_height(terrain, x, y))
+    assert np.array_equal(terrain.heights_at(x, y), plain_height(terrain, x, y))
+    assert terrain.height(0.3, 0.1).shape == () and terrain.height(x.reshape(2, -1), 0.0).shape == (2, len(x) // 2)
+
+
+def test_ground_truth_grid_placed_by_the_pose():
+    terrain = make_terrain("stairs_up", start=0.2)
+    pos, yaw = np.array([0.4, -0.3, 1.0]), 0.7
+    quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    sample = GroundTruthHeights(terrain, GRID, lambda: (pos, quat)).sample()
+    p = GRID.points()
+    c, s = np.cos(yaw), np.sin(yaw)
+    want = terrain.height(pos[0] + c * p[:, 0] - s * p[:, 1], pos[1] + s * p[:, 0] + c * p[:, 1])
+    assert np.allclose(sample.z, want, atol=1e-12) and sample.base_z == 1.0
+    flat = GroundTruthHeights(make_terrain("flat"), GRID, lambda: (pos, quat)).sample()
+    assert np.array_equal(flat.z, np.zeros(GRID.size))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_height_encoder_is_the_grids_encode(dtype):
+    enc, rng = HeightEncoder(GRID), np.random.default_rng(1)
+    for _ in range(200):
+        z = (rng.normal(size=GRID.size) * rng.uniform(0.01, 3)).astype(dtype)
+        base = float(rng.normal())
+        got, want = enc(z, base), GRID.encode(z, base)
+        assert got.dtype == want.dtype == np.float32 and np.array_equal(got, want)
+    z[5] = np.nan
+    assert np.array_equal(enc(z, 0.2), GRID.encode(z, 0.2), equal_nan=True)
+
+
+@pytest.mark.parametrize("order", ["newest_first", "newest_last"])
+def test_observation_ring_is_the_shifted_history(h1, order):
+    c = dataclasses.replace(PolicyContract.for_robot(h1), history_order=order, history_length=4)
+    obs, rng = Observer(c), np.random.default_rng(2)
+    plain = None
+    for k in range(11):
+        if k == 7:  # a reset starts over: the next push fills the history again
+            obs.reset()
+            plain = None
+        args = (rng.normal(size=3).astype(np.float32), rng.normal(size=3), rng.normal(size=3),
+                rng.normal(size=19), rng.normal(size=19))
+        flat = obs.push(*args).copy()
+        step = obs.one_step_obs(*args).copy()
+        if plain is None:
+            plain = np.tile(step, (4, 1))
+        elif order == "newest_first":
+            plain = np.vstack([step, plain[:-1]])
+        else:
+            plain = np.vstack([plain[1:], step])
+        assert np.array_equal(flat, plain.reshape(-1)) and np.array_equal(obs.history, plain)
+        obs.record_action(rng.normal(size=19).astype(np.float32) * 200)
+
+
+def test_check_finite_trips_on_nan_and_inf_only(h1):
+    safety = Safety(h1)
+    for values in (np.zeros(19), np.full(7, 1e300), np.arange(5), np.ones((2, 3)), np.ones(9, dtype=np.float32)):
+        assert safety.check_finite("x", values, 0)
+    assert not safety.trips
+    for k, values in enumerate((np.array([0.0, np.nan, 1.0]), np.array([np.inf, 1e30, -np.inf], dtype=np.float32),
+                                np.array([[0.0, np.nan], [np.inf, 1.0]]))):
+        assert not safety.check_finite(f"v{k}", values, k)
+    assert [(t.monitor, t.value) for t in safety.trips] == [("nan_v0", 1.0), ("nan_v1", 2.0), ("nan_v2", 2.0)]
+
+
+def test_joint_checks_name_the_worst_joint_and_its_limit(h1, caplog):
+    safety = Safety(h1)
+    n = len(h1.joint_names)
+    q, dq = np.zeros(n), np.zeros(n)
+    safety.check_joints(q, dq, 0)
+    assert not safety.trips
+    knee = h1.joint_names.index("left_knee_joint")
+    q[knee] = safety.q_high[knee]  # on the limit (margin included) is inside
+    dq[3] = -safety.dq_max[3]
+    safety.check_joints(q, dq, 1)
+    assert not safety.trips
+    q[knee] += 0.01
+    dq[3] -= 0.5
+    with caplog.at_level(logging.ERROR, logger="pimd.safety"):
+        safety.check_joints(q, dq, 2)
+    assert [t.monitor for t in safety.trips] == ["joint_limit:left_knee_joint", f"joint_velocity:{h1.joint_names[3]}"]
+    assert safety.trips[0].value == q[knee] and safety.trips[0].threshold == safety.q_high[knee]
+    assert safety.trips[1].value == dq[3] and safety.trips[1].threshold == safety.dq_max[3]
+    assert f"value {q[knee]:.4g} vs threshold {safety.q_high[knee]:.4g}" in caplog.text
+
+
+def test_torque_streak_counts_consecutive_saturated_ticks(h1):
+    safety = Safety(h1)
+    n, need = len(h1.joint_names), safety.cfg.torque_saturation_ticks
+    tau = np.zeros(n)
+    tau[2] = -safety.tau_sat[2]  # at the limit counts
+    for tick in range(need - 1):
+        safety.check_torque(tau, tick)
+    safety.check_torque(np.zeros(n), need)  # one unsaturated tick restarts the count
+    assert safety.sat_streak.max() == 0
+    for tick in range(need):
+        safety.check_torque(tau, need + 1 + tick)
+    assert [(t.monitor, t.value) for t in safety.trips] == [(f"torque_saturation:{h1.joint_names[2]}", float(need))]
+    assert safety.trips[0].tick == 2 * need
+
+
+def test_copies_read_their_own_mujoco_data(h1):
+    emu = Emulator(h1, make_terrain("flat"))
+    twin = copy.deepcopy(emu)
+    for _ in range(30):
+        twin.step_tick()
+    s = twin.state(0.0)
+    assert np.abs(s.q - twin.data.qpos[twin.qadr]).max() < 0.01  # the noise is 0.0005 rad
+    assert not np.allclose(s.q, emu.data.qpos[emu.qadr], atol=1e-3)
+    bh = BaseHeight(h1, h1.joint_names)
+    q, quat = np.zeros(len(h1.joint_names)), np.array([1.0, 0.0, 0.0, 0.0])
+    assert copy.deepcopy(bh)(q, quat) == bh(q, quat) > 0.5
+
+
+def test_emulated_driver_reads_the_sample_taken_after_physics(h1):
+    emu = Emulator(h1, make_terrain("flat"))
+    driver = EmulatedDriver(emu)
+    driver.start()
+    first = driver.read()  # nothing stepped yet: sampled on the spot
+    assert first is not None and first.seq == 0 and driver.read() is None
+    emu.step_tick()
+    s = driver.read()
+    assert s.seq == 1 and np.abs(s.q - emu.data.qpos[emu.qadr]).max() < 0.01 and driver.read() is None
