@@ -5,7 +5,9 @@ robot moves, drift compensation, ground-point filtering. Every step is a vectori
 reduction over the points of one frame (np.bincount per cell); no per-point Python loop.
 
 Layers (n x n, row = x index, column = y index, cell (i, j) centred at
-origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time."""
+origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time, and
+the extent of the fused points inside each cell (`bounds`: where in the cell the surface was
+seen; a cell on a stair's top edge seen from above holds points only up to the edge)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -68,6 +70,8 @@ class ElevationMap:
         self.face_n = np.zeros((n, n))
         self.face_x = np.zeros((n, n))
         self.face_y = np.zeros((n, n))
+        # fused points' extent in cell units (0..1): u0, u1 along x, v0, v1 along y; NaN: none
+        self.bounds = np.full((4, n, n), np.nan)
         self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
         self.t_last: float | None = None
         self.drift_total_m = 0.0
@@ -94,9 +98,11 @@ class ElevationMap:
         if (np.abs(d) >= self.n).any():
             self.variance[:] = np.inf
             self.face_n[:] = 0.0
+            self.bounds[:] = np.nan
             return
         for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf),
-                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0)):
+                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0),
+                             *((b, np.nan) for b in self.bounds)):
             shifted = np.roll(layer, (-int(d[0]), -int(d[1])), axis=(0, 1))
             if d[0] > 0:
                 shifted[-d[0]:, :] = empty
@@ -146,6 +152,7 @@ class ElevationMap:
             return st
         z = pts[keep, 2]
         xy = pts[keep, :2]
+        uv = np.stack([(xy[:, 0] - o[0]) / self.res - ix[keep], (xy[:, 1] - o[1]) / self.res - iy[keep]], axis=1)
         cell = (ix[keep] * self.n + iy[keep]).astype(np.int64)
         vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
         nn = self.n * self.n
@@ -167,7 +174,7 @@ class ElevationMap:
             self.face_n.ravel()[:] += np.bincount(fc, minlength=nn)
             self.face_x.ravel()[:] += np.bincount(fc, xy[face, 0], nn)
             self.face_y.ravel()[:] += np.bincount(fc, xy[face, 1], nn)
-            z, cell, vp = z[~face], cell[~face], vp[~face]
+            z, cell, vp, uv = z[~face], cell[~face], vp[~face], uv[~face]
         st.points_used = len(z)
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
@@ -207,19 +214,44 @@ class ElevationMap:
         gain = np.where(fresh, 1.0, vk / (vk + vm))
         elev[idx] = h + gain * (zm - h)
         var[idx] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
+        self._extend_bounds(cell, uv, idx, fresh, nn)
         upd = idx
         self.time.ravel()[upd] = t
         st.cells_updated = len(upd)
         self.frames += 1
         return st
 
+    def _extend_bounds(self, cell: np.ndarray, uv: np.ndarray, fused: np.ndarray, fresh: np.ndarray, nn: int) -> None:
+        """The fused cells' point extent grows by this frame's points; restarted cells take it anew."""
+        lo = np.full((2, nn), np.inf)
+        hi = np.full((2, nn), -np.inf)
+        for k in (0, 1):
+            np.minimum.at(lo[k], cell, uv[:, k])
+            np.maximum.at(hi[k], cell, uv[:, k])
+        b = self.bounds.reshape(4, nn)
+        for k, (row0, row1) in enumerate(((0, 1), (2, 3))):
+            old0, old1 = b[row0, fused], b[row1, fused]
+            new0, new1 = lo[k, fused], hi[k, fused]
+            b[row0, fused] = np.where(fresh | np.isnan(old0), new0, np.fmin(old0, new0))
+            b[row1, fused] = np.where(fresh | np.isnan(old1), new1, np.fmax(old1, new1))
+
     def faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells holding a vertical face, and the mean xy of its points there (NaN elsewhere)."""
         mask = self.face_n >= self.cfg.face_min_points
+        # pooled over the 3 x 3 cells around: range noise spreads a riser's points over a few
+        # cells, and each cell alone would pull the mean toward its own centre
+        n_, x_, y_ = (_sum3x3(a) for a in (self.face_n, self.face_x, self.face_y))
         with np.errstate(invalid="ignore", divide="ignore"):
-            fx = np.where(mask, self.face_x / self.face_n, np.nan)
-            fy = np.where(mask, self.face_y / self.face_n, np.nan)
+            fx = np.where(mask, x_ / n_, np.nan)
+            fy = np.where(mask, y_ / n_, np.nan)
         return mask, fx, fy
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         return np.floor((np.asarray(xy) - self.origin) / self.res).astype(np.int64)
+
+
+def _sum3x3(a: np.ndarray) -> np.ndarray:
+    """Sum over each cell's 3 x 3 neighbourhood (zero beyond the map)."""
+    p = np.pad(a, 1)
+    rows = p[:-2] + p[1:-1] + p[2:]
+    return rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]

@@ -181,9 +181,12 @@ class PerceptionCore:
         s.measured = self.map.valid.copy()
         face, fx, fy = self.map.faces()
         s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face & s.measured, fx, fy)
+        bounds = np.where(s.measured, self.map.bounds, np.nan).astype(np.float32)
+        s.bound_u0, s.bound_u1, s.bound_v0, s.bound_v1 = bounds
         s.origin = self.map.origin.astype(float)
         s.map_t = t1_ns * 1e-9
         s.frames += 1
+        s.cells = s.stack()
         self.t_map_update.add(t1 - t0)
         self.t_fill.add(time.perf_counter() - t1)
 

@@ -7,7 +7,10 @@ sample also carries the base z in that frame, so `HeightGrid.encode(z, base_z)` 
 relative to the base link with the contract's offset, scale and clip.
 
 Cells cut by a stair edge (vertical-face points in them) carry the edge line and the levels
-on both sides (`edge_split`): a sample there takes the level of its side.
+on both sides (`edge_split`): a sample there takes the level of its side. A sample outside
+the extent of the points its cell holds takes the neighbouring cell on that side: the cell on
+a stair's top edge, seen from above, holds points only up to the edge (the riser below faces
+away), and the rest of it belongs to the level beyond.
 
 Holes are filled on the producer side (`fill_holes`, once per map update, never in the tick)
 by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
@@ -25,7 +28,7 @@ import numpy as np
 
 from pimd.contract import HeightGrid
 from pimd.heights import HeightSample
-from pimd.perception.snapshot import MapSnapshot
+from pimd.perception.snapshot import D, ELEV, HI, LO, MEAS, NX, NY, U0, U1, V0, V1, MapSnapshot
 
 _BIG = 1 << 20
 
@@ -170,10 +173,12 @@ class HeightSampler:
         self.pts = grid.points()  # (n, 2)
         self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
+        self._rot = np.zeros((2, 2))
+        self.extent_margin = 0.1  # cell units: how far beyond its cell's points a sample still takes that cell
         self._last: tuple[float, float, float, float] | None = None  # t, x, y, z of the previous sample
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
-        # a tick-time path: few numpy calls on 96 values, flat gathers, no copies of the map
+        # a tick-time path: one gather of the cells' packed records, few numpy calls on 96 rows
         c = self.cfg
         if s is None or not math.isfinite(s.pose_t):
             return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
@@ -185,29 +190,46 @@ class HeightSampler:
         cy, sy = math.cos(yaw), math.sin(yaw)
         inv = 1.0 / s.resolution
         # cell coordinates of the points, straight from the rotation: (pts R^T + pos - origin) / res
-        rot = np.array([[cy * inv, sy * inv], [-sy * inv, cy * inv]])
-        cij = self.pts @ rot + ((px - s.origin[0]) * inv, (py - s.origin[1]) * inv)
-        ij = np.floor(cij).astype(np.intp)
+        self._rot[0, 0] = self._rot[1, 1] = cy * inv
+        self._rot[0, 1], self._rot[1, 0] = sy * inv, -sy * inv
+        cij = self.pts @ self._rot
+        cij += ((px - s.origin[0]) * inv, (py - s.origin[1]) * inv)
+        fl = np.floor(cij)
+        frac = cij - fl  # where in its cell each point lies (0..1)
+        ij = fl.astype(np.intp)
         n = s.elevation.shape[0]
         inside = None if 0 <= ij.min() and ij.max() < n else ((ij >= 0) & (ij < n)).all(axis=1)
-        flat = ij @ (n, 1) if inside is None else np.clip(ij, 0, n - 1) @ (n, 1)
-        z = s.elevation.ravel()[flat]
-        measured = s.measured.ravel()[flat]
-        nx = s.edge_nx.ravel()[flat]
         if inside is not None:  # part of the grid off the map (a fresh map, a far jump)
-            z = np.where(inside, z, np.nan)
-            measured = measured & inside
+            ij = np.clip(ij, 0, n - 1)
+        rec = s.cells if s.cells is not None else s.stack()
+        flat = ij @ (n, 1)
+        cell = rec[flat]
+        # a point beyond the extent of the points its cell holds (the cell on a stair's top edge
+        # seen from above holds them only up to the edge) takes the neighbour on that side
+        m = self.extent_margin
+        with np.errstate(invalid="ignore"):
+            di = (frac[:, 0] > cell[:, U1] + m).view(np.int8) - (frac[:, 0] < cell[:, U0] - m).view(np.int8)
+            dj = (frac[:, 1] > cell[:, V1] + m).view(np.int8) - (frac[:, 1] < cell[:, V0] - m).view(np.int8)
+        step = di.astype(np.intp) * n + dj
+        if np.count_nonzero(step):
+            other = rec[np.clip(flat + step, 0, n * n - 1)]
+            take = (step != 0) & (other[:, ELEV] == other[:, ELEV])  # a neighbour with a height
+            cell = np.where(take[:, None], other, cell)
+        z = cell[:, ELEV].astype(np.float64)
+        measured = cell[:, MEAS] > 0.5
+        nx = cell[:, NX]
+        if inside is not None:
+            z[~inside] = np.nan
+            measured &= inside
             nx = np.where(inside, nx, np.nan)
         cut = nx == nx  # not NaN: samples in cells across a stair edge take the level of their side
         if np.count_nonzero(cut):
-            fc = flat[cut]
-            xy = (cij[cut] * s.resolution) + s.origin
-            side = xy[:, 0] * nx[cut] + xy[:, 1] * s.edge_ny.ravel()[fc] - s.edge_d.ravel()[fc]
-            z = z.copy()
-            z[cut] = np.where(side > 0, s.edge_hi.ravel()[fc], s.edge_lo.ravel()[fc])
+            e = cell[cut]
+            xy = cij[cut] * s.resolution + s.origin
+            side = xy[:, 0] * e[:, NX] + xy[:, 1] * e[:, NY] - e[:, D]
+            z[cut] = np.where(side > 0, e[:, HI], e[:, LO])
         hole = z != z
         if np.count_nonzero(hole):
-            z = z.copy()
             z[hole] = np.median(z[~hole]) if not hole.all() else pz + self.grid.offset
         age = now - min(s.map_t, s.pose_t)
         valid = np.count_nonzero(measured) / self.n
@@ -221,4 +243,4 @@ class HeightSampler:
             d = now - t0
             jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
         self._last = (now, px, py, pz)
-        return HeightSample(z=z.astype(np.float64), base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump)
+        return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump)

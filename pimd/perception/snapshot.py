@@ -15,8 +15,11 @@ _H = 32
 _SEQ, _N, _RES, _OX, _OY, _MAPT, _POSET = range(7)
 _R, _P, _W, _V = slice(7, 16), slice(16, 19), slice(19, 22), slice(22, 25)
 _FRAMES = 25
-# float32 layers after the header, then the measured flags
-LAYERS = ("elevation", "edge_nx", "edge_ny", "edge_d", "edge_hi", "edge_lo")
+# the per-cell record (float32, one row per cell, in this order) after the header: the sampler
+# fetches all it needs of a cell with one gather
+LAYERS = ("elevation", "measured", "edge_nx", "edge_ny", "edge_d", "edge_hi", "edge_lo",
+          "bound_u0", "bound_u1", "bound_v0", "bound_v1")
+ELEV, MEAS, NX, NY, D, HI, LO, U0, U1, V0, V1 = range(len(LAYERS))
 
 
 @dataclass
@@ -26,7 +29,9 @@ class MapSnapshot:
     elevation: terrain z, hole-filled, NaN where nothing could fill. In cells cut by a stair
     edge (edge_nx not NaN) the surface is edge_hi on the side where p . (nx, ny) > edge_d and
     edge_lo on the other: the edge line from the vertical-face points, the levels from the
-    cells beside it."""
+    cells beside it. bound_*: the extent (cell units, 0..1) of the points fused in the cell
+    along x (u) and y (v), NaN where none. `cells`: the packed record (n * n, len(LAYERS)) the
+    sampler reads; set by the producer (`stack()`) after it changes the layers."""
 
     elevation: np.ndarray
     measured: np.ndarray  # bool: the cell holds fused measurements (before filling)
@@ -44,11 +49,23 @@ class MapSnapshot:
     edge_d: np.ndarray = field(default=None)
     edge_hi: np.ndarray = field(default=None)
     edge_lo: np.ndarray = field(default=None)
+    bound_u0: np.ndarray = field(default=None)
+    bound_u1: np.ndarray = field(default=None)
+    bound_v0: np.ndarray = field(default=None)
+    bound_v1: np.ndarray = field(default=None)
+    cells: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in LAYERS[1:]:
+        for name in LAYERS[2:]:
             if getattr(self, name) is None:
                 setattr(self, name, np.full(self.elevation.shape, np.nan, dtype=np.float32))
+
+    def stack(self) -> np.ndarray:
+        """The layers packed as one record per cell (a fresh array)."""
+        out = np.empty((self.elevation.size, len(LAYERS)), dtype=np.float32)
+        for k, name in enumerate(LAYERS):
+            out[:, k] = np.ravel(getattr(self, name))
+        return out
 
     @classmethod
     def empty(cls, n: int, resolution: float) -> "MapSnapshot":
@@ -62,19 +79,18 @@ class SharedSnapshot:
     def __init__(self, n: int, name: str | None = None, create: bool = False):
         self.n = n
         cells = n * n
-        size = _H * 8 + len(LAYERS) * cells * 4 + cells
+        size = _H * 8 + len(LAYERS) * cells * 4
         self.shm = shared_memory.SharedMemory(name=name, create=create, size=size if create else 0)
         buf = self.shm.buf
         self.header = np.ndarray((_H,), dtype=np.float64, buffer=buf)
-        self.layers = {name: np.ndarray((n, n), dtype=np.float32, buffer=buf, offset=_H * 8 + k * cells * 4)
-                       for k, name in enumerate(LAYERS)}
-        self.measured = np.ndarray((n, n), dtype=np.bool_, buffer=buf, offset=_H * 8 + len(LAYERS) * cells * 4)
+        self.cells = np.ndarray((cells, len(LAYERS)), dtype=np.float32, buffer=buf, offset=_H * 8)
+        self._layers = [self.cells[:, k].reshape(n, n) for k in range(len(LAYERS))]  # views, made once
         if create:
             self.header[:] = 0.0
             self.header[_N] = n
             self.header[_MAPT] = self.header[_POSET] = -np.inf
-            for layer in self.layers.values():
-                layer[:] = np.nan
+            self.cells[:] = np.nan
+            self.cells[:, MEAS] = 0.0
         self.torn_reads = 0
 
     @property
@@ -89,9 +105,7 @@ class SharedSnapshot:
 
     def write_map(self, s: MapSnapshot) -> None:
         self._begin()
-        for name, layer in self.layers.items():
-            layer[:] = getattr(s, name)
-        self.measured[:] = s.measured
+        self.cells[:] = s.cells if s.cells is not None else s.stack()
         h = self.header
         h[_RES], h[_OX], h[_OY], h[_MAPT], h[_FRAMES] = s.resolution, s.origin[0], s.origin[1], s.map_t, s.frames
         self._write_pose(s)
@@ -112,12 +126,13 @@ class SharedSnapshot:
         return float(self.header[_SEQ])
 
     def view(self) -> MapSnapshot:
-        """The snapshot in place: layers are views into shared memory (the writer may change
-        them underneath: check `consistent(seq)` after using them)."""
-        h = self.header
-        return MapSnapshot(self.layers["elevation"], self.measured, h[_OX:_OY + 1].copy(), float(h[_RES]),
+        """The snapshot in place: the record and its layers are views into shared memory (the
+        writer may change them underneath: check `consistent(seq)` after using them);
+        `measured` is a float view there (0 / 1)."""
+        h, layers = self.header, self._layers
+        return MapSnapshot(layers[ELEV], layers[MEAS], h[_OX:_OY + 1].copy(), float(h[_RES]),
                            float(h[_MAPT]), float(h[_POSET]), h[_R].reshape(3, 3).copy(), h[_P].copy(), h[_W].copy(),
-                           h[_V].copy(), int(h[_FRAMES]), *(self.layers[k] for k in LAYERS[1:]))
+                           h[_V].copy(), int(h[_FRAMES]), *layers[NX:], cells=self.cells)
 
     def consistent(self, seq_before: float) -> bool:
         """True when no write began or ended since seq_before was read (and none was running)."""
@@ -128,7 +143,7 @@ class SharedSnapshot:
 
     def close(self, unlink: bool = False) -> None:
         # drop the numpy views first: shared memory cannot close while they are exported
-        del self.header, self.layers, self.measured
+        del self.header, self.cells, self._layers
         self.shm.close()
         if unlink:
             self.shm.unlink()

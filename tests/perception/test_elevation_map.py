@@ -118,3 +118,42 @@ def test_ground_filter_nonfinite_and_empty_input():
     assert st.points_used == 0 and st.nonfinite_points == 2 and not m.valid.any()
     st = m.update(np.zeros((0, 3)), SENSOR, 0.1)
     assert st.points_in == 0 and st.cells_updated == 0
+
+
+def test_cells_keep_the_extent_of_their_points():
+    """A tread seen from above ends inside a cell (the riser below faces away): the cell's
+    point extent says where; a fully covered cell spans nearly all of it."""
+    edge = 0.51  # inside the cell [0.48, 0.52), one cell in x
+    m = ElevationMap()
+    for k in range(5):
+        pts = cloud(lambda x, y: np.full_like(x, 0.3), n=60000, seed=k)
+        m.update(pts[pts[:, 0] < edge], SENSOR, 0.1 * k)  # nothing seen beyond the edge
+    i, j = m.cell_of(np.array([0.50, 0.0]))
+    u0, u1, v0, v1 = m.bounds[:, i, j]
+    assert 0.5 < u1 <= (edge - 0.48) / m.res + 0.01 and u0 < 0.1  # points up to the edge, three quarters in
+    k, l = m.cell_of(np.array([-0.90, 0.0]))
+    assert m.bounds[0, k, l] < 0.1 and m.bounds[1, k, l] > 0.9
+    assert np.isnan(m.bounds[:, i + 1, j]).all()  # beyond: never seen
+    m.move_to(np.array([0.2, 0.0]))  # the extent moves with the cells
+    assert abs(m.bounds[1, i - 5, j] - u1) < 1e-12
+
+
+def test_riser_points_spread_over_cells_give_one_edge_line():
+    """Range noise spreads a riser's points over neighbouring cells; the edge line of each
+    face cell is the pooled mean, not the part that fell into it."""
+    rng = np.random.default_rng(1)
+    m = ElevationMap()
+    edge = 0.50
+    n = 4000
+    y = rng.uniform(-1.0, 1.0, n)
+    z = rng.uniform(0.05, 0.25, n)
+    riser = np.stack([edge + rng.normal(0, 0.02, n), y, z], axis=1)
+    lo = cloud(lambda x, y: np.zeros_like(x))
+    hi = cloud(lambda x, y: np.full_like(x, 0.3), seed=2)
+    pts = np.vstack([lo[lo[:, 0] < edge], hi[hi[:, 0] >= edge], riser])
+    for k in range(3):
+        m.update(pts, SENSOR, 0.1 * k)
+    face, fx, _ = m.faces()
+    assert face.sum() > 40
+    alone = m.face_x[face] / m.face_n[face]  # each cell alone: pulled toward its own centre
+    assert np.percentile(np.abs(fx[face] - edge), 90) < 0.008 < 0.01 < np.percentile(np.abs(alone - edge), 90)

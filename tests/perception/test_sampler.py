@@ -174,3 +174,22 @@ def test_pose_jumps_are_reported():
     s.p_mb = np.array([0.20, 0.0, 1.0])  # 19 cm more in the next 20 ms: a correction
     s.pose_t = 1.04
     assert abs(sampler.sample(s, 1.04).pose_jump_m - 0.18) < 1e-9
+
+
+def test_a_sample_beyond_its_cells_points_takes_the_next_cell():
+    """A stair's top edge seen from above (x = 0.29, inside the cell [0.28, 0.32)): that cell
+    holds tread points up to the edge only; a sample past them takes the level beyond."""
+    def down(x, y):
+        return np.where(x < 0.29, 0.15, 0.0)
+
+    s = snapshot(lambda x, y: np.where(x < 0.32, 0.15, 0.0))  # the edge cell is all upper tread
+    s.bound_u0, s.bound_u1 = np.zeros((N, N), np.float32), np.ones((N, N), np.float32)
+    s.bound_v0, s.bound_v1 = s.bound_u0.copy(), s.bound_u1.copy()
+    i = int((0.29 + 2.0) / RES)
+    s.bound_u1[i, :] = 0.25  # points up to x = 0.29
+    sampler = HeightSampler(GRID)
+    for dx in (0.035, 0.055):  # the grid column x = 0.25 + dx lies in the edge cell, before / past the edge
+        s.p_mb = np.array([dx, 0.0, 1.0])
+        z = sampler.sample(s, 1.0).z
+        assert z[8 * 8] == (np.float32(0.15) if dx < 0.04 else 0.0)  # column 8 is x = 0.25
+        np.testing.assert_allclose(z, expected(down, 0.0, (dx, 0.0)), atol=1e-6)
