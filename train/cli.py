@@ -3,7 +3,9 @@ OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
 
   pimd-train --robot h1|gr1 [--iterations N] [--num-envs N] [--out DIR] [--resume CKPT]
              [--terrain flat|curriculum] [--gains policy|stand] [--seed S] [--threads N] [--shadow-him]
-             [--time-limit MIN]
+             [--time-limit MIN] [--set SECTION.FIELD=VALUE ...]
+`--set` overrides any field of the training config (pimd/train/config.py), e.g.
+`--set ppo.init_std=0.1 --set env.randomization.push_force=100`; values are read as YAML scalars.
 Exit 0 on success, 2 on bad input (one line on stderr)."""
 from __future__ import annotations
 
@@ -35,8 +37,43 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--save-interval", type=int, default=100, help="iterations between checkpoints (default 100)")
     p.add_argument("--shadow-him", action="store_true",
                    help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a training-config field (repeatable), e.g. ppo.init_std=0.1")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
+
+
+def with_overrides(cfg, items: list[str]):
+    """The config with each 'a.b.c=value' applied; the typed loader names any bad field or value."""
+    import yaml
+
+    from pimd.train.config import TrainConfig
+    from pimd.typed_config import from_dict, to_dict
+
+    data = to_dict(cfg)
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise PimdError(f"--set {item!r}: expected SECTION.FIELD=VALUE")
+        *parents, leaf = key.split(".")
+        node = data
+        for name in parents:
+            if not isinstance(node.get(name), dict):
+                raise PimdError(f"--set {item!r}: '{name}' is not a section of the training config")
+            node = node[name]
+        if leaf not in node:
+            raise PimdError(f"--set {item!r}: the training config has no field '{key}'")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise PimdError(f"--set {item!r}: value {raw!r} is not a YAML scalar") from None
+        if isinstance(value, str):  # YAML 1.1 reads '1e-4' as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        node[leaf] = value
+    return from_dict(TrainConfig, data, "--set")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -45,6 +82,8 @@ def run(args: argparse.Namespace) -> None:
 
     if args.iterations < 1:
         raise PimdError(f"--iterations {args.iterations}: needs at least 1")
+    if args.resume and args.set:
+        raise PimdError("--set with --resume: a resumed run keeps its checkpoint's config exactly")
     if args.resume:
         runner = Runner.resume(args.resume, args.out, log=not args.quiet)
     else:
@@ -57,7 +96,7 @@ def run(args: argparse.Namespace) -> None:
                           estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),
                           env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
                                                   nthread=args.threads))
-        runner = Runner(cfg, args.out, log=not args.quiet)
+        runner = Runner(with_overrides(cfg, args.set), args.out, log=not args.quiet)
     try:
         path = runner.learn(args.iterations, None if args.time_limit is None else args.time_limit * 60)
     finally:

@@ -85,6 +85,7 @@ class PpoConfig:
     gamma: float = 0.99
     lam: float = 0.95
     learning_rate: float = 1e-3
+    schedule: Literal["adaptive", "fixed"] = "adaptive"  # rsl_rl's: adapt the rate to hold desired_kl, or keep it
     desired_kl: float = 0.01
     clip: float = 0.2
     entropy_coef: float = 0.01

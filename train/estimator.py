@@ -44,7 +44,7 @@ class EstimatorTrainer:
 
     def __init__(self, est: HimEstimator, cfg: EstimatorConfig, mirror: Mirror, uses_heights: bool):
         self.est, self.cfg, self.mirror, self.uses_heights = est, cfg, mirror, uses_heights
-        self.opt = torch.optim.Adam(est.parameters(), lr=cfg.learning_rate)
+        self.opt = torch.optim.Adam(est.parameters(), lr=cfg.learning_rate, fused=True)
         o = len(mirror.step_perm)
         self.target_perm = np.concatenate([mirror.step_perm[3:] - 3, [o - 3, o - 2, o - 1]])
         self.target_sign = np.concatenate([mirror.step_sign[3:], LIN_SIGNS])

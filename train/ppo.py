@@ -50,7 +50,7 @@ class PPO:
     def __init__(self, model: PimActorCritic, cfg: PpoConfig, mirror: Mirror):
         self.model, self.cfg, self.mirror = model, cfg, mirror
         params = [model.std, *model.actor.parameters(), *model.critic.parameters()]
-        self.opt = torch.optim.Adam(params, lr=cfg.learning_rate)
+        self.opt = torch.optim.Adam(params, lr=cfg.learning_rate, fused=True)  # one kernel per step, not one per tensor
         self.lr = cfg.learning_rate
 
     def std(self) -> Tensor:
@@ -108,7 +108,7 @@ class PPO:
                 with torch.no_grad():
                     os_, om = old_sigma[idx], old_mu[idx]
                     kl = torch.sum(torch.log(sigma / os_) + (os_ ** 2 + (om - mu) ** 2) / (2 * sigma ** 2) - 0.5, -1).mean()
-                    if c.desired_kl > 0:
+                    if c.schedule == "adaptive":
                         if kl > 2 * c.desired_kl:
                             self.lr = max(1e-5, self.lr / 1.5)
                         elif 0 < kl < c.desired_kl / 2:

@@ -21,6 +21,7 @@ from pimd.robot_config import load_robot_config
 from pimd.train.config import TrainConfig
 from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
+from pimd.train.fast_elu import use_fast_elu
 from pimd.train.ppo import PPO, Storage
 from pimd.train.tiles import build_terrain_world
 from pimd.train.world import build_train_world
@@ -68,12 +69,12 @@ class Runner:
         c, e = self.contract, self.env
         self.dims = PimDims(one_step=c.one_step_dim, history_length=c.history_length, n_actions=c.n_actions,
                             critic_obs=e.critic_dim, n_heights=c.n_heights)
-        self.model = PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std)
+        self.model = use_fast_elu(PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std))
         self.ppo = PPO(self.model, cfg.ppo, e.mirror)
         self.est = EstimatorTrainer(self.model.estimator, cfg.estimator, e.mirror, uses_heights=True)
         self.him = None
         if cfg.estimator.shadow_him:
-            blind = HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim, n_heights=0))
+            blind = use_fast_elu(HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim, n_heights=0)))
             self.him = EstimatorTrainer(blind, cfg.estimator, e.mirror, uses_heights=False)
         T, N = cfg.ppo.steps_per_env, cfg.env.num_envs
         self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim)
