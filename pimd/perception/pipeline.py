@@ -36,7 +36,8 @@ from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.mount import MountKinematics
 from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
                                      deskew, yield_cpu)
-from pimd.perception.sampler import FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes
+from pimd.perception.sampler import (FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes, fill_window,
+                                     raster_capacity, rasterize)
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText, SharedVector
 from pimd.robot_config import RobotConfig
@@ -186,7 +187,7 @@ class PerceptionCore:
         s.origin = self.map.origin.astype(float)
         s.map_t = t1_ns * 1e-9
         s.frames += 1
-        s.cells = s.stack()
+        s.raster = rasterize(s, self.cfg.fill, fill_window(s.elevation.shape, centre, self.cfg.fill, self.map.res))
         self.t_map_update.add(t1 - t0)
         self.t_fill.add(time.perf_counter() - t1)
 
@@ -210,7 +211,7 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
     from multiprocessing.connection import wait
 
     yield_cpu(cfg.nice, cfg.cpus)
-    shared = SharedSnapshot(n, name=shm_name)
+    shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), name=shm_name)
     stats_out = SharedText(name=stats_name)
     joints = SharedVector(len(robot.joint_names), name=joints_name)
     driver = Mid360Driver(driver_cfg)
@@ -265,7 +266,7 @@ class PerceptionPipeline:
         self.grid = grid
         self.cfg = cfg
         self.now = now
-        self.sampler = HeightSampler(grid, cfg.sampler)
+        self.sampler = HeightSampler(grid, cfg.sampler, cfg.fill)
         self.last: HeightSample | None = None
         self.samples = 0
         # lockstep face
@@ -302,7 +303,7 @@ class PerceptionPipeline:
         driver_cfg = driver_cfg or Mid360Config(frame_period_s=cfg.frame_period_s)
         p = cls(grid, cfg, time.monotonic)
         n = cfg.map.cells
-        p._shared = SharedSnapshot(n, create=True)
+        p._shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), create=True)
         p._stats = SharedText(create=True)
         p._joints = SharedVector(len(robot.joint_names), create=True)
         ctx = mp.get_context("spawn")

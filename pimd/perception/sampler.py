@@ -7,10 +7,11 @@ sample also carries the base z in that frame, so `HeightGrid.encode(z, base_z)` 
 relative to the base link with the contract's offset, scale and clip.
 
 Cells cut by a stair edge (vertical-face points in them) carry the edge line and the levels
-on both sides (`edge_split`): a sample there takes the level of its side. A sample outside
-the extent of the points its cell holds takes the neighbouring cell on that side: the cell on
-a stair's top edge, seen from above, holds points only up to the edge (the riser below faces
-away), and the rest of it belongs to the level beyond.
+on both sides (`edge_split`): a point there takes the level of its side. A point outside the
+extent of the points its cell holds takes the neighbouring cell on that side: the cell on a
+stair's top edge, seen from above, holds points only up to the edge (the riser below faces
+away), and the rest of it belongs to the level beyond. Both are resolved on the producer side
+into a raster at sub-cell resolution (`rasterize`), which the tick reads with one lookup.
 
 Holes are filled on the producer side (`fill_holes`, once per map update, never in the tick)
 by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
@@ -28,7 +29,7 @@ import numpy as np
 
 from pimd.contract import HeightGrid
 from pimd.heights import HeightSample
-from pimd.perception.snapshot import D, ELEV, HI, LO, MEAS, NX, NY, U0, U1, V0, V1, MapSnapshot
+from pimd.perception.snapshot import MapSnapshot, Raster
 
 _BIG = 1 << 20
 
@@ -41,6 +42,8 @@ class FillConfig:
     radius_m: float = 1.5  # nearest: farthest measured cell used
     neighbourhood_m: float = 0.2  # min / max: half-width of the square neighbourhood
     window_m: float = 2.4  # only the square of this side around the base is filled (the sampler's reach)
+    subcells: int = 4  # the raster the sampler reads: each cell split into subcells^2 (0.01 m at 0.04 m cells)
+    extent_margin: float = 0.1  # cell units: how far beyond its cell's points a sub-cell still takes that cell
 
 
 @dataclass(frozen=True)
@@ -96,15 +99,91 @@ def _box_reduce(a: np.ndarray, w: int, op) -> np.ndarray:
     return a
 
 
+def fill_window(shape: tuple[int, int], centre_cell: tuple[int, int], cfg: FillConfig,
+                resolution: float) -> tuple[slice, slice]:
+    """The rows and columns of the square around centre_cell that is filled (and rasterised)."""
+    half = int(math.ceil(cfg.window_m / 2 / resolution))
+    (n0, n1), (ci, cj) = shape, centre_cell
+    rows = slice(max(0, ci - half), max(min(n0, ci + half), max(0, ci - half)))
+    cols = slice(max(0, cj - half), max(min(n1, cj + half), max(0, cj - half)))
+    return rows, cols
+
+
+def raster_capacity(map_cells: int, cfg: FillConfig, resolution: float) -> int:
+    """The most sub-cells a raster of such a map holds (shared memory is sized by it)."""
+    side = min(map_cells, 2 * int(math.ceil(cfg.window_m / 2 / resolution))) * cfg.subcells
+    return side * side
+
+
+def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | None = None) -> Raster:
+    """The sampler's surface: the window (all of the map if None) at cell / subcells, each
+    sub-cell holding its cell's height, except
+    - past the extent of its cell's points (the cell on a stair's top edge seen from above
+      holds points only up to the edge): the neighbour's on that side, when it has one;
+    - in a cell cut by a stair edge: the level of its side of the edge line.
+    Done once per map update, so the tick's sample is one lookup. Most cells are whole: only
+    the cut and partly seen ones are worked per sub-cell."""
+    n0, n1 = s.elevation.shape
+    rows, cols = window if window is not None else (slice(0, n0), slice(0, n1))
+    k, m = cfg.subcells, cfg.extent_margin
+    res = s.resolution / k
+    origin = s.origin + np.array([rows.start, cols.start]) * s.resolution
+    elev = np.asarray(s.elevation, dtype=np.float64)
+    z = np.repeat(np.repeat(elev[rows, cols], k, axis=0), k, axis=1)
+    meas = np.repeat(np.repeat(np.asarray(s.measured, dtype=bool)[rows, cols], k, axis=0), k, axis=1)
+    f = (np.arange(k) + 0.5) / k  # sub-cell centres in cell units
+    sub = np.arange(k)
+    if s.edge_nx is not None:  # cut cells: each sub-cell takes the level of its side
+        pi, pj = np.nonzero(np.isfinite(s.edge_nx[rows, cols]))
+        if len(pi):
+            ri = np.broadcast_to(pi[:, None, None] * k + sub[None, :, None], (len(pi), k, k)).ravel()
+            rj = np.broadcast_to(pj[:, None, None] * k + sub[None, None, :], (len(pi), k, k)).ravel()
+            _edge_side(s, z, ri, rj, ri // k + rows.start, rj // k + cols.start, origin, res)
+    if s.bound_u0 is not None:
+        u0, u1, v0, v1 = (np.asarray(b, dtype=np.float64)[rows, cols]
+                          for b in (s.bound_u0, s.bound_u1, s.bound_v0, s.bound_v1))
+        with np.errstate(invalid="ignore"):
+            partial = (u0 - m > f[0]) | (u1 + m < f[-1]) | (v0 - m > f[0]) | (v1 + m < f[-1])
+        pi, pj = np.nonzero(partial)
+        if len(pi):
+            a, b = f[None, :, None], f[None, None, :]
+            di = ((a > u1[pi, pj][:, None, None] + m).astype(np.intp) - (a < u0[pi, pj][:, None, None] - m))
+            dj = ((b > v1[pi, pj][:, None, None] + m).astype(np.intp) - (b < v0[pi, pj][:, None, None] - m))
+            shape = (len(pi), k, k)
+            di, dj = np.broadcast_to(di, shape), np.broadcast_to(dj, shape)
+            gi = np.clip(rows.start + pi[:, None, None] + di, 0, n0 - 1)
+            gj = np.clip(cols.start + pj[:, None, None] + dj, 0, n1 - 1)
+            ok = ((di != 0) | (dj != 0)) & np.isfinite(elev[gi, gj])
+            ri = np.broadcast_to(pi[:, None, None] * k + sub[None, :, None], shape)[ok]
+            rj = np.broadcast_to(pj[:, None, None] * k + sub[None, None, :], shape)[ok]
+            gi, gj = gi[ok], gj[ok]
+            z[ri, rj] = elev[gi, gj]
+            meas[ri, rj] = np.asarray(s.measured, dtype=bool)[gi, gj]
+            if s.edge_nx is not None:
+                cut = np.isfinite(s.edge_nx[gi, gj])
+                if cut.any():
+                    _edge_side(s, z, ri[cut], rj[cut], gi[cut], gj[cut], origin, res)
+    cells = np.empty((z.size, 2))
+    cells[:, 0] = z.ravel()
+    cells[:, 1] = meas.ravel()
+    return Raster(cells, z.shape, origin, res)
+
+
+def _edge_side(s: MapSnapshot, z: np.ndarray, ri: np.ndarray, rj: np.ndarray, si: np.ndarray, sj: np.ndarray,
+               origin: np.ndarray, res: float) -> None:
+    """Sub-cells (ri, rj) of the raster take the level of their side of cell (si, sj)'s edge."""
+    x = origin[0] + (ri + 0.5) * res
+    y = origin[1] + (rj + 0.5) * res
+    side = x * s.edge_nx[si, sj] + y * s.edge_ny[si, sj] - s.edge_d[si, sj]
+    z[ri, rj] = np.where(side > 0, s.edge_hi[si, sj], s.edge_lo[si, sj])
+
+
 def fill_holes(elevation: np.ndarray, measured: np.ndarray, centre_cell: tuple[int, int], cfg: FillConfig,
                resolution: float) -> np.ndarray:
     """The map as float32 with measured cells as they are and holes filled in the window
     around centre_cell; cells outside the window and holes nothing fills are NaN."""
     n0, n1 = elevation.shape
-    half = int(math.ceil(cfg.window_m / 2 / resolution))
-    ci, cj = centre_cell
-    rows = slice(max(0, ci - half), max(min(n0, ci + half), max(0, ci - half)))
-    cols = slice(max(0, cj - half), max(min(n1, cj + half), max(0, cj - half)))
+    rows, cols = fill_window(elevation.shape, centre_cell, cfg, resolution)
     out = np.full((n0, n1), np.nan, dtype=np.float32)
     if rows.stop <= rows.start or cols.stop <= cols.start or not measured.any():
         return out
@@ -165,20 +244,23 @@ def edge_split(elevation: np.ndarray, face: np.ndarray, fx: np.ndarray, fy: np.n
 
 
 class HeightSampler:
-    """`sample(snapshot, now)` -> HeightSample for the pose propagated to `now`."""
+    """`sample(snapshot, now)` -> HeightSample for the pose propagated to `now`. A snapshot
+    without a raster (tests, inspection) is rasterised on the fly with `fill`."""
 
-    def __init__(self, grid: HeightGrid, cfg: SamplerConfig | None = None):
+    def __init__(self, grid: HeightGrid, cfg: SamplerConfig | None = None, fill: FillConfig | None = None):
         self.grid = grid
         self.cfg = cfg or SamplerConfig()
+        self.fill = fill or FillConfig()
         self.pts = grid.points()  # (n, 2)
         self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
-        self._rot = np.zeros((2, 2))
-        self.extent_margin = 0.1  # cell units: how far beyond its cell's points a sample still takes that cell
+        self._rot = np.zeros((2, 2))  # per-call scratch: rotation / resolution, offset, raster strides
+        self._off = np.zeros(2)
+        self._strides = np.array([0, 1], dtype=np.intp)
         self._last: tuple[float, float, float, float] | None = None  # t, x, y, z of the previous sample
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
-        # a tick-time path: one gather of the cells' packed records, few numpy calls on 96 rows
+        # a tick-time path: one lookup per point in the raster, few numpy calls on 96 values
         c = self.cfg
         if s is None or not math.isfinite(s.pose_t):
             return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
@@ -188,49 +270,32 @@ class HeightSampler:
         yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2, 0] * w[0] + r[2, 1] * w[1] + r[2, 2] * w[2]) * dt
         px, py, pz = float(p[0] + v[0] * dt), float(p[1] + v[1] * dt), float(p[2] + v[2] * dt)
         cy, sy = math.cos(yaw), math.sin(yaw)
-        inv = 1.0 / s.resolution
-        # cell coordinates of the points, straight from the rotation: (pts R^T + pos - origin) / res
-        self._rot[0, 0] = self._rot[1, 1] = cy * inv
-        self._rot[0, 1], self._rot[1, 0] = sy * inv, -sy * inv
-        cij = self.pts @ self._rot
-        cij += ((px - s.origin[0]) * inv, (py - s.origin[1]) * inv)
-        fl = np.floor(cij)
-        frac = cij - fl  # where in its cell each point lies (0..1)
-        ij = fl.astype(np.intp)
-        n = s.elevation.shape[0]
-        inside = None if 0 <= ij.min() and ij.max() < n else ((ij >= 0) & (ij < n)).all(axis=1)
-        if inside is not None:  # part of the grid off the map (a fresh map, a far jump)
-            ij = np.clip(ij, 0, n - 1)
-        rec = s.cells if s.cells is not None else s.stack()
-        flat = ij @ (n, 1)
-        cell = rec[flat]
-        # a point beyond the extent of the points its cell holds (the cell on a stair's top edge
-        # seen from above holds them only up to the edge) takes the neighbour on that side
-        m = self.extent_margin
-        with np.errstate(invalid="ignore"):
-            di = (frac[:, 0] > cell[:, U1] + m).view(np.int8) - (frac[:, 0] < cell[:, U0] - m).view(np.int8)
-            dj = (frac[:, 1] > cell[:, V1] + m).view(np.int8) - (frac[:, 1] < cell[:, V0] - m).view(np.int8)
-        step = di.astype(np.intp) * n + dj
-        if np.count_nonzero(step):
-            other = rec[np.clip(flat + step, 0, n * n - 1)]
-            take = (step != 0) & (other[:, ELEV] == other[:, ELEV])  # a neighbour with a height
-            cell = np.where(take[:, None], other, cell)
-        z = cell[:, ELEV].astype(np.float64)
-        measured = cell[:, MEAS] > 0.5
-        nx = cell[:, NX]
-        if inside is not None:
-            z[~inside] = np.nan
-            measured &= inside
-            nx = np.where(inside, nx, np.nan)
-        cut = nx == nx  # not NaN: samples in cells across a stair edge take the level of their side
-        if np.count_nonzero(cut):
-            e = cell[cut]
-            xy = cij[cut] * s.resolution + s.origin
-            side = xy[:, 0] * e[:, NX] + xy[:, 1] * e[:, NY] - e[:, D]
-            z[cut] = np.where(side > 0, e[:, HI], e[:, LO])
+        ras = s.raster if s.raster is not None else rasterize(s, self.fill)
+        inv = 1.0 / ras.resolution
+        # raster coordinates of the points, straight from the rotation: (pts R^T + pos - origin) / res
+        rot, off = self._rot, self._off
+        rot[0, 0] = rot[1, 1] = cy * inv
+        rot[0, 1], rot[1, 0] = sy * inv, -sy * inv
+        off[0], off[1] = (px - ras.origin[0]) * inv, (py - ras.origin[1]) * inv
+        cij = self.pts @ rot
+        cij += off
+        ij = np.floor(cij).astype(np.intp)
+        n0, n1 = ras.shape
+        strides = self._strides
+        strides[0] = n1
+        if 0 <= ij.min() and ij[:, 0].max() < n0 and ij[:, 1].max() < n1:
+            cell = ras.cells[ij @ strides]
+            z = cell[:, 0].copy()
+            measured = cell[:, 1] > 0.5
+        else:  # part of the grid off the raster (a fresh map, a far jump)
+            inside = (ij[:, 0] >= 0) & (ij[:, 0] < n0) & (ij[:, 1] >= 0) & (ij[:, 1] < n1)
+            cell = ras.cells[np.where(inside, ij @ strides, 0)] if len(ras.cells) else np.full((self.n, 2), np.nan)
+            z = np.where(inside, cell[:, 0], np.nan)
+            measured = inside & (cell[:, 1] > 0.5)
         hole = z != z
         if np.count_nonzero(hole):
-            z[hole] = np.median(z[~hole]) if not hole.all() else pz + self.grid.offset
+            known = z[~hole]  # the median of the others (np.median costs ten times this on 96 values)
+            z[hole] = np.partition(known, len(known) // 2)[len(known) // 2] if len(known) else pz + self.grid.offset
         age = now - min(s.map_t, s.pose_t)
         valid = np.count_nonzero(measured) / self.n
         if now - s.pose_t > c.pose_timeout_s:

@@ -1,25 +1,35 @@
-"""What the perception side publishes for the sampler: the hole-filled map window, which
-cells were really measured, where stair edges cut cells, the map's time and the latest base
-pose estimate; in process memory (lockstep) or in shared memory under a seqlock: the control
+"""What the perception side publishes for the sampler: the hole-filled map, which cells were
+really measured, where stair edges cut cells, the raster the sampler reads (the window at
+sub-cell resolution with edges resolved), the map's time and the latest base pose estimate; in process memory (lockstep) or in shared memory under a seqlock: the control
 process reads it in place without ever waiting, and a read that overlapped a write is retried
 (see SharedSnapshot.consistent)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing import shared_memory
 
 import numpy as np
 
-# header doubles: seq, n, resolution, origin x, y, map_t, pose_t, r_mb (9), p_mb (3), omega_b (3), v_m (3), frames
+# header doubles: seq, n, resolution, origin x, y, map_t, pose_t, r_mb (9), p_mb (3), omega_b (3), v_m (3), frames,
+# raster origin x, y, resolution, rows, columns
 _H = 32
 _SEQ, _N, _RES, _OX, _OY, _MAPT, _POSET = range(7)
 _R, _P, _W, _V = slice(7, 16), slice(16, 19), slice(19, 22), slice(22, 25)
 _FRAMES = 25
-# the per-cell record (float32, one row per cell, in this order) after the header: the sampler
-# fetches all it needs of a cell with one gather
-LAYERS = ("elevation", "measured", "edge_nx", "edge_ny", "edge_d", "edge_hi", "edge_lo",
-          "bound_u0", "bound_u1", "bound_v0", "bound_v1")
-ELEV, MEAS, NX, NY, D, HI, LO, U0, U1, V0, V1 = range(len(LAYERS))
+_RX, _RY, _RRES, _RROWS, _RCOLS = range(26, 31)
+
+
+@dataclass
+class Raster:
+    """The surface the sampler reads: the map window at sub-cell resolution, with stair edges
+    and the cells' point extent already resolved (a sub-cell takes the level of its side), so
+    a sample is one lookup. cells: (rows * cols, 2) float64, row-major, x = row: terrain z
+    (NaN: a hole nothing filled) and 1.0 where the source cell was measured."""
+
+    cells: np.ndarray
+    shape: tuple[int, int]
+    origin: np.ndarray  # (2,) map xy of sub-cell (0, 0)'s corner
+    resolution: float
 
 
 @dataclass
@@ -30,8 +40,9 @@ class MapSnapshot:
     edge (edge_nx not NaN) the surface is edge_hi on the side where p . (nx, ny) > edge_d and
     edge_lo on the other: the edge line from the vertical-face points, the levels from the
     cells beside it. bound_*: the extent (cell units, 0..1) of the points fused in the cell
-    along x (u) and y (v), NaN where none. `cells`: the packed record (n * n, len(LAYERS)) the
-    sampler reads; set by the producer (`stack()`) after it changes the layers."""
+    along x (u) and y (v), NaN where none. Edge and extent layers may be None (none known).
+    `raster`: what the sampler reads, made from the layers by the producer
+    (pimd.perception.sampler.rasterize); None: the sampler makes it from the layers."""
 
     elevation: np.ndarray
     measured: np.ndarray  # bool: the cell holds fused measurements (before filling)
@@ -44,28 +55,16 @@ class MapSnapshot:
     omega_b: np.ndarray  # (3,) rad/s, base frame
     v_m: np.ndarray  # (3,) m/s, map frame
     frames: int = 0
-    edge_nx: np.ndarray = field(default=None)
-    edge_ny: np.ndarray = field(default=None)
-    edge_d: np.ndarray = field(default=None)
-    edge_hi: np.ndarray = field(default=None)
-    edge_lo: np.ndarray = field(default=None)
-    bound_u0: np.ndarray = field(default=None)
-    bound_u1: np.ndarray = field(default=None)
-    bound_v0: np.ndarray = field(default=None)
-    bound_v1: np.ndarray = field(default=None)
-    cells: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        for name in LAYERS[2:]:
-            if getattr(self, name) is None:
-                setattr(self, name, np.full(self.elevation.shape, np.nan, dtype=np.float32))
-
-    def stack(self) -> np.ndarray:
-        """The layers packed as one record per cell (a fresh array)."""
-        out = np.empty((self.elevation.size, len(LAYERS)), dtype=np.float32)
-        for k, name in enumerate(LAYERS):
-            out[:, k] = np.ravel(getattr(self, name))
-        return out
+    edge_nx: np.ndarray | None = None
+    edge_ny: np.ndarray | None = None
+    edge_d: np.ndarray | None = None
+    edge_hi: np.ndarray | None = None
+    edge_lo: np.ndarray | None = None
+    bound_u0: np.ndarray | None = None
+    bound_u1: np.ndarray | None = None
+    bound_v0: np.ndarray | None = None
+    bound_v1: np.ndarray | None = None
+    raster: Raster | None = None
 
     @classmethod
     def empty(cls, n: int, resolution: float) -> "MapSnapshot":
@@ -74,23 +73,26 @@ class MapSnapshot:
 
 
 class SharedSnapshot:
-    """A MapSnapshot in shared memory. One writer process, any number of readers."""
+    """A MapSnapshot in shared memory (elevation, measured, the raster up to `raster_max`
+    sub-cells, times and pose). One writer process, any number of readers."""
 
-    def __init__(self, n: int, name: str | None = None, create: bool = False):
+    def __init__(self, n: int, raster_max: int, name: str | None = None, create: bool = False):
         self.n = n
         cells = n * n
-        size = _H * 8 + len(LAYERS) * cells * 4
+        size = _H * 8 + cells * 4 + cells + raster_max * 2 * 8
         self.shm = shared_memory.SharedMemory(name=name, create=create, size=size if create else 0)
         buf = self.shm.buf
         self.header = np.ndarray((_H,), dtype=np.float64, buffer=buf)
-        self.cells = np.ndarray((cells, len(LAYERS)), dtype=np.float32, buffer=buf, offset=_H * 8)
-        self._layers = [self.cells[:, k].reshape(n, n) for k in range(len(LAYERS))]  # views, made once
+        self.raster = np.ndarray((raster_max, 2), dtype=np.float64, buffer=buf, offset=_H * 8)
+        off = _H * 8 + raster_max * 16
+        self.elevation = np.ndarray((n, n), dtype=np.float32, buffer=buf, offset=off)
+        self.measured = np.ndarray((n, n), dtype=np.bool_, buffer=buf, offset=off + cells * 4)
         if create:
             self.header[:] = 0.0
             self.header[_N] = n
             self.header[_MAPT] = self.header[_POSET] = -np.inf
-            self.cells[:] = np.nan
-            self.cells[:, MEAS] = 0.0
+            self.elevation[:] = np.nan
+            self.raster[:] = np.nan
         self.torn_reads = 0
 
     @property
@@ -104,10 +106,16 @@ class SharedSnapshot:
         self.header[_SEQ] += 1.0
 
     def write_map(self, s: MapSnapshot) -> None:
+        """`s.raster` must be set (the producer's) and fit in raster_max."""
+        r = s.raster
+        m = r.shape[0] * r.shape[1]
         self._begin()
-        self.cells[:] = s.cells if s.cells is not None else s.stack()
+        self.elevation[:] = s.elevation
+        self.measured[:] = s.measured
+        self.raster[:m] = r.cells
         h = self.header
         h[_RES], h[_OX], h[_OY], h[_MAPT], h[_FRAMES] = s.resolution, s.origin[0], s.origin[1], s.map_t, s.frames
+        h[_RX], h[_RY], h[_RRES], h[_RROWS], h[_RCOLS] = r.origin[0], r.origin[1], r.resolution, r.shape[0], r.shape[1]
         self._write_pose(s)
         self._end()
 
@@ -126,13 +134,14 @@ class SharedSnapshot:
         return float(self.header[_SEQ])
 
     def view(self) -> MapSnapshot:
-        """The snapshot in place: the record and its layers are views into shared memory (the
-        writer may change them underneath: check `consistent(seq)` after using them);
-        `measured` is a float view there (0 / 1)."""
-        h, layers = self.header, self._layers
-        return MapSnapshot(layers[ELEV], layers[MEAS], h[_OX:_OY + 1].copy(), float(h[_RES]),
+        """The snapshot in place: elevation, measured and the raster are views into shared
+        memory (the writer may change them underneath: check `consistent(seq)` after using them)."""
+        h = self.header
+        shape = (int(h[_RROWS]), int(h[_RCOLS]))
+        raster = Raster(self.raster[:shape[0] * shape[1]], shape, h[_RX:_RY + 1].copy(), float(h[_RRES]))
+        return MapSnapshot(self.elevation, self.measured, h[_OX:_OY + 1].copy(), float(h[_RES]),
                            float(h[_MAPT]), float(h[_POSET]), h[_R].reshape(3, 3).copy(), h[_P].copy(), h[_W].copy(),
-                           h[_V].copy(), int(h[_FRAMES]), *layers[NX:], cells=self.cells)
+                           h[_V].copy(), int(h[_FRAMES]), raster=raster)
 
     def consistent(self, seq_before: float) -> bool:
         """True when no write began or ended since seq_before was read (and none was running)."""
@@ -143,7 +152,7 @@ class SharedSnapshot:
 
     def close(self, unlink: bool = False) -> None:
         # drop the numpy views first: shared memory cannot close while they are exported
-        del self.header, self.cells, self._layers
+        del self.header, self.raster, self.elevation, self.measured
         self.shm.close()
         if unlink:
             self.shm.unlink()

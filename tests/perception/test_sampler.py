@@ -6,7 +6,9 @@ import pytest
 
 from pimd.contract import HeightGrid
 from pimd.perception.geometry import rot_rpy
-from pimd.perception.sampler import FillConfig, HeightSampler, edge_split, fill_holes, nearest_fill
+from pimd.perception.sampler import (FillConfig, HeightSampler, edge_split, fill_holes, fill_window, nearest_fill,
+                                     raster_capacity,
+                                     rasterize)
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot
 
 GRID = HeightGrid(nx=12, ny=8, length_x=1.2, length_y=0.8, offset=-1.0, scale=1.0, clip=1.0)
@@ -121,8 +123,10 @@ def test_fill_rules_nearest_min_max():
 
 def test_shared_snapshot_round_trip():
     s = snapshot(ramp, rot_rpy(0.1, 0.0, 0.5), (1.0, 2.0, 3.0), t=4.0)
-    w = SharedSnapshot(N, create=True)
-    r = SharedSnapshot(N, name=w.name)
+    s.raster = rasterize(s, FillConfig(), fill_window((N, N), (N // 2, N // 2), FillConfig(), RES))
+    cap = raster_capacity(N, FillConfig(), RES)
+    w = SharedSnapshot(N, cap, create=True)
+    r = SharedSnapshot(N, cap, name=w.name)
     try:
         assert r.view().frames == 0
         w.write_map(s)
@@ -131,6 +135,7 @@ def test_shared_snapshot_round_trip():
         np.testing.assert_array_equal(got.elevation, s.elevation)
         np.testing.assert_allclose(got.r_mb, s.r_mb)
         assert got.map_t == 4.0 and got.frames == 1 and got.p_mb.tolist() == [1.0, 2.0, 3.0]
+        np.testing.assert_array_equal(HeightSampler(GRID).sample(got, 4.0).z, HeightSampler(GRID).sample(s, 4.0).z)
         assert r.consistent(seq)
         s.p_mb = np.array([5.0, 5.0, 5.0])
         w.write_pose(s)
