@@ -31,7 +31,7 @@ class OdometryConfig:
     max_range: float = 12.0  # m: farther returns (a hall's far wall) made KISS-ICP drift in z while standing
     min_range: float = 0.3
     max_points_per_voxel: int = 5  # few: the correspondence search dominates the time
-    max_num_iterations: int = 30
+    max_num_iterations: int = 10  # ICP starts from the constant-velocity guess: 10 are as accurate here as 30, and bound the time
     convergence_criterion: float = 1e-4
     max_num_threads: int = 1  # leave the other core to the control loop
     initial_threshold: float = 0.5  # m; KISS-ICP's 2.0 keeps ICP slow and loose while the robot stands
