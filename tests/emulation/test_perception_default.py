@@ -34,3 +34,16 @@ def test_perception_is_the_default_through_stand_up_into_walk(robot, tmp_path, m
 def test_ground_truth_heights_are_an_emulation_option(capsys):
     assert main(["--robot", "h1", "--heights", "ground-truth", "--duration", "1"]) == 2
     assert "--heights ground-truth is an emulation option" in capsys.readouterr().err
+
+
+def test_lidar_network_settings_come_from_the_endpoints_file():
+    from pimd.errors import ConfigError, PimdError
+    from pimd.hardware_run import lidar_endpoints
+
+    assert lidar_endpoints(None).host_ip == "127.0.0.1"
+    cfg = lidar_endpoints({"lidar": {"host_ip": "192.168.1.50", "discovery_addr": ["192.168.1.255", 56000]}})
+    assert cfg.host_ip == "192.168.1.50" and cfg.discovery_addr == ("192.168.1.255", 56000)
+    with pytest.raises(ConfigError, match="lidar: field 'hostip': unknown key"):
+        lidar_endpoints({"lidar": {"hostip": "192.168.1.50"}})
+    with pytest.raises(PimdError, match="'lidar' must be an object"):
+        lidar_endpoints({"lidar": "192.168.1.50"})
