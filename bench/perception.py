@@ -9,6 +9,8 @@
    terrain heights relative to the true base, stair edges included. Map update and sampling
    times come from the same run; the baseline for sampling is the ground-truth height source
    (GroundTruthHeights) timed in the same ticks. Odometry drift: final base position error.
+   --truth-poses: the same run with the true sensor poses in place of KISS-ICP, which splits
+   the map's own error from the odometry's.
 2. Wire run (real time): the same robot and sensor in a separate process sending SDK2 packets
    to 127.0.0.1, the perception worker and the KISS-ICP process running, and a light 50 Hz
    loop on a RealtimeClock in this process calling sample() every tick: its period jitter
@@ -16,7 +18,7 @@
    p50/p95 (KISS-ICP included) over the last 100 frames, from the worker.
 The machine is shared: its load average and a fixed reference workload are printed first.
 
-    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--skip-wire] [--json]
+    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--skip-wire] [--json]
 """
 from __future__ import annotations
 
