@@ -78,15 +78,16 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     perceive = grid is not None and heights == "perception" and robot.lidar is not None
     if perceive and realtime:
         raise PimdError("--realtime with in-process perception would run KISS-ICP inside the tick's wait: "
-                        "use --heights ground-truth, or pimd-emulate with the wire drivers")
+                        "use --heights ground-truth")
     # LiDAR odometry needs walls to see motion along a floor plane and a few boxes
     emu = Emulator(robot, hall(terrain) if perceive else terrain, emulator_cfg)
+    driver = EmulatedDriver(emu)
     period = policy.contract.dt
     source = None
     advance = emu.step_tick
     loop: ControlLoop | None = None
     if perceive:
-        source = PerceptionPipeline.lockstep(robot, grid, emu)
+        source = PerceptionPipeline.lockstep(robot, grid, emu, joint_names=driver.joint_names)
 
         def advance() -> None:  # perception between ticks, never inside one
             emu.step_tick()
@@ -96,7 +97,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     elif grid is not None:
         source = GroundTruthHeights(terrain, grid, lambda: (emu.base_pos, emu.base_quat))
     clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
-    loop = ControlLoop(robot, EmulatedDriver(emu), policy, clock, source)
+    loop = ControlLoop(robot, driver, policy, clock, source)
     return loop, emu
 
 

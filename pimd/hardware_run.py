@@ -70,7 +70,8 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
     lidar_cfg = lidar_endpoints(eps) if grid is not None else None
     driver = make_driver(robot, eps, transport)
     # the perception process beside the loop (Mid-360 over UDP, KISS-ICP, elevation map)
-    perception = PerceptionPipeline.wire(robot, grid, driver_cfg=lidar_cfg) if grid is not None else None
+    perception = (PerceptionPipeline.wire(robot, grid, driver_cfg=lidar_cfg, joint_names=driver.joint_names)
+                  if grid is not None else None)
     loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
     loop.set_velocity(*velocity)
 

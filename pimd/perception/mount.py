@@ -4,6 +4,8 @@ joints (GR-1: waist and head; H1: torso) that move during stand-up and walking, 
 extrinsic at the default pose would put the base in the wrong place."""
 from __future__ import annotations
 
+from typing import Sequence
+
 import mujoco
 import numpy as np
 
@@ -14,9 +16,10 @@ from pimd.robot_config import RobotConfig
 
 class MountKinematics:
     """`base_from_sensor(q)`: the sensor pose in the base frame (4x4) for the joint positions
-    `q` in the robot config's joint order (None: the default pose). A few microseconds."""
+    `q` in the order of `joint_names` (the driver's; default the robot config's; None: the
+    default pose). A few microseconds."""
 
-    def __init__(self, robot: RobotConfig):
+    def __init__(self, robot: RobotConfig, joint_names: Sequence[str] | None = None):
         if robot.lidar is None:
             raise ConfigError(f"{robot.source}: robot config has no 'lidar' mount")
         self.model = mujoco.MjModel.from_xml_path(str(robot.model_path))
@@ -25,15 +28,19 @@ class MountKinematics:
         self.mount_body = self._body(robot, robot.lidar.body)
         self.mount = pose(rot_rpy(*robot.lidar.rpy), np.asarray(robot.lidar.pos, dtype=float))
         # the config's joints that the model has (indices into q, qpos addresses)
+        names = tuple(joint_names) if joint_names is not None else robot.joint_names
+        unknown = [n for n in names if n not in robot.default_pose]
+        if unknown:
+            raise ConfigError(f"{robot.source}: joint '{unknown[0]}' is not one of the robot config's joints")
         idx, adr = [], []
-        for i, name in enumerate(robot.joint_names):
+        for i, name in enumerate(names):
             jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
             if jid >= 0:
                 idx.append(i)
                 adr.append(self.model.jnt_qposadr[jid])
-        self.n_joints = len(robot.joint_names)
+        self.n_joints = len(names)
         self._idx, self._adr = np.array(idx, dtype=np.intp), np.array(adr, dtype=np.intp)
-        self.default_q = np.array([robot.default_pose[n] for n in robot.joint_names], dtype=float)
+        self.default_q = np.array([robot.default_pose[n] for n in names], dtype=float)
 
     def _body(self, robot: RobotConfig, name: str) -> int:
         bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)

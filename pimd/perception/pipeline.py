@@ -205,18 +205,18 @@ class PerceptionCore:
                 "drift_compensation_total_m": round(self.map.drift_total_m, 4)}
 
 
-def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, n: int,
-                 shm_name: str, stats_name: str, joints_name: str, stop) -> None:
+def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, joint_names: tuple[str, ...],
+                 n: int, shm_name: str, stats_name: str, joints_name: str, stop) -> None:
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
     yield_cpu(cfg.nice, cfg.cpus)
     shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), name=shm_name)
     stats_out = SharedText(name=stats_name)
-    joints = SharedVector(len(robot.joint_names), name=joints_name)
+    joints = SharedVector(len(joint_names), name=joints_name)
     driver = Mid360Driver(driver_cfg)
     odometry = OdometryProcess(cfg.odometry)
-    core = PerceptionCore(cfg, MountKinematics(robot), odometry)
+    core = PerceptionCore(cfg, MountKinematics(robot, joint_names), odometry)
     connected, next_try, next_stats, joints_seq = False, 0.0, 0.0, 0
     parent = os.getppid()
     try:
@@ -284,33 +284,39 @@ class PerceptionPipeline:
     # --- faces ----------------------------------------------------------------------
     @classmethod
     def lockstep(cls, robot: RobotConfig, grid: HeightGrid, emulator, cfg: PerceptionConfig | None = None,
-                 sensor_cfg: SimulatedMid360Config | None = None) -> "PerceptionPipeline":
+                 sensor_cfg: SimulatedMid360Config | None = None,
+                 joint_names: tuple[str, ...] | None = None) -> "PerceptionPipeline":
         """Simulated Mid-360 on `emulator` (pimd.drivers.emulator.Emulator or anything with
-        .model, .data and .time); call step() after each emulator tick."""
+        .model, .data and .time); call step() after each emulator tick. `joint_names`: the
+        order of set_joints() values (the driver's; default the robot config's)."""
         cfg = _with_robot(cfg or PerceptionConfig(), robot)
         p = cls(grid, cfg, lambda: emulator.time)
         p._emu = emulator
         p.sensor = SimulatedMid360(emulator.model, emulator.data, robot.lidar, sensor_cfg, t0_ns=_ns(emulator.time))
         p.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
-        p.core = PerceptionCore(cfg, MountKinematics(robot), InlineOdometry(cfg.odometry))
+        p.core = PerceptionCore(cfg, MountKinematics(robot, joint_names), InlineOdometry(cfg.odometry))
         return p
 
     @classmethod
     def wire(cls, robot: RobotConfig, grid: HeightGrid, cfg: PerceptionConfig | None = None,
-             driver_cfg: Mid360Config | None = None) -> "PerceptionPipeline":
-        """Start the perception process against a Mid-360 (real, or the wire emulator)."""
+             driver_cfg: Mid360Config | None = None, joint_names: tuple[str, ...] | None = None) -> "PerceptionPipeline":
+        """Start the perception process against a Mid-360 (real, or the wire emulator).
+        `joint_names`: the order of set_joints() values (the driver's; default the robot config's)."""
+        joint_names = tuple(joint_names) if joint_names is not None else robot.joint_names
+        MountKinematics(robot, joint_names)  # bad names fail here, not in the worker
         cfg = _with_robot(cfg or PerceptionConfig(), robot)
         driver_cfg = driver_cfg or Mid360Config(frame_period_s=cfg.frame_period_s)
         p = cls(grid, cfg, time.monotonic)
         n = cfg.map.cells
         p._shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), create=True)
         p._stats = SharedText(create=True)
-        p._joints = SharedVector(len(robot.joint_names), create=True)
+        p._joints = SharedVector(len(joint_names), create=True)
         ctx = mp.get_context("spawn")
         p._stop = ctx.Event()
         # not a daemon: it has a child of its own (KISS-ICP); it exits when its parent does
         p._proc = ctx.Process(target=_worker_main, name="pimd-perception",
-                              args=(cfg, driver_cfg, robot, n, p._shared.name, p._stats.name, p._joints.name, p._stop))
+                              args=(cfg, driver_cfg, robot, joint_names, n, p._shared.name, p._stats.name,
+                                    p._joints.name, p._stop))
         p._proc.start()
         return p
 

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from pimd.errors import ConfigError
 from pimd.perception.frames import ImuSample
 from pimd.perception.geometry import so3_exp
 from pimd.perception.mount import MountKinematics
@@ -35,6 +36,16 @@ def test_head_pitch_turns_the_sensor_on_the_base(gr1):
     np.testing.assert_allclose(mount.base_from_sensor(q), t0, atol=1e-12)
     with pytest.raises(ValueError, match="expected 32"):
         mount.base_from_sensor(np.zeros(3))
+
+
+def test_joint_positions_in_the_drivers_order(gr1):
+    names = tuple(reversed(gr1.joint_names))  # a driver's own order (H1: hardware slots)
+    mine, theirs = MountKinematics(gr1), MountKinematics(gr1, names)
+    q = mine.default_q.copy()
+    q[gr1.joint_names.index("waist_yaw")] = 0.4
+    np.testing.assert_allclose(theirs.base_from_sensor(q[::-1]), mine.base_from_sensor(q), atol=1e-12)
+    with pytest.raises(ConfigError, match="joint 'nope'"):
+        MountKinematics(gr1, ("nope",) + names[1:])
 
 
 def test_core_takes_measured_joints_and_counts_bad_ones(gr1):
