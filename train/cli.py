@@ -5,7 +5,7 @@ OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
              [--terrain flat|curriculum] [--gains policy|stand] [--seed S] [--threads N] [--shadow-him]
              [--time-limit MIN] [--set SECTION.FIELD=VALUE ...]
 `--set` overrides any field of the training config (pimd/train/config.py), e.g.
-`--set ppo.init_std=0.1 --set env.randomization.push_force=100`; values are read as YAML scalars.
+`--set ppo.init_std=0.2 --set env.randomization.push_force=100`; values are read as YAML scalars.
 Exit 0 on success, 2 on bad input (one line on stderr)."""
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--shadow-him", action="store_true",
                    help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a training-config field (repeatable), e.g. ppo.init_std=0.1")
+                   help="override a training-config field (repeatable), e.g. ppo.init_std=0.2")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 

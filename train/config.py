@@ -88,10 +88,12 @@ class PpoConfig:
     schedule: Literal["adaptive", "fixed"] = "adaptive"  # rsl_rl's: adapt the rate to hold desired_kl, or keep it
     desired_kl: float = 0.01
     clip: float = 0.2
-    entropy_coef: float = 0.01
+    entropy_coef: float = 0.001  # HIMLoco 0.01: at this small std it drove std up faster than balance was learnt
     value_coef: float = 1.0
     max_grad_norm: float = 1.0
-    init_std: float = 0.3  # HIMLoco uses 1.0; with the humanoid penalties that clips every early reward to 0
+    # HIMLoco uses 1.0. Exploration noise alone topples a standing GR-1 on low-friction draws: mean episode
+    # 1.7 s at 0.3 (a 146-iteration run learnt nothing), 3.8 s at 0.1 (runs rose): see docs/runs
+    init_std: float = 0.1
     min_std: float = 0.05
     sym_policy_coef: float = 1.0
     sym_value_coef: float = 1.0

@@ -7,9 +7,9 @@ from pimd.train.config import TrainConfig
 
 
 def test_overrides_reach_nested_fields_with_their_types():
-    cfg = with_overrides(TrainConfig(), ["ppo.init_std=0.1", "ppo.learning_rate=1e-4", "ppo.schedule=fixed",
+    cfg = with_overrides(TrainConfig(), ["ppo.init_std=0.2", "ppo.learning_rate=1e-4", "ppo.schedule=fixed",
                                          "env.randomization.friction=[0.5, 1.0]", "env.num_envs=32"])
-    assert cfg.ppo.init_std == 0.1 and cfg.ppo.learning_rate == 1e-4 and cfg.ppo.schedule == "fixed"
+    assert cfg.ppo.init_std == 0.2 and cfg.ppo.learning_rate == 1e-4 and cfg.ppo.schedule == "fixed"
     assert cfg.env.randomization.friction == (0.5, 1.0) and cfg.env.num_envs == 32
     assert cfg.ppo.clip == TrainConfig().ppo.clip  # the rest untouched
 
