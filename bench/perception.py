@@ -100,7 +100,7 @@ class TruthOdometry:
         pass
 
 
-def accuracy(fill: str, walls: bool = True, truth_poses: bool = False) -> dict:
+def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: bool = True) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
     terrain = course(walls)
@@ -120,6 +120,8 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False) -> dict:
     ticks = int(t_end / DT)
     for k in range(1, ticks + 1):
         bot.set_time(k * DT)
+        if joints:
+            pipe.set_joints(bot.joint_positions())
         mapped = pipe.core.counts["frames_mapped"]
         pipe.step()
         if pipe.core.counts["frames_mapped"] > mapped:
@@ -175,6 +177,8 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False) -> dict:
         "ticks_valid_below_half": float(np.mean(np.asarray(valid) < 0.5)),
         "frames_mapped": st["frames_mapped"],
         "drift_compensation_total_m": st["drift_compensation_total_m"],
+        "foot_anchor_offset_m": st["foot_anchor_offset_m"],
+        "foot_anchor_updates": st["foot_anchor_updates"],
     }
 
 
@@ -278,12 +282,14 @@ def main() -> None:
                     "off the first CPU")
     ap.add_argument("--truth-poses", action="store_true", help="accuracy with the true sensor poses in place of "
                     "KISS-ICP: the map's own share of the error")
+    ap.add_argument("--no-joints", action="store_true", help="accuracy without the measured joint positions "
+                    "(no foot anchor: the sensor at the default pose)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     ref = reference_ms()
     print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")
-    out = accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses)
+    out = accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses, joints=not args.no_joints)
     out.update(load_average=load, reference_workload_ms=ref)
     print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}, "
           f"poses: {'true' if args.truth_poses else 'KISS-ICP'}): "
@@ -291,7 +297,8 @@ def main() -> None:
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
           f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
     print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
-          f"map drift compensation applied {out['drift_compensation_total_m']} m; largest pose jump "
+          f"map drift compensation applied {out['drift_compensation_total_m']} m; foot anchor offset "
+          f"{out['foot_anchor_offset_m']} m ({out['foot_anchor_updates']} updates); largest pose jump "
           f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}; "
           f"sampled base position RMS error {out['sampled_pose_rms_err_m']} m (x, y, z)")
     print(f"map update p50 {out['map_update_p50_ms']:.3f} ms, p99 {out['map_update_p99_ms']:.3f} ms (target <= 5); "

@@ -25,6 +25,14 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(th) / th * k + (1 - math.cos(th)) / th ** 2 * (k @ k)
 
 
+def so3_log(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of the rotation matrix r (angles below pi)."""
+    c = min(1.0, max(-1.0, (float(np.trace(r)) - 1.0) / 2.0))
+    th = math.acos(c)
+    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return v / 2.0 if th < 1e-6 else v * (th / (2.0 * math.sin(th)))
+
+
 def pose(r: np.ndarray, t: np.ndarray) -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = r

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pimd.perception.frames import ImuSample
-from pimd.perception.geometry import gravity_frame, inv_pose, pose, so3_exp
+from pimd.perception.geometry import gravity_frame, inv_pose, pose, so3_exp, so3_log
 from pimd.perception.livox import G
 
 log = logging.getLogger("pimd.perception.odometry")
@@ -44,6 +44,11 @@ class OdometryConfig:
     cpus: tuple[int, ...] = ()  # pin the odometry process to these CPUs (empty: any)
     position_std: tuple[float, float, float] = (0.05, 0.05, 0.04)  # m, KISS-ICP position per frame, x y z (map)
     acc_std: float = 0.5  # m/s^2, the position filter's acceleration noise
+    # the sensor attitude: gyro-propagated between LiDAR poses, pulled toward each by this
+    # fraction (1: KISS-ICP's as it is). KISS-ICP's attitude jitters by several mrad frame to
+    # frame (roll, pitch), which tilts the map's far cells by centimetres and moves the base
+    # (0.7 m under the sensor) sideways; the gyro does not jitter.
+    rotation_gain: float = 0.05  # 10 Hz: a time constant of 2 s (a gyro bias left after alignment of 1 mrad/s: 2 mrad)
 
 
 def make_kiss(cfg: OdometryConfig):
@@ -322,7 +327,7 @@ class PoseTracker:
     `t_base_sensor` is the sensor pose in the base frame (4x4, from the model's kinematics)."""
 
     def __init__(self, t_base_sensor: np.ndarray, gravity_samples: int = 100, history_s: float = 1.0,
-                 position: PositionFilter | None = None, gravity_max_rate: float = 0.5):
+                 position: PositionFilter | None = None, gravity_max_rate: float = 0.5, rotation_gain: float = 1.0):
         self.aligner = GravityAligner(gravity_samples, gravity_max_rate)
         self.r_map_s0: np.ndarray | None = None  # map <- S0, at the first LiDAR pose
         self.set_extrinsic(t_base_sensor)
@@ -335,6 +340,7 @@ class PoseTracker:
         self._omega_s = np.zeros(3)
         self.position = position or PositionFilter()
         self._g = 1.0  # accelerometer reading at rest (g), from the alignment
+        self.rotation_gain = rotation_gain
 
     @property
     def ready(self) -> bool:
@@ -391,6 +397,10 @@ class PoseTracker:
             theta = self.rotation_to(np.array([self.aligner.t_ns], dtype=np.int64), t_ns)[0]
             self.r_map_s0 = gravity_frame(so3_exp(theta).T @ self.aligner.mean_acc)  # specific force at rest points up
         t_ms = pose(self.r_map_s0, np.zeros(3)) @ t_s0_s
+        if self.lidar is not None and self.rotation_gain < 1.0 and self._gyro and self._gyro[0].t_ns <= self.lidar[0] < t_ns:
+            # the previous attitude turned by the gyro to t_ns, then a step toward KISS-ICP's
+            r_pred = self.lidar[1][:3, :3] @ so3_exp(self.rotation_to(np.array([self.lidar[0]], dtype=np.int64), t_ns)[0])
+            t_ms[:3, :3] = r_pred @ so3_exp(self.rotation_gain * so3_log(r_pred.T @ t_ms[:3, :3]))
         t_ms[:3, 3] = self.position.correct(t_ns, t_ms[:3, 3])
         self._prev_lidar, self.lidar = self.lidar, (t_ns, t_ms)
         self.v_m = self.position.v.copy()

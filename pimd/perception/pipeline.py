@@ -31,6 +31,7 @@ from pimd.contract import HeightGrid
 from pimd.errors import ConfigError
 from pimd.heights import HeightSample
 from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
+from pimd.perception.foot_anchor import FootAnchor, FootAnchorConfig
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.mount import MountKinematics
@@ -51,13 +52,15 @@ class PerceptionConfig:
     fill: FillConfig = field(default_factory=FillConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    foot_anchor: FootAnchorConfig = field(default_factory=FootAnchorConfig)
     frame_period_s: float = 0.1
     min_frame_points: int = 500  # fewer points: the frame is skipped (counted as empty)
     max_pending_frames: int = 4
     nice: int = 5  # the worker process yields to the control loop
     # Footprint prior: the LiDAR cannot see the ground under a standing robot, so the first
     # mapped frames seed the cells around the base (unseen ones only) with the ground the feet
-    # stand on: base z - standing height. Several frames, because the first pose estimates are
+    # stand on: the soles' height (forward kinematics of the measured joints; before any arrive,
+    # base z - standing height). Several frames, because the first pose estimates are
     # the roughest. Measurements replace it; time variance retires it.
     standing_height_m: float | None = None  # None: no prior (set from the robot config by the faces)
     footprint_half_m: tuple[float, float] = (0.7, 0.5)
@@ -99,8 +102,11 @@ class PerceptionCore:
         o = cfg.odometry
         self.mount = mount
         self.tracker = PoseTracker(mount.base_from_sensor(), o.gravity_samples,
-                                   position=PositionFilter(o.position_std, o.acc_std), gravity_max_rate=o.gravity_max_rate)
+                                   position=PositionFilter(o.position_std, o.acc_std), gravity_max_rate=o.gravity_max_rate,
+                                   rotation_gain=o.rotation_gain)
         self.map = ElevationMap(cfg.map)
+        self.anchor = FootAnchor(cfg.foot_anchor)
+        self.soles_b: np.ndarray | None = None  # the soles in the base frame, from measured joints only
         self.odometry = odometry
         self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
         self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
@@ -124,6 +130,7 @@ class PerceptionCore:
             self.counts["bad_joints"] += 1
             return
         self.tracker.set_extrinsic(self.mount.base_from_sensor(q))
+        self.soles_b = self.mount.soles()
         self.counts["joint_updates"] += 1
 
     def on_frame(self, f: LidarFrame, ready_wall: float) -> None:
@@ -168,9 +175,12 @@ class PerceptionCore:
         self.map.move_to(est.p_mb[:2])
         if self.counts["frames_mapped"] < self.cfg.footprint_frames and self.cfg.standing_height_m is not None:
             half = np.asarray(self.cfg.footprint_half_m)
-            self.map.seed(est.p_mb[:2] - half, est.p_mb[:2] + half, float(est.p_mb[2]) - self.cfg.standing_height_m,
-                          self.cfg.footprint_variance, t1_ns * 1e-9)
+            ground = (float(est.p_mb[2]) - self.cfg.standing_height_m if self.soles_b is None
+                      else float(np.mean(est.p_mb[2] + self.soles_b @ est.r_mb[2])))
+            self.map.seed(est.p_mb[:2] - half, est.p_mb[:2] + half, ground, self.cfg.footprint_variance, t1_ns * 1e-9)
         st = self.map.update(pts_m, t_ms[:3, 3], t1_ns * 1e-9)
+        if self.soles_b is not None:
+            self.anchor.update(self.map, est.p_mb, est.r_mb, self.soles_b)
         t1 = time.perf_counter()
         self.last_map_stats = st
         self.counts["frames_mapped"] += 1
@@ -196,13 +206,16 @@ class PerceptionCore:
         if est is None:
             return
         s = self.snapshot
-        s.pose_t, s.r_mb, s.p_mb, s.omega_b, s.v_m = est.t_ns * 1e-9, est.r_mb, est.p_mb, est.omega_b, est.v_m
+        # the base z the heights are sampled against: tied to the map under the feet
+        p_mb = est.p_mb + (0.0, 0.0, self.anchor.offset_m)
+        s.pose_t, s.r_mb, s.p_mb, s.omega_b, s.v_m = est.t_ns * 1e-9, est.r_mb, p_mb, est.omega_b, est.v_m
 
     def stats(self) -> dict:
         return {**self.counts, "map_update": self.t_map_update.summary(), "fill": self.t_fill.summary(),
                 "odometry": self.t_odometry.summary(), "end_to_end": self.t_end_to_end.summary(),
                 "odometry_dropped": self.odometry.dropped, "odometry_failed": self.odometry.failed,
-                "drift_compensation_total_m": round(self.map.drift_total_m, 4)}
+                "drift_compensation_total_m": round(self.map.drift_total_m, 4),
+                "foot_anchor_offset_m": round(self.anchor.offset_m, 4), "foot_anchor_updates": self.anchor.updates}
 
 
 def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, joint_names: tuple[str, ...],

@@ -122,3 +122,26 @@ def test_odometry_process_bounds_its_queue():
         assert odo.dropped == 1
     finally:
         odo.close()
+
+
+def test_attitude_between_lidar_poses_follows_the_gyro_not_the_jitter():
+    """A sensor rocking about x (gyro exact, 0.5 rad/s for 0.1 s, back the next 0.1 s); the
+    LiDAR attitudes carry +-8 mrad of jitter: the filtered roll stays much closer to the truth."""
+    rng = np.random.default_rng(1)
+    errs = {}
+    for gain in (1.0, 0.05):
+        tr = PoseTracker(np.eye(4), gravity_samples=1, rotation_gain=gain)
+        tr.on_imu(imu(0, acc=(0.0, 0.0, 1.0)))  # upright sensor
+        roll, roll0, e = 0.0, None, []
+        for k in range(1, 401):  # 2 s at 200 Hz
+            rate = 0.5 if (k - 1) // 20 % 2 == 0 else -0.5
+            roll += rate * 0.005
+            tr.on_imu(imu(k * 5_000_000, gyro=(rate, 0.0, 0.0), acc=(0.0, 0.0, 1.0)))
+            if k % 20 == 0:  # KISS-ICP's poses are relative to its first (the sensor frame then)
+                roll0 = roll if roll0 is None else roll0
+                jitter = rng.normal(0, 0.008) if k > 20 else 0.0
+                tr.on_lidar(k * 5_000_000, pose(rot_rpy(roll - roll0 + jitter, 0.0, 0.0), np.zeros(3)))
+                r = tr.lidar[1][:3, :3]
+                e.append(math.atan2(r[2, 1], r[2, 2]) - roll)
+        errs[gain] = np.sqrt(np.mean(np.square(e[3:])))
+    assert errs[1.0] > 0.003 and errs[0.05] < errs[1.0] / 2, errs

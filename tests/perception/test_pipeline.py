@@ -43,6 +43,7 @@ def test_heights_on_stairs_match_ground_truth(h1):
     errs = []
     for k in range(1, int(5.6 / DT)):
         bot.set_time(k * DT)
+        pipe.set_joints(bot.joint_positions())  # the legs stand on the steps: the foot anchor uses them
         pipe.step()
         h = pipe.sample()
         if bot.base_pos[0] > 1.15:  # 1.95 m walked: the ground under the robot has been in view
@@ -87,7 +88,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
                               host_imu_port=0)
     sim = SimulatedMid360(bot.model, bot.data, h1.lidar, SimulatedMid360Config(seed=4), t0_ns=time.monotonic_ns())
     pipe = PerceptionPipeline.wire(h1, grid, driver_cfg=driver_cfg)
-    q = np.array([h1.default_pose[n] for n in h1.joint_names])
+    q = bot.joint_positions()  # the legs bent so that the soles stand on the floor
     try:
         deadline = time.monotonic() + 30.0
         good = None
@@ -106,7 +107,7 @@ def test_wire_pipeline_streams_and_reports_a_stopped_sensor(h1):
         assert good.valid_fraction > 0.8 and height_trip(h1, good) is None
         g = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat)).sample()
         e = (good.z - good.base_z) - (g.z - g.base_z)
-        # flat floor under the robot, never seen (blind zone): the prior, at the nominal height
+        # flat floor under the robot, never seen (blind zone): the prior, at the soles' height
         assert np.sqrt(np.mean(e ** 2)) < 0.04 and np.abs(e).max() < 0.1
         st = pipe.stats()
         assert st["connected"] and st["driver"]["point_packets"] > 0 and st["frames_mapped"] >= 10
