@@ -1,8 +1,10 @@
 """Perception figures per 20k-point frame (a Mid-360 at 200,000 points/s, 10 Hz).
 
 1. Accuracy (lockstep emulation, simulated Mid-360 with 2 cm range noise, KISS-ICP odometry,
-   not ground truth): the H1 is moved kinematically (its root qpos set each tick, joints at
-   the default pose, a walking sway and a slow heading oscillation added) along a scripted
+   not ground truth): the H1 is moved kinematically (its root qpos set each tick, its legs
+   bent so that the soles stand on the terrain, a walking sway and a slow heading oscillation
+   added; the joint positions are handed to the pipeline each tick, as a driver's measurements:
+   --no-joints leaves the sensor at the default pose and the map without the foot anchor) along a scripted
    path toward, up and down 15 cm stairs and onto a 0.4 m platform, inside a hall of walls
    (--bare: without them; KISS-ICP then cannot see motion along the floor and fails). Every
    tick the 96 sampled heights relative to the estimated base are compared with the exact
@@ -18,7 +20,7 @@
    p50/p95 (KISS-ICP included) over the last 100 frames, from the worker.
 The machine is shared: its load average and a fixed reference workload are printed first.
 
-    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--skip-wire] [--json]
+    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--no-joints] [--skip-wire] [--json]
 """
 from __future__ import annotations
 
@@ -179,6 +181,7 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
         "drift_compensation_total_m": st["drift_compensation_total_m"],
         "foot_anchor_offset_m": st["foot_anchor_offset_m"],
         "foot_anchor_updates": st["foot_anchor_updates"],
+        "face_shift_offset_m": st["face_shift_offset_m"],
     }
 
 

@@ -38,6 +38,7 @@ class ElevationMapConfig:
     drift_gate_m: float = 0.05  # per-cell |z - h| used for the drift estimate
     drift_max_m: float = 0.1  # bound per frame
     drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
+    shift_min_points: int = 50  # horizontal drift: this frame's face points in cells of remembered faces
 
     @property
     def cells(self) -> int:
@@ -53,6 +54,10 @@ class MapUpdateStats:
     drift_m: float = 0.0
     nonfinite_points: int = 0
     face_points: int = 0
+    # horizontal offset of this frame's vertical faces from the map's (median over the points,
+    # x and y; 0 where too few): the odometry's horizontal drift, seen at stair risers
+    shift_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    shift_points: int = 0
 
 
 @dataclass
@@ -164,6 +169,8 @@ class ElevationMap:
         np.maximum.at(hi, cell, z)
         lo_p, hi_p = lo[cell], hi[cell]
         face = ((hi_p - lo_p > c.vertical_spread_m) & (z > lo_p + c.vertical_band_m) & (z < hi_p - c.vertical_band_m))
+        if face.any():
+            self._face_shift(cell[face], xy[face], st)
         seen = np.zeros(nn, dtype=bool)  # the face memory of cells in view fades; out of view it stays
         seen[cell] = True
         for layer in (self.face_n, self.face_x, self.face_y):
@@ -234,6 +241,21 @@ class ElevationMap:
             new0, new1 = lo[k, fused], hi[k, fused]
             b[row0, fused] = np.where(fresh | np.isnan(old0), new0, np.fmin(old0, new0))
             b[row1, fused] = np.where(fresh | np.isnan(old1), new1, np.fmax(old1, new1))
+
+    def _face_shift(self, cell: np.ndarray, xy: np.ndarray, st: MapUpdateStats) -> None:
+        """This frame's face points against the faces the map remembers (pooled 3 x 3, as in
+        faces()): a riser seen now a few cm from where earlier frames put it is odometry drift
+        (the risers the robot walks onto are in the blind zone by then: their cells keep the
+        earlier frames' placement). Along a face the residuals scatter symmetrically."""
+        n_ = _sum3x3(self.face_n).ravel()[cell]
+        ok = n_ >= 3 * self.cfg.face_min_points
+        st.shift_points = int(np.count_nonzero(ok))
+        if st.shift_points < self.cfg.shift_min_points:
+            return
+        fc, n_ = cell[ok], n_[ok]
+        mx = _sum3x3(self.face_x).ravel()[fc] / n_
+        my = _sum3x3(self.face_y).ravel()[fc] / n_
+        st.shift_xy = np.array([np.median(xy[ok, 0] - mx), np.median(xy[ok, 1] - my)])
 
     def faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells holding a vertical face, and the mean xy of its points there (NaN elsewhere)."""

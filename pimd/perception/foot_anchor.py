@@ -39,8 +39,9 @@ class FootAnchor:
         self.updates = 0  # map updates with at least one standing foot
 
     def ground_under(self, m: ElevationMap, xy: np.ndarray) -> float | None:
-        """The map's height under a sole centred at xy: the upper median of the confident
-        cells there (a sole rests on the higher cells when it overhangs an edge), or None."""
+        """The map's height under a sole centred at xy: the median of the confident cells
+        there, or None. (An upper quantile, for a sole overhanging an edge, biases every
+        flat-ground reading up by a fraction of the cells' noise: measured 1 cm too low heights.)"""
         c = self.cfg
         lo = np.floor((xy - np.asarray(c.half_extent_m) - m.origin) / m.res).astype(int)
         hi = np.floor((xy + np.asarray(c.half_extent_m) - m.origin) / m.res).astype(int) + 1
@@ -49,8 +50,7 @@ class FootAnchor:
         ok = var <= c.cell_variance
         if np.count_nonzero(ok) < c.min_cells:
             return None
-        h = np.sort(m.elevation[lo[0]:hi[0], lo[1]:hi[1]][ok])
-        return float(h[(3 * len(h)) // 4])
+        return float(np.median(m.elevation[lo[0]:hi[0], lo[1]:hi[1]][ok]))
 
     def update(self, m: ElevationMap, p_mb: np.ndarray, r_mb: np.ndarray, soles_b: np.ndarray) -> None:
         c = self.cfg
@@ -65,6 +65,5 @@ class FootAnchor:
         if not res:
             return
         self.updates += 1
-        # the largest residual is the lowest sole: a swing foot hovering inside the gate is higher
-        r = max(res)
+        r = float(np.mean(res))
         self.offset_m = float(np.clip(self.offset_m + c.gain * (r - self.offset_m), -c.max_offset_m, c.max_offset_m))

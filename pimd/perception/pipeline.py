@@ -66,6 +66,10 @@ class PerceptionConfig:
     footprint_half_m: tuple[float, float] = (0.7, 0.5)
     footprint_variance: float = 0.002
     footprint_frames: int = 10
+    # horizontal drift compensation at stair risers: the pose (for fusing and sampling) is moved
+    # by this fraction of each frame's face offset from the map (0: off). Elevation mapping
+    # compensates z only; here x drift is what moves stair edges under the sampled points.
+    face_shift_gain: float = 0.3
     cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
@@ -107,6 +111,7 @@ class PerceptionCore:
         self.map = ElevationMap(cfg.map)
         self.anchor = FootAnchor(cfg.foot_anchor)
         self.soles_b: np.ndarray | None = None  # the soles in the base frame, from measured joints only
+        self.xy_offset = np.zeros(2)  # horizontal drift compensation, added to the odometry's positions
         self.odometry = odometry
         self.snapshot = MapSnapshot.empty(self.map.n, self.map.res)
         self.pending: dict[int, tuple[int, np.ndarray, float]] = {}
@@ -171,14 +176,17 @@ class PerceptionCore:
     def _map(self, t1_ns: int, pts_s: np.ndarray, t_ms: np.ndarray) -> None:
         t0 = time.perf_counter()
         est = self.tracker.estimate()
-        pts_m = pts_s @ t_ms[:3, :3].T + t_ms[:3, 3]
+        shift = np.array([self.xy_offset[0], self.xy_offset[1], 0.0])
+        est.p_mb = est.p_mb + shift
+        pts_m = pts_s @ t_ms[:3, :3].T + (t_ms[:3, 3] + shift)
         self.map.move_to(est.p_mb[:2])
         if self.counts["frames_mapped"] < self.cfg.footprint_frames and self.cfg.standing_height_m is not None:
             half = np.asarray(self.cfg.footprint_half_m)
             ground = (float(est.p_mb[2]) - self.cfg.standing_height_m if self.soles_b is None
                       else float(np.mean(est.p_mb[2] + self.soles_b @ est.r_mb[2])))
             self.map.seed(est.p_mb[:2] - half, est.p_mb[:2] + half, ground, self.cfg.footprint_variance, t1_ns * 1e-9)
-        st = self.map.update(pts_m, t_ms[:3, 3], t1_ns * 1e-9)
+        st = self.map.update(pts_m, t_ms[:3, 3] + shift, t1_ns * 1e-9)
+        self.xy_offset -= self.cfg.face_shift_gain * st.shift_xy
         if self.soles_b is not None:
             self.anchor.update(self.map, est.p_mb, est.r_mb, self.soles_b)
         t1 = time.perf_counter()
@@ -207,7 +215,7 @@ class PerceptionCore:
             return
         s = self.snapshot
         # the base z the heights are sampled against: tied to the map under the feet
-        p_mb = est.p_mb + (0.0, 0.0, self.anchor.offset_m)
+        p_mb = est.p_mb + (self.xy_offset[0], self.xy_offset[1], self.anchor.offset_m)
         s.pose_t, s.r_mb, s.p_mb, s.omega_b, s.v_m = est.t_ns * 1e-9, est.r_mb, p_mb, est.omega_b, est.v_m
 
     def stats(self) -> dict:
@@ -215,7 +223,8 @@ class PerceptionCore:
                 "odometry": self.t_odometry.summary(), "end_to_end": self.t_end_to_end.summary(),
                 "odometry_dropped": self.odometry.dropped, "odometry_failed": self.odometry.failed,
                 "drift_compensation_total_m": round(self.map.drift_total_m, 4),
-                "foot_anchor_offset_m": round(self.anchor.offset_m, 4), "foot_anchor_updates": self.anchor.updates}
+                "foot_anchor_offset_m": round(self.anchor.offset_m, 4), "foot_anchor_updates": self.anchor.updates,
+                "face_shift_offset_m": [round(float(v), 4) for v in self.xy_offset]}
 
 
 def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, joint_names: tuple[str, ...],

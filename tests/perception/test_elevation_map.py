@@ -157,3 +157,22 @@ def test_riser_points_spread_over_cells_give_one_edge_line():
     assert face.sum() > 40
     alone = m.face_x[face] / m.face_n[face]  # each cell alone: pulled toward its own centre
     assert np.percentile(np.abs(fx[face] - edge), 90) < 0.008 < 0.01 < np.percentile(np.abs(alone - edge), 90)
+
+
+def riser_frame(dx=0.0, seed=0, n=20000):
+    """A 0.3 m step up at x = 1 (tread points and riser points), everything moved by dx."""
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(0.4, 1.8, n), rng.uniform(-0.8, 0.8, n)
+    tread = np.stack([x, y, np.where(x < 1.0, 0.0, 0.3)], axis=1)
+    k = n // 4
+    riser = np.stack([np.full(k, 1.0) + rng.normal(0, 0.01, k), rng.uniform(-0.8, 0.8, k), rng.uniform(0, 0.3, k)], axis=1)
+    return np.vstack([tread, riser]) + [dx, 0.0, 0.0]
+
+
+def test_a_riser_seen_a_few_cm_off_measures_the_horizontal_drift():
+    m = ElevationMap()
+    for k in range(6):
+        st = m.update(riser_frame(seed=k), SENSOR, 0.1 * k)
+    assert st.shift_points > 50 and abs(st.shift_xy[0]) < 0.005  # consistent frames: no offset
+    st = m.update(riser_frame(dx=0.03, seed=9), SENSOR, 0.6)  # the odometry slipped 3 cm along x
+    assert st.shift_points > 50 and abs(st.shift_xy[0] - 0.03) < 0.01 and abs(st.shift_xy[1]) < 0.01
