@@ -39,6 +39,7 @@ class ElevationMapConfig:
     drift_max_m: float = 0.1  # bound per frame
     drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
     shift_min_points: int = 50  # horizontal drift: this frame's face points in cells of remembered faces
+    shift_max_points: int = 2000  # ... of which at most about this many are used
 
     @property
     def cells(self) -> int:
@@ -247,15 +248,15 @@ class ElevationMap:
         faces()): a riser seen now a few cm from where earlier frames put it is odometry drift
         (the risers the robot walks onto are in the blind zone by then: their cells keep the
         earlier frames' placement). Along a face the residuals scatter symmetrically."""
-        n_ = _sum3x3(self.face_n).ravel()[cell]
+        step = max(1, len(cell) // self.cfg.shift_max_points)  # a median of a few thousand is plenty
+        cell, xy = cell[::step], xy[::step]
+        n_, x_, y_ = (_sum3x3(a).ravel()[cell] for a in (self.face_n, self.face_x, self.face_y))
         ok = n_ >= 3 * self.cfg.face_min_points
         st.shift_points = int(np.count_nonzero(ok))
         if st.shift_points < self.cfg.shift_min_points:
             return
-        fc, n_ = cell[ok], n_[ok]
-        mx = _sum3x3(self.face_x).ravel()[fc] / n_
-        my = _sum3x3(self.face_y).ravel()[fc] / n_
-        st.shift_xy = np.array([np.median(xy[ok, 0] - mx), np.median(xy[ok, 1] - my)])
+        n_ = n_[ok]
+        st.shift_xy = np.median(np.stack([xy[ok, 0] - x_[ok] / n_, xy[ok, 1] - y_[ok] / n_], axis=1), axis=0)
 
     def faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells holding a vertical face, and the mean xy of its points there (NaN elsewhere)."""
@@ -273,7 +274,12 @@ class ElevationMap:
 
 
 def _sum3x3(a: np.ndarray) -> np.ndarray:
-    """Sum over each cell's 3 x 3 neighbourhood (zero beyond the map)."""
-    p = np.pad(a, 1)
-    rows = p[:-2] + p[1:-1] + p[2:]
-    return rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]
+    """Sum over each cell's 3 x 3 neighbourhood (zero beyond the map); in place of np.pad and
+    nine slices, which cost three times as much."""
+    rows = a.copy()
+    rows[..., 1:, :] += a[..., :-1, :]
+    rows[..., :-1, :] += a[..., 1:, :]
+    out = rows.copy()
+    out[..., 1:] += rows[..., :-1]
+    out[..., :-1] += rows[..., 1:]
+    return out

@@ -35,6 +35,7 @@ class FootAnchor:
 
     def __init__(self, cfg: FootAnchorConfig | None = None):
         self.cfg = cfg or FootAnchorConfig()
+        self._half = np.asarray(self.cfg.half_extent_m, dtype=float)
         self.offset_m = 0.0
         self.updates = 0  # map updates with at least one standing foot
 
@@ -43,14 +44,14 @@ class FootAnchor:
         there, or None. (An upper quantile, for a sole overhanging an edge, biases every
         flat-ground reading up by a fraction of the cells' noise: measured 1 cm too low heights.)"""
         c = self.cfg
-        lo = np.floor((xy - np.asarray(c.half_extent_m) - m.origin) / m.res).astype(int)
-        hi = np.floor((xy + np.asarray(c.half_extent_m) - m.origin) / m.res).astype(int) + 1
-        lo, hi = np.clip(lo, 0, m.n), np.clip(hi, 0, m.n)
-        var = m.variance[lo[0]:hi[0], lo[1]:hi[1]]
-        ok = var <= c.cell_variance
-        if np.count_nonzero(ok) < c.min_cells:
+        rel = (xy - m.origin) / m.res
+        i0, j0 = (max(0, min(m.n, int(v))) for v in np.floor(rel - self._half / m.res))
+        i1, j1 = (max(0, min(m.n, int(v) + 1)) for v in np.floor(rel + self._half / m.res))
+        ok = m.variance[i0:i1, j0:j1] <= c.cell_variance
+        h = m.elevation[i0:i1, j0:j1][ok]
+        if len(h) < c.min_cells:
             return None
-        return float(np.median(m.elevation[lo[0]:hi[0], lo[1]:hi[1]][ok]))
+        return float(np.partition(h, len(h) // 2)[len(h) // 2])  # the (upper) median
 
     def update(self, m: ElevationMap, p_mb: np.ndarray, r_mb: np.ndarray, soles_b: np.ndarray) -> None:
         c = self.cfg
