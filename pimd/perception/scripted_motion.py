@@ -24,7 +24,7 @@ from pimd.terrain import Box, Terrain
 class WalkPath:
     """Straight along +x at `speed` after standing `stand_s`, up to `goal_x`, with a walking
     sway (lateral, vertical, roll, pitch) and a slow heading oscillation; the base keeps
-    `stance_height` over the ground under the soles averaged over +-0.15 m (the legs take up
+    its nominal height less `stance_drop` over the ground under the soles averaged over +-0.15 m (the legs take up
     the rest). The stance is lower than the nominal height: the knees need room to bend and
     stretch by the half step that the averaging leaves on stairs."""
 
@@ -34,7 +34,7 @@ class WalkPath:
     start_x: float = 0.0
     sway: bool = True
     yaw_amp: float = 0.1
-    stance_height: float | None = 0.92  # m, base over the averaged ground; None: the robot's nominal height
+    stance_drop: float = 0.08  # m below the robot's nominal base height (H1: 0.92 m over the averaged ground)
 
 
 class ScriptedRobot:
@@ -44,7 +44,7 @@ class ScriptedRobot:
         self.data = mujoco.MjData(self.model)
         self.terrain = terrain
         self.path = path
-        self.height = robot.nominal_base_height if path.stance_height is None else path.stance_height
+        self.height = robot.nominal_base_height - path.stance_drop
         self.joint_names = robot.joint_names
         self._adr = np.array([self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)]
                               for n in robot.joint_names], dtype=np.intp)
