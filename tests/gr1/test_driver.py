@@ -144,12 +144,17 @@ def test_imu_silence_becomes_timeout_streak(gr1, can_motors, imu_thread):
     try:
         imu.quiet.set()
         kinds = []
-        for _ in range(3):
+        for _ in range(6):
             s = d.read()
             assert s is not None  # the last IMU sample stands in meanwhile
             d.write(stand_command(gr1))
-            kinds.append(sorted({(f.source, f.kind) for f in d.poll_faults()}))
-        assert kinds[0] == [("gr1:imu", "timeout")] and ("gr1:imu", "timeout_streak") in kinds[2]
+            kinds.append({(f.source, f.kind) for f in d.poll_faults()})
+        # a request already answered when the IMU fell quiet may still arrive (a busy machine): the
+        # silence starts at the first or second tick, and the streak trips on its third lost reply
+        lost, streak = ("gr1:imu", "timeout"), ("gr1:imu", "timeout_streak")
+        first = next(i for i, k in enumerate(kinds) if lost in k)
+        assert first <= 1 and all(lost in k for k in kinds[first:])
+        assert [streak in k for k in kinds[:first + 3]] == [False] * (first + 2) + [True]
     finally:
         d.stop()
 
