@@ -40,6 +40,10 @@ class ElevationMapConfig:
     drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
     shift_min_points: int = 50  # horizontal drift: this frame's face points in cells of remembered faces
     shift_max_points: int = 2000  # ... of which at most about this many are used
+    # the extent of a cell's points is taken with each point moved back toward the sensor by
+    # this many point stds (horizontal part of its ray): range noise scatters the last points
+    # of a tread that ends in view (a top edge seen from the lower side) beyond its edge
+    extent_noise_std: float = 0.7
 
     @property
     def cells(self) -> int:
@@ -158,9 +162,12 @@ class ElevationMap:
             return st
         z = pts[keep, 2]
         xy = pts[keep, :2]
-        uv = np.stack([(xy[:, 0] - o[0]) / self.res - ix[keep], (xy[:, 1] - o[1]) / self.res - iy[keep]], axis=1)
         cell = (ix[keep] * self.n + iy[keep]).astype(np.int64)
-        vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
+        sd = c.noise_const_m + c.noise_per_m * rng[keep]
+        vp = sd * sd
+        # the extent's points: back along the ray by extent_noise_std point stds, in cell units
+        back = (c.extent_noise_std / self.res) * sd / rng[keep]
+        ext = (xy - o) / self.res - back[:, None] * rel[keep, :2]
         nn = self.n * self.n
         # points on vertical faces (stair risers) are not the cell's surface: a cell whose points
         # span more than vertical_spread keeps only those near its lowest and highest (the treads)
@@ -182,7 +189,7 @@ class ElevationMap:
             self.face_n.ravel()[:] += np.bincount(fc, minlength=nn)
             self.face_x.ravel()[:] += np.bincount(fc, xy[face, 0], nn)
             self.face_y.ravel()[:] += np.bincount(fc, xy[face, 1], nn)
-            z, cell, vp, uv = z[~face], cell[~face], vp[~face], uv[~face]
+            z, cell, vp, ext = z[~face], cell[~face], vp[~face], ext[~face]
         st.points_used = len(z)
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
@@ -222,26 +229,44 @@ class ElevationMap:
         gain = np.where(fresh, 1.0, vk / (vk + vm))
         elev[idx] = h + gain * (zm - h)
         var[idx] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
-        self._extend_bounds(cell, uv, idx, fresh, nn)
+        self._extend_bounds(cell, ext, idx, fresh, nn)
         upd = idx
         self.time.ravel()[upd] = t
         st.cells_updated = len(upd)
         self.frames += 1
         return st
 
-    def _extend_bounds(self, cell: np.ndarray, uv: np.ndarray, fused: np.ndarray, fresh: np.ndarray, nn: int) -> None:
-        """The fused cells' point extent grows by this frame's points; restarted cells take it anew."""
-        lo = np.full((2, nn), np.inf)
-        hi = np.full((2, nn), -np.inf)
+    def _extend_bounds(self, cell: np.ndarray, moved: np.ndarray, fused: np.ndarray, fresh: np.ndarray,
+                       nn: int) -> None:
+        """The fused cells' point extent grows by this frame's points (`moved`: map cell units,
+        back toward the sensor, see extent_noise_std; each counts in the cell it moved into);
+        restarted cells take it anew. A restarted cell that none moved into held only range-noise
+        scatter from beyond an edge: its extent is its points' moved positions clamped into it
+        (a sliver on the sensor's side, the rest taken from the neighbours)."""
+        base = np.floor(moved)
+        uv = moved - base
+        ucell = (base[:, 0] * self.n + base[:, 1]).astype(np.int64)
+        on = (ucell >= 0) & (ucell < nn)
+        lo = np.full((2, nn), np.nan)
+        hi = np.full((2, nn), np.nan)
         for k in (0, 1):
-            np.minimum.at(lo[k], cell, uv[:, k])
-            np.maximum.at(hi[k], cell, uv[:, k])
+            np.fmin.at(lo[k], ucell[on], uv[on, k])
+            np.fmax.at(hi[k], ucell[on], uv[on, k])
+        orphan = np.zeros(nn, dtype=bool)
+        orphan[fused[fresh & np.isnan(lo[0, fused])]] = True
+        if orphan.any():
+            sel = orphan[cell]
+            oc = cell[sel]
+            rel = np.clip(moved[sel] - np.stack([oc // self.n, oc % self.n], axis=1), 0.0, 1.0)
+            for k in (0, 1):
+                np.fmin.at(lo[k], oc, rel[:, k])
+                np.fmax.at(hi[k], oc, rel[:, k])
         b = self.bounds.reshape(4, nn)
         for k, (row0, row1) in enumerate(((0, 1), (2, 3))):
             old0, old1 = b[row0, fused], b[row1, fused]
             new0, new1 = lo[k, fused], hi[k, fused]
-            b[row0, fused] = np.where(fresh | np.isnan(old0), new0, np.fmin(old0, new0))
-            b[row1, fused] = np.where(fresh | np.isnan(old1), new1, np.fmax(old1, new1))
+            b[row0, fused] = np.where(fresh, new0, np.fmin(old0, new0))
+            b[row1, fused] = np.where(fresh, new1, np.fmax(old1, new1))
 
     def _face_shift(self, cell: np.ndarray, xy: np.ndarray, st: MapUpdateStats) -> None:
         """This frame's face points against the faces the map remembers (pooled 3 x 3, as in

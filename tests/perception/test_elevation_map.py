@@ -176,3 +176,27 @@ def test_a_riser_seen_a_few_cm_off_measures_the_horizontal_drift():
     assert st.shift_points > 50 and abs(st.shift_xy[0]) < 0.005  # consistent frames: no offset
     st = m.update(riser_frame(dx=0.03, seed=9), SENSOR, 0.6)  # the odometry slipped 3 cm along x
     assert st.shift_points > 50 and abs(st.shift_xy[0] - 0.03) < 0.01 and abs(st.shift_xy[1]) < 0.01
+
+
+def test_range_noise_beyond_a_top_edge_does_not_extend_the_tread():
+    """A tread ending at an edge seen from the lower side, with 2 cm range noise along the rays:
+    the noise scatters its last points past the edge. The extent is taken with the points moved
+    back toward the sensor, so the edge cell's extent stays near the edge; fully covered cells
+    still span all of theirs (the points moved in from the next cell fill it)."""
+    edge = 1.21  # inside the cell [1.20, 1.24), 1.2 m below the sensor: rays at 45 degrees
+    rng = np.random.default_rng(3)
+    plain, compensated = ElevationMap(ElevationMapConfig(extent_noise_std=0.0)), ElevationMap()
+    for k in range(10):
+        pts = cloud(lambda x, y: np.full_like(x, 0.3), n=60000, seed=k, noise=0.0)
+        pts = pts[pts[:, 0] < edge]
+        ray = pts - SENSOR
+        ray /= np.linalg.norm(ray, axis=1)[:, None]
+        pts = pts + ray * rng.normal(0.0, 0.02, (len(pts), 1))
+        for m in (plain, compensated):
+            m.update(pts, SENSOR, 0.1 * k)
+    i, j = compensated.cell_of(np.array([1.22, 0.0]))
+    true_u1 = (edge - 1.20) / compensated.res
+    assert plain.bounds[1, i, j] > true_u1 + 0.4  # the raw extent overshoots the edge by well over 1.5 cm
+    assert compensated.bounds[1, i, j] < plain.bounds[1, i, j] - 0.2
+    k, l = compensated.cell_of(np.array([-0.90, 0.0]))  # a fully covered cell spans nearly all of it
+    assert compensated.bounds[0, k, l] < 0.1 and compensated.bounds[1, k, l] > 0.9
