@@ -40,9 +40,10 @@ class ElevationMapConfig:
     drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
     shift_min_points: int = 50  # horizontal drift: this frame's face points in cells of remembered faces
     shift_max_points: int = 2000  # ... of which at most about this many are used
-    # the extent of a cell's points is taken with each point moved back toward the sensor by
-    # this many point stds (horizontal part of its ray): range noise scatters the last points
-    # of a tread that ends in view (a top edge seen from the lower side) beyond its edge
+    # where a cell's points end this frame on its side away from the sensor and the next cell
+    # there got none (a tread ending in view: a top edge seen from the lower side), range noise
+    # has scattered the last points beyond the end: that side of the extent is pulled back
+    # toward the sensor by this many point stds (the horizontal part of the ray)
     extent_noise_std: float = 0.7
 
     @property
@@ -110,19 +111,15 @@ class ElevationMap:
             self.face_n[:] = 0.0
             self.bounds[:] = np.nan
             return
+        # each layer moved by slicing into a kept-clear copy (np.roll and masking cost twice this)
+        n, (a, b) = self.n, (int(d[0]), int(d[1]))
+        src = (slice(max(a, 0), n + min(a, 0)), slice(max(b, 0), n + min(b, 0)))
+        dst = (slice(max(-a, 0), n + min(-a, 0)), slice(max(-b, 0), n + min(-b, 0)))
         for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf),
-                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0),
-                             *((b, np.nan) for b in self.bounds)):
-            shifted = np.roll(layer, (-int(d[0]), -int(d[1])), axis=(0, 1))
-            if d[0] > 0:
-                shifted[-d[0]:, :] = empty
-            elif d[0] < 0:
-                shifted[:-d[0], :] = empty
-            if d[1] > 0:
-                shifted[:, -d[1]:] = empty
-            elif d[1] < 0:
-                shifted[:, :-d[1]] = empty
-            layer[:] = shifted
+                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0), (self.bounds, np.nan)):
+            kept = layer[(..., *src)].copy()
+            layer.fill(empty)
+            layer[(..., *dst)] = kept
 
     def seed(self, xy_min: np.ndarray, xy_max: np.ndarray, z: float, variance: float, t: float) -> None:
         """Give the invalid cells inside the rectangle the height z with `variance` (a prior)."""
@@ -162,12 +159,9 @@ class ElevationMap:
             return st
         z = pts[keep, 2]
         xy = pts[keep, :2]
+        uv = np.stack([(xy[:, 0] - o[0]) / self.res - ix[keep], (xy[:, 1] - o[1]) / self.res - iy[keep]], axis=1)
         cell = (ix[keep] * self.n + iy[keep]).astype(np.int64)
-        sd = c.noise_const_m + c.noise_per_m * rng[keep]
-        vp = sd * sd
-        # the extent's points: back along the ray by extent_noise_std point stds, in cell units
-        back = (c.extent_noise_std / self.res) * sd / rng[keep]
-        ext = (xy - o) / self.res - back[:, None] * rel[keep, :2]
+        vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
         nn = self.n * self.n
         # points on vertical faces (stair risers) are not the cell's surface: a cell whose points
         # span more than vertical_spread keeps only those near its lowest and highest (the treads)
@@ -189,7 +183,7 @@ class ElevationMap:
             self.face_n.ravel()[:] += np.bincount(fc, minlength=nn)
             self.face_x.ravel()[:] += np.bincount(fc, xy[face, 0], nn)
             self.face_y.ravel()[:] += np.bincount(fc, xy[face, 1], nn)
-            z, cell, vp, ext = z[~face], cell[~face], vp[~face], ext[~face]
+            z, cell, vp, uv = z[~face], cell[~face], vp[~face], uv[~face]
         st.points_used = len(z)
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
@@ -197,7 +191,7 @@ class ElevationMap:
         # spread of the cell's points (a cell across a stair edge measures a mix, uncertainly)
         w = 1.0 / vp
         wsum = np.bincount(cell, w, nn)
-        upd = wsum > 0
+        upd = upd_mask = wsum > 0
         ws = wsum[upd]
         zm = np.bincount(cell, w * z, nn)[upd] / ws
         spread = np.maximum(np.bincount(cell, w * z * z, nn)[upd] / ws - zm * zm, 0.0)
@@ -229,44 +223,57 @@ class ElevationMap:
         gain = np.where(fresh, 1.0, vk / (vk + vm))
         elev[idx] = h + gain * (zm - h)
         var[idx] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
-        self._extend_bounds(cell, ext, idx, fresh, nn)
+        self._extend_bounds(cell, uv, idx, fresh, upd_mask, sensor_m)
         upd = idx
         self.time.ravel()[upd] = t
         st.cells_updated = len(upd)
         self.frames += 1
         return st
 
-    def _extend_bounds(self, cell: np.ndarray, moved: np.ndarray, fused: np.ndarray, fresh: np.ndarray,
-                       nn: int) -> None:
-        """The fused cells' point extent grows by this frame's points (`moved`: map cell units,
-        back toward the sensor, see extent_noise_std; each counts in the cell it moved into);
-        restarted cells take it anew. A restarted cell that none moved into held only range-noise
-        scatter from beyond an edge: its extent is its points' moved positions clamped into it
-        (a sliver on the sensor's side, the rest taken from the neighbours)."""
-        base = np.floor(moved)
-        uv = moved - base
-        ucell = (base[:, 0] * self.n + base[:, 1]).astype(np.int64)
-        on = (ucell >= 0) & (ucell < nn)
-        lo = np.full((2, nn), np.nan)
-        hi = np.full((2, nn), np.nan)
+    def _extend_bounds(self, cell: np.ndarray, uv: np.ndarray, fused: np.ndarray, fresh: np.ndarray,
+                       has_points: np.ndarray, sensor_m: np.ndarray) -> None:
+        """The fused cells' point extent grows by this frame's points; restarted cells take it
+        anew. Per cell, not per point: the far side's pull-back (extent_noise_std) uses the ray
+        to the cell's centre, and only where the next cell on that side got no points (inside a
+        surface the points run on into it)."""
+        n, nn = self.n, self.n * self.n
+        lo = np.full((2, nn), np.inf)
+        hi = np.full((2, nn), -np.inf)
         for k in (0, 1):
-            np.fmin.at(lo[k], ucell[on], uv[on, k])
-            np.fmax.at(hi[k], ucell[on], uv[on, k])
-        orphan = np.zeros(nn, dtype=bool)
-        orphan[fused[fresh & np.isnan(lo[0, fused])]] = True
-        if orphan.any():
-            sel = orphan[cell]
-            oc = cell[sel]
-            rel = np.clip(moved[sel] - np.stack([oc // self.n, oc % self.n], axis=1), 0.0, 1.0)
-            for k in (0, 1):
-                np.fmin.at(lo[k], oc, rel[:, k])
-                np.fmax.at(hi[k], oc, rel[:, k])
+            np.minimum.at(lo[k], cell, uv[:, k])
+            np.maximum.at(hi[k], cell, uv[:, k])
+        new = np.stack([lo[0, fused], hi[0, fused], lo[1, fused], hi[1, fused]])
+        c = self.cfg
+        if c.extent_noise_std > 0.0:
+            # cells whose next cell away from the sensor (along x, along y) got no points and
+            # holds none from before (a shadow): few
+            s = (sensor_m[:2] - self.origin) / self.res  # the sensor in cell units
+            si, sj = (int(np.clip(np.floor(v), 0, n - 1)) for v in s)
+            has = (has_points | (self.variance.ravel() <= c.max_variance)).reshape(n, n)  # or valid: not an end
+            open_ = np.ones((2, n, n), dtype=bool)
+            open_[0, si:-1] = ~has[si + 1:]
+            open_[0, 1:si] = ~has[:si - 1]
+            open_[1, :, sj:-1] = ~has[:, sj + 1:]
+            open_[1, :, 1:sj] = ~has[:, :sj - 1]
+            ox, oy = open_[0].ravel()[fused], open_[1].ravel()[fused]
+            sel = np.flatnonzero(ox | oy)
+            f = fused[sel]
+            i, j = f // n, f % n
+            d = np.stack([i + 0.5 - s[0], j + 0.5 - s[1]])
+            rng = np.sqrt((d[0] * d[0] + d[1] * d[1]) * self.res ** 2 + (self.elevation.ravel()[f] - sensor_m[2]) ** 2)
+            back = c.extent_noise_std * (c.noise_const_m + c.noise_per_m * rng) / rng  # per cell unit of ray
+            for k, o in enumerate((ox[sel], oy[sel])):
+                pull = np.where(o, back * np.abs(d[k]), 0.0)
+                far = d[k] > 0  # the far side is u1 (v1) beyond the sensor along the axis, else u0 (v0)
+                e0, e1 = new[2 * k, sel], new[2 * k + 1, sel]
+                e1 = np.where(far, np.maximum(e1 - pull, 0.0), e1)
+                e0 = np.where(far, np.minimum(e0, e1), np.minimum(e0 + pull, 1.0))
+                new[2 * k, sel], new[2 * k + 1, sel] = e0, np.where(far, e1, np.maximum(e1, e0))
         b = self.bounds.reshape(4, nn)
-        for k, (row0, row1) in enumerate(((0, 1), (2, 3))):
-            old0, old1 = b[row0, fused], b[row1, fused]
-            new0, new1 = lo[k, fused], hi[k, fused]
-            b[row0, fused] = np.where(fresh, new0, np.fmin(old0, new0))
-            b[row1, fused] = np.where(fresh, new1, np.fmax(old1, new1))
+        for r in range(4):
+            old = b[r, fused]
+            merged = np.fmin(old, new[r]) if r % 2 == 0 else np.fmax(old, new[r])
+            b[r, fused] = np.where(fresh | np.isnan(old), new[r], merged)
 
     def _face_shift(self, cell: np.ndarray, xy: np.ndarray, st: MapUpdateStats) -> None:
         """This frame's face points against the faces the map remembers (pooled 3 x 3, as in

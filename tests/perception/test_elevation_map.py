@@ -180,9 +180,9 @@ def test_a_riser_seen_a_few_cm_off_measures_the_horizontal_drift():
 
 def test_range_noise_beyond_a_top_edge_does_not_extend_the_tread():
     """A tread ending at an edge seen from the lower side, with 2 cm range noise along the rays:
-    the noise scatters its last points past the edge. The extent is taken with the points moved
-    back toward the sensor, so the edge cell's extent stays near the edge; fully covered cells
-    still span all of theirs (the points moved in from the next cell fill it)."""
+    the noise scatters its last points past the edge. Where the next cell away from the sensor
+    holds no points, the extent's far side is pulled back by the noise, so the edge cell's
+    extent stays near the edge; fully covered cells still span all of theirs."""
     edge = 1.21  # inside the cell [1.20, 1.24), 1.2 m below the sensor: rays at 45 degrees
     rng = np.random.default_rng(3)
     plain, compensated = ElevationMap(ElevationMapConfig(extent_noise_std=0.0)), ElevationMap()
