@@ -9,7 +9,7 @@ every terrain level is driven by the trained policy (mean actions, fixed seed) a
 estimators are scored on the same samples: RMS error of the estimated base velocity against the
 simulator's next-step velocity, overall and per terrain kind.
 
-    python bench/estimator_compare.py [--robot h1] [--iterations 30] [--num-envs 64] [--eval-steps 50] [--json]
+    python bench/estimator_compare.py [--robot h1] [--iterations 30] [--num-envs 64] [--gains policy|stand] [--json]
     python bench/estimator_compare.py --checkpoint RUN/model_last.pt   # a run made with pimd-train --shadow-him
 """
 from __future__ import annotations
@@ -63,6 +63,8 @@ def main() -> None:
     p.add_argument("--eval-envs", type=int, default=70)
     p.add_argument("--eval-steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gains", choices=("policy", "stand"), default="policy",
+                   help="PD gains trained with (stand: the robots stay up long enough to cross the terrain)")
     p.add_argument("--checkpoint", help="evaluate this pimd-train --shadow-him checkpoint instead of training")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
@@ -72,7 +74,7 @@ def main() -> None:
             if r.him is None:
                 raise SystemExit(f"{a.checkpoint}: trained without --shadow-him: no HIM estimator to compare")
         else:
-            cfg = TrainConfig(robot=a.robot, seed=a.seed, save_interval=0,
+            cfg = TrainConfig(robot=a.robot, seed=a.seed, save_interval=0, gains=a.gains,
                               env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain="curriculum"),
                               estimator=dataclasses.replace(EstimatorConfig(), shadow_him=True))
             r = Runner(cfg, tmp, log=True)
