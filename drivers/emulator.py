@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 from pimd.drivers.base import ImuState, JointCommand, RobotState
-from pimd.drivers.mujoco_world import build_world, spawn_qpos
+from pimd.drivers.mujoco_world import build_world, qpos_addresses, spawn_qpos
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
 from pimd.terrain import Terrain
@@ -234,14 +234,7 @@ class Emulator:
     # --- ground truth ------------------------------------------------------------
     def joint_positions(self, names: Sequence[str]) -> np.ndarray:
         """Noise-free positions of any model joints by name (e.g. passive ankle pitch/roll)."""
-        m = self.model
-        out = []
-        for j in names:
-            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
-            if jid < 0:
-                raise ConfigError(f"emulator model has no joint '{j}'")
-            out.append(self.data.qpos[m.jnt_qposadr[jid]])
-        return np.array(out)
+        return self.data.qpos[qpos_addresses(self.model, names, "emulator model")]
 
     @property
     def base_pos(self) -> np.ndarray:

@@ -73,6 +73,17 @@ def build_world(model_path: str | Path, terrain: Terrain, timestep: float = 0.00
         raise ConfigError(f"{model_path}: cannot compile model with terrain '{terrain.name}': {e}") from None
 
 
+def qpos_addresses(model: mujoco.MjModel, names, where: str) -> np.ndarray:
+    """qpos address of each named joint; a joint the model lacks is a ConfigError: '<where> has no joint ...'."""
+    adr = []
+    for name in names:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid < 0:
+            raise ConfigError(f"{where} has no joint '{name}'")
+        adr.append(model.jnt_qposadr[jid])
+    return np.array(adr, dtype=np.intp)
+
+
 def _root_qpos_adr(model: mujoco.MjModel, base_body: str) -> int:
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, base_body)
     if bid < 0:
@@ -88,11 +99,7 @@ def _posed_qpos(model: mujoco.MjModel, base_body: str, joint_pose: Mapping[str, 
     qpos = model.qpos0.copy()
     adr = _root_qpos_adr(model, base_body)
     qpos[adr:adr + 7] = (xy[0], xy[1], 0.0, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-    for name, value in joint_pose.items():
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        if jid < 0:
-            raise ConfigError(f"pose: model has no joint '{name}'")
-        qpos[model.jnt_qposadr[jid]] = value
+    qpos[qpos_addresses(model, joint_pose, "pose: model")] = list(joint_pose.values())
     return qpos
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pimd.drivers.mujoco_world import load_spec
+from pimd.drivers.mujoco_world import load_spec, qpos_addresses
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
 
@@ -15,13 +15,7 @@ class BaseHeight:
         self.model = load_spec(robot.model_path).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
-        adr = []
-        for j in hardware:
-            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
-            if jid < 0:
-                raise ConfigError(f"{robot.model_path}: model has no joint '{j}'")
-            adr.append(m.jnt_qposadr[jid])
-        self.qadr = np.array(adr, dtype=np.intp)
+        self.qadr = qpos_addresses(m, hardware, f"{robot.model_path}: model")
         feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies]
         # Box soles only: their 8 corners bound the foot from below.
         self.geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in feet

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from pimd.drivers.mujoco_world import build_world
+from pimd.drivers.mujoco_world import build_world, qpos_addresses
 from pimd.perception.mount import geom_corners, sole_geom
 from pimd.robot_config import RobotConfig
 from pimd.terrain import Box, Terrain
@@ -46,8 +46,7 @@ class ScriptedRobot:
         self.path = path
         self.height = robot.nominal_base_height - path.stance_drop
         self.joint_names = robot.joint_names
-        self._adr = np.array([self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)]
-                              for n in robot.joint_names], dtype=np.intp)
+        self._adr = qpos_addresses(self.model, robot.joint_names, f"{robot.model_path}: model")
         for name, q in robot.default_pose.items():
             jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
             if jid >= 0:
