@@ -244,6 +244,11 @@ class Emulator:
     def base_quat(self) -> np.ndarray:
         return self.data.qpos[3:7].copy()
 
+    def base_pose_views(self) -> tuple[np.ndarray, np.ndarray]:
+        """Base position and orientation (wxyz) as views on MjData: valid until the next step."""
+        q = self._qpos
+        return q[0:3], q[3:7]
+
     @property
     def base_lin_vel_world(self) -> np.ndarray:
         return self.data.qvel[0:3].copy()

@@ -95,7 +95,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
                 source.set_joints(loop.state.q)
             source.step()
     elif grid is not None:
-        source = GroundTruthHeights(terrain, grid, lambda: (emu.base_pos, emu.base_quat))
+        source = GroundTruthHeights(terrain, grid, emu.base_pose_views)
     clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
     loop = ControlLoop(robot, driver, policy, clock, source)
     return loop, emu

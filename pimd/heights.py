@@ -11,6 +11,7 @@ import numpy as np
 from pimd.contract import HeightGrid
 from pimd.observation import yaw_of
 from pimd.terrain import Terrain
+from pimd.tick_kernels import encode_heights
 
 
 @dataclass
@@ -23,22 +24,20 @@ class HeightSample:
 
 
 class HeightEncoder:
-    """`HeightGrid.encode` with the same float64 arithmetic in the same order, in a reused scratch
-    buffer with the bounds as arrays (cheaper ufunc calls): this runs every control tick."""
+    """`HeightGrid.encode` with the same float64 arithmetic in the same order, compiled: this runs
+    every control tick. Returns a new float32 array (the policy and the recorder keep it)."""
 
     def __init__(self, grid: HeightGrid):
-        n = grid.size
-        self.offset = grid.offset
-        self._rel = np.empty(n)
-        self._low, self._high = np.full(n, -grid.clip), np.full(n, grid.clip)
-        self._scale = np.full(n, grid.scale)
+        self.n, self.offset, self.clip, self.scale = grid.size, float(grid.offset), float(grid.clip), float(grid.scale)
 
     def __call__(self, terrain_z: np.ndarray, base_z: float) -> np.ndarray:
-        rel = np.subtract(terrain_z, np.float64(base_z), out=self._rel)  # a float64 scalar: in float64 for float32 z too
-        rel -= self.offset
-        np.maximum(rel, self._low, out=rel)
-        np.minimum(rel, self._high, out=rel)
-        return np.multiply(rel, self._scale, out=np.empty(rel.shape[0], dtype=np.float32))
+        out = np.empty(self.n, dtype=np.float32)
+        z = terrain_z if terrain_z.dtype in _HEIGHT_DTYPES else np.asarray(terrain_z, dtype=np.float64)
+        encode_heights(z, float(base_z), self.offset, self.clip, self.scale, out)
+        return out
+
+
+_HEIGHT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
 
 
 class GroundTruthHeights:
@@ -50,11 +49,13 @@ class GroundTruthHeights:
         self.pose = pose
         # (3, n) rows px, py, 1: one (2, 3) @ (3, n) product yaws and places the whole grid
         self._grid = np.vstack([self.points.T, np.ones(len(self.points))])
+        self._floor = np.zeros(len(self.points))
+        self._floor.flags.writeable = False  # every flat-terrain sample shares it
 
     def sample(self) -> HeightSample:
         pos, quat = self.pose()
         if not self.terrain.boxes:  # the bare floor: z = 0 wherever the grid lies
-            return HeightSample(z=np.zeros(len(self.points)), base_z=float(pos[2]), age_s=0.0, valid_fraction=1.0)
+            return HeightSample(z=self._floor, base_z=float(pos[2]), age_s=0.0, valid_fraction=1.0)
         yaw = yaw_of(quat)
         c, s = math.cos(yaw), math.sin(yaw)
         x0, y0 = float(pos[0]), float(pos[1])

@@ -8,6 +8,7 @@ import numpy as np
 from pimd.drivers.mujoco_world import load_spec, qpos_addresses
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
+from pimd.tick_kernels import load_qpos, lowest_box_corner
 
 
 class BaseHeight:
@@ -23,15 +24,8 @@ class BaseHeight:
         if len(self.geoms) == 0:
             raise ConfigError(f"{robot.model_path}: no box sole geoms on the foot bodies {robot.model.foot_bodies}")
         self.half = m.geom_size[self.geoms].copy()  # (g, 3) box half sizes
-        # Per tick: the sole boxes' world z rows (xmat[6:9]) and centre z as flat indices into
-        # views on MjData's buffers; the rest is a few floats per box.
+        self._half = self.half.reshape(-1)
         self._bind_views()
-        self._zrow_idx = (self.geoms[:, None] * 9 + np.arange(6, 9)).reshape(-1)
-        self._zc_idx = self.geoms * 3 + 2
-        self._boxes = tuple(range(len(self.geoms)))
-        self._half = self.half.reshape(-1).tolist()
-        span = np.arange(self.qadr[0], self.qadr[0] + len(self.qadr))
-        self._qslice = slice(int(span[0]), int(span[-1]) + 1) if np.array_equal(self.qadr, span) else None
 
     # views on MjData's buffers, fixed for the MjData's lifetime: a copy binds its own
     _VIEWS = ("_qpos", "_xmat", "_xpos")
@@ -49,14 +43,6 @@ class BaseHeight:
 
     def __call__(self, q: np.ndarray, quat_wxyz: np.ndarray) -> float:
         qpos = self._qpos
-        qpos[3:7] = quat_wxyz
-        if self._qslice is not None:
-            qpos[self._qslice] = q
-        else:
-            qpos[self.qadr] = q
+        load_qpos(qpos, quat_wxyz, q, self.qadr)
         mujoco.mj_kinematics(self.model, self.data)
-        # lowest corner of a box: centre z minus |world z of each box axis| . half sizes
-        r, zc, h = self._xmat.take(self._zrow_idx).tolist(), self._xpos.take(self._zc_idx).tolist(), self._half
-        low = min(zc[k] - (abs(r[3 * k]) * h[3 * k] + abs(r[3 * k + 1]) * h[3 * k + 1] + abs(r[3 * k + 2]) * h[3 * k + 2])
-                  for k in self._boxes)
-        return float(qpos[2]) - low
+        return float(qpos[2]) - lowest_box_corner(self._xmat, self._xpos, self.geoms, self._half)

@@ -15,10 +15,11 @@ from pimd.drivers.base import Driver, JointCommand, RobotState
 from pimd.heights import HeightEncoder, HeightSample
 from pimd.kinematics import BaseHeight
 from pimd.modes import Mode, ModeMachine
-from pimd.observation import ActionMap, JointMap, Observer, projected_gravity
+from pimd.observation import ActionMap, JointMap, Observer
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.safety import Reaction, Safety
+from pimd.tick_kernels import scan_state
 
 log = logging.getLogger("pimd.loop")
 
@@ -58,25 +59,19 @@ class ControlLoop:
         self.robot, self.driver, self.policy, self.clock, self.heights = robot, driver, policy, clock, heights
         self.contract = c
         hw = driver.joint_names
-        self.observer = Observer(c)
+        self.policy_joints = JointMap(hw, c.joint_names)
+        self.observer = Observer(c, self.policy_joints.idx)  # gathers the policy joints from the state
         self.actions = ActionMap(c, robot)
         self.modes = ModeMachine(robot, c, hw)
         self.safety = Safety(robot, hw)
         self.base_height = BaseHeight(robot, hw)
-        self.policy_joints = JointMap(hw, c.joint_names)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
         self._no_command = np.zeros(3, dtype=np.float32)  # what the policy sees while safety stops it
         self._encode_heights = HeightEncoder(c.heights) if c.heights is not None else None
-        n = len(hw)
-        self._tau, self._tau_d = np.empty(n), np.empty(n)  # commanded torque, per tick
-        # zeros to test finiteness with one product (see Safety.check_finite): the named checks,
-        # and their trips, run only when a product is not 0
-        self._zeros_n, self._zeros_quat, self._zeros_gyro = np.zeros(n), np.zeros(4), np.zeros(3)
-        self._zeros_obs = np.zeros(c.obs_history_dim, dtype=np.float32)
-        self._zeros_act = np.zeros(c.n_actions, dtype=np.float32)
         self.state: RobotState | None = None
         self.state_time: float | None = None
-        self.gravity = np.array([0.0, 0.0, -1.0])
+        self.gravity = np.array([0.0, 0.0, -1.0])  # the state's projected gravity (scan_state writes it)
+        self._scan = [0.0, -1, -1]  # the state's tilt and joints past their limits (scan_state)
         self.ticks = 0
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
@@ -107,19 +102,19 @@ class ControlLoop:
         state = self.driver.read()
         for fault in self.driver.poll_faults():
             safety.driver_fault(fault, ticks)
-        if state is not None and self._state_ok(state):
-            self.state, self.state_time = state, now
+        if state is not None:
+            self._take(state, now)
         safety.check_state_age(now, self.state_time, ticks)
         s = self.state
         if s is None:  # nothing from the robot yet: send nothing (take-over rule)
             self.ticks += 1
             return
-        self.gravity = projected_gravity(s.imu.quat)
         modes = self.modes
         mode = modes.mode
         if mode not in UNGUARDED:
-            safety.check_tilt(self.gravity, ticks)
-            safety.check_joints(s.q, s.dq, ticks)
+            tilt, i_lim, i_vel = self._scan
+            safety.check_tilt(tilt, ticks)
+            safety.report_joints(i_lim, i_vel, s.q, s.dq, ticks)
             if mode in OBSERVED:  # on the hoist the feet may hang in the air
                 safety.check_base_height(self.base_height(s.q, s.imu.quat), ticks)
         safety.check_overruns(self.clock.late_streak, ticks)
@@ -128,7 +123,7 @@ class ControlLoop:
         policy_q, t_inf = self._policy_step(s)
         cmd = modes.command(s.q, now, self.clock.period, policy_q)
         if modes.mode not in UNGUARDED:
-            safety.check_torque(self._torque(cmd, s), ticks)
+            safety.check_torque(cmd, s.q, s.dq, ticks)
         self.driver.write(cmd)
         self.last_command = cmd
         self.ticks += 1
@@ -142,25 +137,18 @@ class ControlLoop:
             self.times.compute.append(time.perf_counter() - t0)
             self.times.inference.append(t_inf)
 
-    def _torque(self, cmd: JointCommand, s: RobotState) -> np.ndarray:
-        """kp (q - q_m) + kd (dq - dq_m) + tau_ff, the motors' PD law, in two scratch buffers."""
-        tau, tau_d = self._tau, self._tau_d
-        np.subtract(cmd.q, s.q, out=tau)
-        tau *= cmd.kp
-        np.subtract(cmd.dq, s.dq, out=tau_d)
-        tau_d *= cmd.kd
-        tau += tau_d
-        tau += cmd.tau_ff
-        return tau
-
-    def _state_ok(self, s: RobotState) -> bool:
-        zn, imu = self._zeros_n, s.imu
-        if (s.q.dot(zn) == 0 and s.dq.dot(zn) == 0 and imu.quat.dot(self._zeros_quat) == 0
-                and imu.gyro.dot(self._zeros_gyro) == 0):
-            return True
-        finite, ticks = self.safety.check_finite, self.ticks
-        return (finite("state_q", s.q, ticks) and finite("state_dq", s.dq, ticks)
-                and finite("imu_quat", s.imu.quat, ticks) and finite("imu_gyro", s.imu.gyro, ticks))
+    def _take(self, s: RobotState, now: float) -> None:
+        """Scan a new state (one compiled pass: finiteness, gravity, tilt, joint limits) and keep it
+        if it is all finite; else the named checks say which part is not, and the last one stays."""
+        sf = self.safety
+        ok, *scan = scan_state(s.q, s.dq, s.imu.quat, s.imu.gyro, sf.q_low, sf.q_high, sf.dq_max, self.gravity)
+        if ok:
+            self.state, self.state_time, self._scan = s, now, scan
+            return
+        ticks = self.ticks
+        for name, values in (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", s.imu.quat), ("imu_gyro", s.imu.gyro)):
+            if not sf.check_finite(name, values, ticks):
+                return
 
     def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
         """Observe in hold and walk (so the history is warm and checked before walking starts);
@@ -170,9 +158,8 @@ class ControlLoop:
             return None, 0.0
         safety, ticks = self.safety, self.ticks
         command = self.command if safety.reaction is None else self._no_command
-        idx = self.policy_joints.idx
-        obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q[idx], s.dq[idx])
-        obs_ok = obs.dot(self._zeros_obs) == 0 or safety.check_finite("observation", obs, ticks)
+        obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q, s.dq)
+        obs_ok = self.observer.finite or safety.check_finite("observation", obs, ticks)
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
@@ -184,10 +171,10 @@ class ControlLoop:
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)
         t_inf = time.perf_counter() - t0
-        if not (raw.dot(self._zeros_act) == 0 or safety.check_finite("action", raw, ticks)):
-            return None, t_inf
-        self.observer.record_action(raw)
-        return self.actions.targets(raw), t_inf
+        targets = self.actions.targets(raw, record_into=self.observer.last_action)
+        if targets is None:
+            safety.check_finite("action", raw, ticks)
+        return targets, t_inf
 
     # --- running ----------------------------------------------------------------
     async def run(self, ticks: int | None, on_tick=None) -> None:

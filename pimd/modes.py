@@ -50,11 +50,14 @@ class ModeMachine:
         self.walk_kd = self.stand_kd.copy()
         self.policy_map.scatter(np.asarray(contract.kp), self.walk_kp)
         self.policy_map.scatter(np.asarray(contract.kd), self.walk_kd)
+        for gains in (self.stand_kp, self.stand_kd, self.walk_kp, self.walk_kd):
+            gains.flags.writeable = False  # shared by the commands that use them
         self.mode = Mode.PASSIVE
         self.time_in_mode = 0.0
         self.history: list[tuple[float, str, str]] = []  # (time, mode, why)
         self._start_q = self.default.copy()
         self._zero = np.zeros(self.n)
+        self._zero.flags.writeable = False  # shared by every command's dq and tau_ff: nobody may write it
 
     def request(self, name: str, now: float, why: str = "operator") -> bool:
         allowed, target = TRANSITIONS[name]
@@ -78,7 +81,7 @@ class ModeMachine:
         z = self._zero
         if self.mode == Mode.PASSIVE:
             self._start_q = q_measured.copy()
-            return JointCommand(q=q_measured.copy(), dq=z.copy(), kp=z.copy(), kd=z.copy(), tau_ff=z.copy())
+            return JointCommand(q=q_measured.copy(), dq=z, kp=z, kd=z, tau_ff=z)
         if self.mode == Mode.DAMP:
             return JointCommand.damping(self.n, self.damp_kd)
         if self.mode == Mode.STANDUP:
@@ -88,9 +91,9 @@ class ModeMachine:
             q = self._start_q + s * (self.default - self._start_q)
             if self.time_in_mode >= self.standup_s:
                 self.enter(Mode.HOLD, now, "stand-up done")
-            return JointCommand(q=q, dq=z.copy(), kp=g * self.stand_kp, kd=np.maximum(g, 0.2) * self.stand_kd, tau_ff=z.copy())
+            return JointCommand(q=q, dq=z, kp=g * self.stand_kp, kd=np.maximum(g, 0.2) * self.stand_kd, tau_ff=z)
         if self.mode == Mode.WALK and policy_q is not None:
             q = self.default.copy()
             self.policy_map.scatter(policy_q, q)
-            return JointCommand(q=q, dq=z.copy(), kp=self.walk_kp, kd=self.walk_kd, tau_ff=z.copy())
-        return JointCommand(q=self.default.copy(), dq=z.copy(), kp=self.stand_kp, kd=self.stand_kd, tau_ff=z.copy())
+            return JointCommand(q=q, dq=z, kp=self.walk_kp, kd=self.walk_kd, tau_ff=z)
+        return JointCommand(q=self.default.copy(), dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)

@@ -7,6 +7,7 @@ import numpy as np
 
 from pimd.contract import PolicyContract
 from pimd.robot_config import RobotConfig
+from pimd.tick_kernels import action_targets, push_step
 
 
 def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -20,24 +21,20 @@ def yaw_of(quat_wxyz: np.ndarray) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def clip_(a: np.ndarray, lo, hi) -> np.ndarray:
-    """In-place clip with two ufunc calls (np.clip's wrapper costs several us per call)."""
-    np.maximum(a, lo, out=a)
-    return np.minimum(a, hi, out=a)
-
-
 class Observer:
-    """Keeps the policy's observation history. Inputs are in policy joint order."""
+    """Keeps the policy's observation history. Joint inputs come in the order `joint_idx` gathers
+    the policy's joints from (the driver's hardware order in the daemon), policy order without it."""
 
-    def __init__(self, contract: PolicyContract):
+    def __init__(self, contract: PolicyContract, joint_idx: np.ndarray | None = None):
         self.contract = contract
         self.n = contract.n_actions
         self.one_step = contract.one_step_dim
+        self.idx = np.arange(self.n, dtype=np.intp) if joint_idx is None else np.asarray(joint_idx, dtype=np.intp)
         self.default = np.asarray(contract.default_joint_pos, dtype=np.float32)
         self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
         self.clip = contract.obs_clip
-        self._low = np.full(self.one_step, -self.clip, dtype=np.float32)  # array bounds: cheaper ufunc calls
-        self._high = np.full(self.one_step, self.clip, dtype=np.float32)
+        self._scale_bounds = np.stack([self.scale, np.full(self.one_step, -self.clip), np.full(self.one_step, self.clip)]
+                                      ).astype(np.float32)
         self.newest_first = contract.history_order == "newest_first"
         self.H = contract.history_length
         # A ring of H slots stored twice (rows k and k + H): the H rows from `_p` on are always the
@@ -47,19 +44,14 @@ class Observer:
         self._p = 0
         self.last_action = np.zeros(self.n, dtype=np.float32)
         self._filled = False
-        self._step = np.zeros(self.one_step, dtype=np.float32)
-        # slice of each term inside one step
-        self._slices = {}
-        start = 0
+        self.finite = True  # the last push's history is all finite
+        self._one = np.zeros((1, self.one_step), dtype=np.float32)  # one_step_obs's row
+        starts, start = {}, 0
         for t in contract.obs_terms:
-            self._slices[t.name] = slice(start, start + t.dim)
+            starts[t.name] = start
             start += t.dim
-        sl = self._slices
-        self._sl_cmd, self._sl_gyro, self._sl_grav = sl["commands"], sl["base_ang_vel"], sl["projected_gravity"]
-        self._sl_q, self._sl_dq, self._sl_act = sl["joint_pos"], sl["joint_vel"], sl["last_action"]
-        # commands, ang vel, gravity side by side (the default layout): one 9-value write
-        c, g = self._sl_cmd, self._sl_grav
-        self._sl_head = slice(c.start, g.stop) if self._sl_gyro.start == c.stop and g.start == self._sl_gyro.stop else None
+        self._starts = np.array([starts[k] for k in ("commands", "base_ang_vel", "projected_gravity", "joint_pos",
+                                                     "joint_vel", "last_action")], dtype=np.intp)
 
     @property
     def history(self) -> np.ndarray:
@@ -72,31 +64,25 @@ class Observer:
         self.last_action[:] = 0.0
         self._filled = False
 
+    def _step(self, ring, k, window, H, fill, command, ang_vel, gravity, q, dq) -> bool:
+        return push_step(ring, k, window, H, fill, self._starts, _f4(command), _f8(ang_vel), _f8(gravity), _f8(q),
+                         _f8(dq), self.idx, self.default, self.last_action, self._scale_bounds)
+
     def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
-                     q: np.ndarray, dq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        s = self._step if out is None else out
-        if self._sl_head is not None:
-            s[self._sl_head] = command.tolist() + ang_vel.tolist() + gravity.tolist()
-        else:
-            s[self._sl_cmd] = command
-            s[self._sl_gyro] = ang_vel
-            s[self._sl_grav] = gravity
-        np.subtract(q, self.default, out=s[self._sl_q])
-        s[self._sl_dq] = dq
-        s[self._sl_act] = self.last_action
-        np.multiply(s, self.scale, out=s)
-        np.maximum(s, self._low, out=s)
-        return np.minimum(s, self._high, out=s)
+                     q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """This tick's step alone (a view, overwritten by the next call)."""
+        self._step(self._one, 0, 0, 1, True, command, ang_vel, gravity, q, dq)
+        return self._one[0]
 
     def push(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
              q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """Add this tick's step; returns the flat history (H*one_step,) in contract order.
-        The first push fills the whole history, so the policy never sees a zero-padded past."""
-        ring, H = self._ring, self.H
+        """Add this tick's step; returns the flat history (H*one_step,) in contract order and sets
+        `finite`. The first push fills the whole history, so the policy never sees a zero-padded past."""
+        H, d = self.H, self.one_step
         if not self._filled:
-            ring[:] = self.one_step_obs(command, ang_vel, gravity, q, dq)
-            self._filled = True
-            return self._flat[self._p * self.one_step:(self._p + H) * self.one_step]
+            self.finite = self._step(self._ring, 0, 0, H, True, command, ang_vel, gravity, q, dq)
+            self._p, self._filled = 0, True
+            return self._flat[:H * d]
         # newest_first: the newest slot is the window's first, so the window start moves back;
         # newest_last: it moves on, and the slot it leaves becomes the newest at the far end
         if self.newest_first:
@@ -105,36 +91,42 @@ class Observer:
         else:
             p = self._p = (self._p + 1) % H
             k = (p - 1) % H
-        ring[k + H] = self.one_step_obs(command, ang_vel, gravity, q, dq, out=ring[k])
-        d = self.one_step
+        self.finite = self._step(self._ring, k, p, H, False, command, ang_vel, gravity, q, dq)
         return self._flat[p * d:(p + H) * d]
 
-    def record_action(self, raw_action: np.ndarray) -> None:
-        a = self.contract.action_clip
-        np.maximum(raw_action, -a, out=self.last_action)
-        np.minimum(self.last_action, a, out=self.last_action)
+
+
+_F4, _F8 = np.dtype(np.float32), np.dtype(np.float64)  # singletons: `is` is the cheap test
+
+
+def _f4(x: np.ndarray) -> np.ndarray:
+    return x if x.dtype is _F4 else np.asarray(x, dtype=np.float32)
+
+
+def _f8(x: np.ndarray) -> np.ndarray:
+    return x if x.dtype is _F8 else np.asarray(x, dtype=np.float64)
 
 
 class ActionMap:
     """Raw policy output -> joint position targets: default + scale * clip(a), inside soft limits."""
 
     def __init__(self, contract: PolicyContract, robot: RobotConfig):
-        self.clip = contract.action_clip
-        self.default = np.asarray(contract.default_joint_pos)
-        self.scale = np.asarray(contract.action_scale)
+        self.clip = float(contract.action_clip)
+        self.default = np.asarray(contract.default_joint_pos, dtype=np.float64)
+        self.scale = np.asarray(contract.action_scale, dtype=np.float64)
         m = robot.safety.soft_limit_margin
         self.lower = np.array([robot.limits[j].lower + m for j in contract.joint_names])
         self.upper = np.array([robot.limits[j].upper - m for j in contract.joint_names])
-        n = len(contract.joint_names)
-        # float64 array bounds: the clip runs in float64 whatever the network's dtype, one call each
-        self._low, self._high = np.full(n, -float(self.clip)), np.full(n, float(self.clip))
+        self._out = np.empty(len(contract.joint_names))
+        self._unrecorded = np.empty(len(contract.joint_names), dtype=np.float32)
 
-    def targets(self, raw_action: np.ndarray) -> np.ndarray:
-        q = np.maximum(raw_action, self._low, out=np.empty(self._low.shape[0]))
-        np.minimum(q, self._high, out=q)
-        np.multiply(q, self.scale, out=q)
-        np.add(q, self.default, out=q)
-        return clip_(q, self.lower, self.upper)
+    def targets(self, raw_action: np.ndarray, record_into: np.ndarray | None = None) -> np.ndarray | None:
+        """Targets in policy order (a buffer the next call overwrites), None if an action is not
+        finite. The clipped action goes into `record_into` (the observer's last action)."""
+        into = self._unrecorded if record_into is None else record_into
+        if not action_targets(raw_action, self.clip, into, self.scale, self.default, self.lower, self.upper, self._out):
+            return None
+        return self._out
 
 
 class JointMap:

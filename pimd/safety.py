@@ -3,15 +3,14 @@ explicit operator reset. Nothing here raises: bad values are what it exists to c
 from __future__ import annotations
 
 import logging
-import math
-import warnings
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 
-from pimd.drivers.base import Fault
+from pimd.drivers.base import Fault, JointCommand
 from pimd.robot_config import RobotConfig
+from pimd.tick_kernels import joint_excess, torque_streaks
 
 log = logging.getLogger("pimd.safety")
 
@@ -20,9 +19,6 @@ log = logging.getLogger("pimd.safety")
 # state-age check trips on it, and only once a state has arrived (take-over waits for one).
 UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak", "error_code"})  # error_code: an actuator stopped
 FAULT_WARN_EVERY_TICKS = 50  # a repeating fault is logged at most this often per source and kind
-# The finiteness tests multiply by zeros: inf * 0 sets numpy's 'invalid' flag, which is the answer
-# here, not a problem to warn of (nor to raise, under -W error).
-warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, r"pimd\.(safety|loop)$")
 
 
 class Reaction(IntEnum):
@@ -58,12 +54,7 @@ class Safety:
         self.q_high = np.array([x.upper + m for x in lim])
         self.dq_max = np.array([x.velocity for x in lim]) * self.cfg.joint_velocity_factor
         self.tau_sat = np.array([x.effort for x in lim]) * self.cfg.torque_saturation_fraction
-        self.sat_streak = np.zeros(len(hardware), dtype=int)
-        # per-tick scratch (the checks run every tick: no allocation, few ufunc calls)
-        n = len(hardware)
-        self._n, self._excess, self._over2 = n, np.empty(2 * n), np.empty(n)  # joint limit | velocity excess
-        self._tau_abs, self._sat = np.empty(n), np.empty(n, dtype=bool)
-        self._zeros: dict[tuple[int, str], np.ndarray] = {}  # (size, dtype) -> zeros, for check_finite
+        self.sat_streak = np.zeros(len(hardware), dtype=np.int64)
         self.latched: Trip | None = None
         self.trips: list[Trip] = []  # every cause, in order, for the summary
         self._tripped: set[str] = set()  # causes seen since the last reset
@@ -80,59 +71,34 @@ class Safety:
             self.trip("state_stale", age, self.cfg.state_timeout_s, self.reaction_of("state_stale"), tick)
 
     def check_finite(self, name: str, values: np.ndarray, tick: int) -> bool:
-        if isinstance(values, np.ndarray) and values.ndim == 1:
-            # a product with zeros is 0 exactly when every value is finite (nan * 0 and inf * 0 are
-            # nan): one call instead of isfinite + all
-            key = (values.shape[0], values.dtype.char)
-            zeros = self._zeros.get(key)
-            if zeros is None:
-                zeros = self._zeros[key] = np.zeros(values.shape[0], dtype=values.dtype)
-            if values.dot(zeros) == 0:
-                return True
-        elif np.isfinite(values).all():
+        finite = np.isfinite(values)
+        if finite.all():
             return True
-        bad = int(np.count_nonzero(~np.isfinite(values)))
-        self.trip(f"nan_{name}", bad, 0, self.reaction_of("nan"), tick)
+        self.trip(f"nan_{name}", int(finite.size - np.count_nonzero(finite)), 0, self.reaction_of("nan"), tick)
         return False
 
-    def check_tilt(self, gravity_base: np.ndarray, tick: int) -> float:
-        c = -float(gravity_base[2])
-        if c > 1.0:  # comparisons, not min/max: a nan stays nan, as through np.clip
-            c = 1.0
-        elif c < -1.0:
-            c = -1.0
-        tilt = math.acos(c)
-        if tilt > self.cfg.max_tilt_rad:
-            self.trip("fall_tilt", tilt, self.cfg.max_tilt_rad, self.reaction_of("fall_tilt"), tick)
-        return tilt
+    def check_tilt(self, tilt_rad: float, tick: int) -> None:
+        """`tilt_rad`: angle between the base's z axis and up (tick_kernels.scan_state gives it)."""
+        if tilt_rad > self.cfg.max_tilt_rad:
+            self.trip("fall_tilt", tilt_rad, self.cfg.max_tilt_rad, self.reaction_of("fall_tilt"), tick)
 
     def check_joints(self, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
         """Measured positions beyond the hard limits (plus margin), velocities beyond the limit."""
-        n = self._n
-        over, fast = self._excess[:n], self._excess[n:]  # one buffer: one argmax says if either trips
-        np.subtract(self.q_low, q, out=over)
-        np.maximum(over, np.subtract(q, self.q_high, out=self._over2), out=over)
-        np.abs(dq, out=fast)
-        fast -= self.dq_max
-        worst = self._excess.argmax()
-        if not self._excess[worst] > 0:  # not: a nan goes on to the checks below, as before
-            return
-        i = int(over.argmax())
-        if over[i] > 0:
+        self.report_joints(*joint_excess(q, dq, self.q_low, self.q_high, self.dq_max), q, dq, tick)
+
+    def report_joints(self, i: int, j: int, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
+        """Trips for joint i past its position limits and joint j past its velocity limit (-1: none)."""
+        if i >= 0:
             self.trip(f"joint_limit:{self.names[i]}", float(q[i]), float(self.q_high[i] if q[i] > self.q_high[i] else self.q_low[i]),
                       self.reaction_of("joint_limit"), tick)
-        i = int(fast.argmax())
-        if fast[i] > 0:
-            self.trip(f"joint_velocity:{self.names[i]}", float(dq[i]), float(self.dq_max[i]), self.reaction_of("joint_velocity"), tick)
+        if j >= 0:
+            self.trip(f"joint_velocity:{self.names[j]}", float(dq[j]), float(self.dq_max[j]), self.reaction_of("joint_velocity"), tick)
 
-    def check_torque(self, tau: np.ndarray, tick: int) -> None:
-        """Commanded torque at the effort limit for torque_saturation_ticks ticks in a row."""
-        sat = np.greater_equal(np.abs(tau, out=self._tau_abs), self.tau_sat, out=self._sat)
-        streak = self.sat_streak
-        streak += 1
-        streak *= sat  # a streak survives only where saturated
-        i = int(streak.argmax())
-        if streak[i] >= self.cfg.torque_saturation_ticks:
+    def check_torque(self, cmd: JointCommand, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
+        """The command's torque under the motors' PD law at the measured state, at the effort
+        limit for torque_saturation_ticks ticks in a row."""
+        i = torque_streaks(cmd.q, q, cmd.kp, cmd.dq, dq, cmd.kd, cmd.tau_ff, self.tau_sat, self.sat_streak)
+        if self.sat_streak[i] >= self.cfg.torque_saturation_ticks:
             self.trip(f"torque_saturation:{self.names[i]}", float(self.sat_streak[i]), self.cfg.torque_saturation_ticks,
                       self.reaction_of("torque_saturation"), tick)
 

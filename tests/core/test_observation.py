@@ -61,9 +61,45 @@ def test_first_push_fills_history(h1):
 def test_last_action_is_clipped_raw_output(h1):
     c = dataclasses.replace(PolicyContract.for_robot(h1), action_clip=2.0)
     obs = Observer(c)
-    obs.record_action(np.full(19, 7.0, dtype=np.float32))
+    raw = np.full(19, 7.0, dtype=np.float32)
+    raw[4] = -0.5
+    assert ActionMap(c, h1).targets(raw, record_into=obs.last_action) is not None
     step = obs.one_step_obs(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(19), np.zeros(19))
-    assert np.all(step[-19:] == 2.0)
+    assert step[-19:][4] == -0.5 and np.all(np.delete(step[-19:], 4) == 2.0)
+
+
+def test_non_finite_action_gives_no_targets_and_is_not_recorded(h1):
+    c = PolicyContract.for_robot(h1)
+    obs, amap = Observer(c), ActionMap(c, h1)
+    for bad in (np.nan, np.inf):
+        raw = np.zeros(19, dtype=np.float32)
+        raw[7] = bad
+        assert amap.targets(raw, record_into=obs.last_action) is None
+        assert np.all(obs.last_action == 0.0)
+
+
+def test_observer_gathers_policy_joints_from_hardware_order(h1):
+    c = PolicyContract.for_robot(h1)
+    rng = np.random.default_rng(4)
+    perm = rng.permutation(19)  # hardware[perm[k]] is policy joint k
+    q, dq = rng.normal(size=19), rng.normal(size=19)
+    q_hw, dq_hw = np.empty(19), np.empty(19)
+    q_hw[perm], dq_hw[perm] = q, dq
+    args = (np.array([0.3, 0.1, -0.2], dtype=np.float32), rng.normal(size=3), rng.normal(size=3))
+    want = Observer(c).one_step_obs(*args, q, dq).copy()
+    assert np.array_equal(Observer(c, perm).one_step_obs(*args, q_hw, dq_hw), want)
+
+
+def test_non_finite_history_is_flagged_until_it_leaves_the_window(h1):
+    c = dataclasses.replace(PolicyContract.for_robot(h1), history_length=3)
+    obs, z = Observer(c), np.zeros(19)
+    cmd = np.zeros(3, dtype=np.float32)
+    obs.push(cmd, z[:3], z[:3], z, z)
+    assert obs.finite
+    bad = z.copy()
+    bad[2] = np.nan
+    flags = [obs.push(cmd, z[:3], z[:3], bad if k == 0 else z, z) is not None and obs.finite for k in range(5)]
+    assert flags == [False, False, False, True, True]  # the nan step stays in the 3-step history for 3 ticks
 
 
 def test_action_targets_clip_and_soft_limits(h1):

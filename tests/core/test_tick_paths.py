@@ -3,19 +3,22 @@ encoding, the observation ring, the safety checks' fused passes, MjData views of
 import copy
 import dataclasses
 import logging
+import math
 
 import numpy as np
 import pytest
 
 from pimd.contract import HeightGrid, PolicyContract
+from pimd.drivers.base import JointCommand
 from pimd.drivers.emulated import EmulatedDriver
 from pimd.drivers.emulator import Emulator
 from pimd.heights import GroundTruthHeights, HeightEncoder
 from pimd.kinematics import BaseHeight
-from pimd.observation import Observer
+from pimd.observation import Observer, projected_gravity
 from pimd.robot_config import load_robot_config
 from pimd.safety import Safety
 from pimd.terrain import TERRAIN_NAMES, make_terrain
+from pimd.tick_kernels import scan_state
 
 GRID = HeightGrid(nx=12, ny=8, length_x=1.6, length_y=1.0, offset=0.5, scale=5.0, clip=1.0)
 
@@ -94,7 +97,7 @@ def test_observation_ring_is_the_shifted_history(h1, order):
         else:
             plain = np.vstack([plain[1:], step])
         assert np.array_equal(flat, plain.reshape(-1)) and np.array_equal(obs.history, plain)
-        obs.record_action(rng.normal(size=19).astype(np.float32) * 200)
+        obs.last_action[:] = np.clip(rng.normal(size=19).astype(np.float32) * 200, -c.action_clip, c.action_clip)
 
 
 def test_check_finite_trips_on_nan_and_inf_only(h1):
@@ -129,19 +132,42 @@ def test_joint_checks_name_the_worst_joint_and_its_limit(h1, caplog):
     assert f"value {q[knee]:.4g} vs threshold {safety.q_high[knee]:.4g}" in caplog.text
 
 
+def pd_command(q_target, kp, dq_target=None, kd=None, tau_ff=None) -> JointCommand:
+    n = len(q_target)
+    z = np.zeros(n)
+    return JointCommand(q=np.asarray(q_target, float), dq=z if dq_target is None else dq_target, kp=kp,
+                        kd=z if kd is None else kd, tau_ff=z if tau_ff is None else tau_ff)
+
+
 def test_torque_streak_counts_consecutive_saturated_ticks(h1):
     safety = Safety(h1)
     n, need = len(h1.joint_names), safety.cfg.torque_saturation_ticks
+    q = np.zeros(n)
     tau = np.zeros(n)
     tau[2] = -safety.tau_sat[2]  # at the limit counts
+    sat, calm = pd_command(tau, np.ones(n)), pd_command(np.zeros(n), np.ones(n))
     for tick in range(need - 1):
-        safety.check_torque(tau, tick)
-    safety.check_torque(np.zeros(n), need)  # one unsaturated tick restarts the count
+        safety.check_torque(sat, q, q, tick)
+    safety.check_torque(calm, q, q, need)  # one unsaturated tick restarts the count
     assert safety.sat_streak.max() == 0
     for tick in range(need):
-        safety.check_torque(tau, need + 1 + tick)
+        safety.check_torque(sat, q, q, need + 1 + tick)
     assert [(t.monitor, t.value) for t in safety.trips] == [(f"torque_saturation:{h1.joint_names[2]}", float(need))]
     assert safety.trips[0].tick == 2 * need
+
+
+def test_torque_check_uses_the_motors_pd_law(h1):
+    safety, rng = Safety(h1), np.random.default_rng(5)
+    n = len(h1.joint_names)
+    for _ in range(50):
+        q, dq = rng.normal(size=n), rng.normal(size=n) * 5
+        cmd = pd_command(rng.normal(size=n), rng.uniform(0, 300, n), rng.normal(size=n), rng.uniform(0, 10, n),
+                         rng.normal(size=n) * 20)
+        tau = cmd.kp * (cmd.q - q) + cmd.kd * (cmd.dq - dq) + cmd.tau_ff
+        before = safety.sat_streak.copy()
+        safety.check_torque(cmd, q, dq, 0)
+        want = np.where(np.abs(tau) >= safety.tau_sat, before + 1, 0)
+        assert np.array_equal(safety.sat_streak, want)
 
 
 def test_copies_read_their_own_mujoco_data(h1):
@@ -166,3 +192,29 @@ def test_emulated_driver_reads_the_sample_taken_after_physics(h1):
     emu.step_tick()
     s = driver.read()
     assert s.seq == 1 and np.abs(s.q - emu.data.qpos[emu.qadr]).max() < 0.01 and driver.read() is None
+
+
+def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
+    safety, rng = Safety(h1), np.random.default_rng(6)
+    n = len(h1.joint_names)
+    for k in range(300):
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat) if k % 2 else 1.0  # unnormalised too: the formula is applied as is
+        q = rng.uniform(safety.q_low - 0.05, safety.q_high + 0.05)
+        dq = rng.normal(size=n) * safety.dq_max
+        for a in (quat, q, dq):
+            a.flags.writeable = False  # read-only state arrays (frombuffer views) are taken as they are
+        gravity = np.empty(3)
+        ok, tilt, i_lim, i_vel = scan_state(q, dq, quat, np.zeros(3), safety.q_low, safety.q_high, safety.dq_max, gravity)
+        assert ok and np.array_equal(gravity, projected_gravity(quat))
+        assert tilt == math.acos(min(1.0, max(-1.0, -gravity[2])))
+        over = np.maximum(safety.q_low - q, q - safety.q_high)
+        fast = np.abs(dq) - safety.dq_max
+        assert i_lim == (int(over.argmax()) if over.max() > 0 else -1)
+        assert i_vel == (int(fast.argmax()) if fast.max() > 0 else -1)
+    for part in range(4):
+        arrays = [np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), np.zeros(3)]
+        arrays[part][-1] = np.inf if part % 2 else np.nan
+        gravity = np.full(3, 7.0)
+        assert not scan_state(*arrays, safety.q_low, safety.q_high, safety.dq_max, gravity)[0]
+        assert np.all(gravity == 7.0)  # nothing written for a state that is not kept

@@ -1,0 +1,189 @@
+"""The control tick's arithmetic as compiled loops (numba), one call per step of the tick.
+
+Each numpy call inside the tick costs 1.5-3 us once the physics and the network have evicted
+the caches, and the tick needs ~55 of them; a compiled loop does one step's work in one call.
+The arithmetic is the numpy formulation's, in the same dtypes and order (no fast-math, no
+fused multiply-add), so results are bit-identical; tests/core/test_tick_paths.py checks that.
+
+Signatures are explicit: everything compiles at import (or loads from numba's cache, kept
+like __pycache__ beside this file or under NUMBA_CACHE_DIR), never in a tick. Arrays are
+float64 unless named otherwise; a driver handing over another dtype is a TypeError, which
+the loop turns into a damp."""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_T = numba.types
+# inputs are read-only types: numba then takes writable and read-only arrays (frombuffer views,
+# shared constants) alike, at no extra dispatch cost; outputs are writable
+_R8, _R4, _RI = (_T.Array(t, 1, "A", readonly=True) for t in (_T.float64, _T.float32, _T.intp))
+_F8, _F4 = _T.float64[:], _T.float32[:]
+
+
+def _compile(*signatures):
+    """Eager, cached where numba can write its cache, compiled per process where it cannot."""
+    def wrap(fn):
+        try:
+            return numba.njit(list(signatures), cache=True, nogil=True)(fn)
+        except RuntimeError:  # no writable cache location (read-only install, no home)
+            return numba.njit(list(signatures), cache=False, nogil=True)(fn)
+    return wrap
+
+
+@numba.njit(inline="always")
+def _finite(x) -> bool:
+    for v in x:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@numba.njit(inline="always")
+def _joint_excess(q, dq, q_low, q_high, dq_max):
+    i_lim, i_vel, worst_lim, worst_vel = -1, -1, 0.0, 0.0
+    for k in range(q.shape[0]):
+        e = max(q_low[k] - q[k], q[k] - q_high[k])
+        if e > worst_lim:
+            i_lim, worst_lim = k, e
+        e = abs(dq[k]) - dq_max[k]
+        if e > worst_vel:
+            i_vel, worst_vel = k, e
+    return i_lim, i_vel
+
+
+@_compile(_T.UniTuple(_T.intp, 2)(_R8, _R8, _R8, _R8, _R8))
+def joint_excess(q, dq, q_low, q_high, dq_max):
+    """(joint furthest past its position limits, joint furthest past its velocity limit), each -1
+    when none is past. Excess: max(q_low - q, q - q_high) and |dq| - dq_max, first on ties."""
+    return _joint_excess(q, dq, q_low, q_high, dq_max)
+
+
+@_compile(_T.Tuple((_T.boolean, _T.float64, _T.intp, _T.intp))(_R8, _R8, _R8, _R8, _R8, _R8, _R8, _F8))
+def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
+    """A state's checks in one pass: (all finite, tilt, joint_excess's two joints), with the
+    projected gravity R^T (0, 0, -1) written into `gravity`. Nothing is written, and
+    (False, nan, -1, -1) returned, when a value is not finite."""
+    if not (_finite(q) and _finite(dq) and _finite(quat_wxyz) and _finite(gyro)):
+        return False, np.nan, -1, -1
+    w, x, y, z = quat_wxyz[0], quat_wxyz[1], quat_wxyz[2], quat_wxyz[3]
+    gravity[0] = -2.0 * (x * z - w * y)
+    gravity[1] = -2.0 * (y * z + w * x)
+    gravity[2] = -(1.0 - 2.0 * (x * x + y * y))
+    c = -gravity[2]
+    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+    i_lim, i_vel = _joint_excess(q, dq, q_low, q_high, dq_max)
+    return True, math.acos(c), i_lim, i_vel
+
+
+@_compile(_T.boolean(_T.float32[:, ::1], _T.intp, _T.intp, _T.intp, _T.boolean, _RI, _R4, _R8, _R8, _R8, _R8, _RI,
+                     _R4, _R4, _T.Array(_T.float32, 2, "C", readonly=True)))
+def push_step(ring, k, window, H, fill, starts, command, gyro, gravity, q_hw, dq_hw, idx, default, last_action,
+              scale_bounds):
+    """One observation step into ring rows k and k + H (every row when `fill`): commands, angular
+    velocity, gravity, q - default, dq (gathered by `idx` from hardware order), last action at
+    `starts`, then scaled and clipped in float32 (`scale_bounds` rows: scale, low, high). Returns
+    whether the H rows from `window` on (the history the policy sees) are all finite."""
+    scale, low, high = scale_bounds[0], scale_bounds[1], scale_bounds[2]
+    s = ring[k]
+    c0, g0, p0, q0, d0, a0 = starts[0], starts[1], starts[2], starts[3], starts[4], starts[5]
+    for i in range(3):
+        s[c0 + i] = command[i]
+        s[g0 + i] = gyro[i]
+        s[p0 + i] = gravity[i]
+    for i in range(idx.shape[0]):
+        j = idx[i]
+        s[q0 + i] = q_hw[j] - default[i]  # in float64, then stored as float32 (numpy's casting)
+        s[d0 + i] = dq_hw[j]
+        s[a0 + i] = last_action[i]
+    for i in range(s.shape[0]):
+        v = s[i] * scale[i]
+        if v < low[i]:  # comparisons: a nan stays nan, as through np.maximum/np.minimum
+            v = low[i]
+        if v > high[i]:
+            v = high[i]
+        s[i] = v
+    if fill:
+        for r in range(ring.shape[0]):
+            if r != k:
+                ring[r] = s
+    else:
+        ring[k + H] = s
+    for r in range(window, window + H):
+        for v in ring[r]:
+            if not np.isfinite(v):
+                return False
+    return True
+
+
+@_compile(_T.void(_R8, _T.float64, _T.float64, _T.float64, _T.float64, _F4),
+          _T.void(_R4, _T.float64, _T.float64, _T.float64, _T.float64, _F4))
+def encode_heights(terrain_z, base_z, offset, clip, scale, out):
+    """clip(z - base_z - offset, +-clip) * scale in float64, stored as float32."""
+    for i in range(terrain_z.shape[0]):
+        r = np.float64(terrain_z[i]) - base_z
+        r -= offset
+        if r < -clip:
+            r = -clip
+        if r > clip:
+            r = clip
+        out[i] = r * scale
+
+
+@_compile(_T.boolean(_R4, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8),
+          _T.boolean(_R8, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8))
+def action_targets(raw, clip, last_action, scale, default, lower, upper, out):
+    """False (nothing written) if an action is not finite. Else the clipped action into
+    `last_action` (float32) and the joint targets default + scale * clip(a) inside [lower, upper]
+    into `out`. The clip runs in float64: rounding is monotone, so storing the float64 clip of a
+    float32 value gives the float32 clip against float32 bounds."""
+    for v in raw:
+        if not np.isfinite(v):
+            return False
+    for i in range(raw.shape[0]):
+        t = min(max(np.float64(raw[i]), -clip), clip)
+        last_action[i] = t
+        t = t * scale[i]
+        t = t + default[i]
+        out[i] = min(max(t, lower[i]), upper[i])
+    return True
+
+
+@_compile(_T.intp(_R8, _R8, _R8, _R8, _R8, _R8, _R8, _R8, _T.int64[::1]))
+def torque_streaks(q_cmd, q, kp, dq_cmd, dq, kd, tau_ff, tau_sat, streak):
+    """The motors' PD law kp (q_cmd - q) + kd (dq_cmd - dq) + tau_ff per joint; a joint's streak
+    grows while |tau| >= tau_sat and is 0 otherwise. Returns the joint with the longest streak."""
+    best = 0
+    for i in range(q.shape[0]):
+        tau = (q_cmd[i] - q[i]) * kp[i]
+        tau += (dq_cmd[i] - dq[i]) * kd[i]
+        tau += tau_ff[i]
+        streak[i] = streak[i] + 1 if abs(tau) >= tau_sat[i] else 0
+        if streak[i] > streak[best]:
+            best = i
+    return best
+
+
+@_compile(_T.void(_F8, _R8, _R8, _RI))
+def load_qpos(qpos, quat_wxyz, q, qadr):
+    """The free joint's orientation and the joint positions into MjData.qpos."""
+    for i in range(4):
+        qpos[3 + i] = quat_wxyz[i]
+    for i in range(q.shape[0]):
+        qpos[qadr[i]] = q[i]
+
+
+@_compile(_T.float64(_R8, _R8, _RI, _R8))
+def lowest_box_corner(geom_xmat, geom_xpos, geoms, half):
+    """Lowest world z of the boxes' corners: centre z - sum_i |R[2, i]| * half_i per box."""
+    low = np.inf
+    for k in range(geoms.shape[0]):
+        g = geoms[k]
+        r = 9 * g + 6
+        z = geom_xpos[3 * g + 2] - (abs(geom_xmat[r]) * half[3 * k] + abs(geom_xmat[r + 1]) * half[3 * k + 1]
+                                    + abs(geom_xmat[r + 2]) * half[3 * k + 2])
+        if z < low:
+            low = z
+    return low
