@@ -13,10 +13,19 @@ from pimd.tick_kernels import load_qpos, lowest_box_corner
 
 class BaseHeight:
     def __init__(self, robot: RobotConfig, hardware: tuple[str, ...]):
-        self.model = load_spec(robot.model_path).compile()
-        self.data = mujoco.MjData(self.model)
-        m = self.model
-        self.qadr = qpos_addresses(m, hardware, f"{robot.model_path}: model")
+        spec = load_spec(robot.model_path)
+        full = spec.compile()
+        qpos_addresses(full, hardware, f"{robot.model_path}: model")  # every hardware joint is in the model
+        # Only the chains from the base to the feet move the soles: the rest (torso, arms, head)
+        # is cut off, which halves mj_kinematics.
+        for name in _off_the_leg_chains(full, robot.model.foot_bodies, f"{robot.model_path}: model"):
+            spec.delete(spec.body(name))
+        self.model = m = spec.compile()
+        self.data = mujoco.MjData(m)
+        legs = [name for name in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)
+                                  if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE) if name in hardware]
+        self.hw_idx = np.array([hardware.index(j) for j in legs], dtype=np.intp)  # legs[k] is hardware[hw_idx[k]]
+        self.qadr = qpos_addresses(m, legs, f"{robot.model_path}: model")
         feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies]
         # Box soles only: their 8 corners bound the foot from below.
         self.geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in feet
@@ -43,6 +52,20 @@ class BaseHeight:
 
     def __call__(self, q: np.ndarray, quat_wxyz: np.ndarray) -> float:
         qpos = self._qpos
-        load_qpos(qpos, quat_wxyz, q, self.qadr)
+        load_qpos(qpos, quat_wxyz, q, self.hw_idx, self.qadr)
         mujoco.mj_kinematics(self.model, self.data)
         return float(qpos[2]) - lowest_box_corner(self._xmat, self._xpos, self.geoms, self._half)
+
+
+def _off_the_leg_chains(model: mujoco.MjModel, foot_bodies, where: str) -> list[str]:
+    """Bodies that hang directly off a base -> foot chain without being on one."""
+    chain = set()
+    for foot in foot_bodies:
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, foot)
+        if b < 0:
+            raise ConfigError(f"{where} has no foot body '{foot}'")
+        while b > 0:
+            chain.add(b)
+            b = model.body_parentid[b]
+    return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(1, model.nbody)
+            if b not in chain and model.body_parentid[b] in chain]

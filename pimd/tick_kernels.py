@@ -166,13 +166,13 @@ def torque_streaks(q_cmd, q, kp, dq_cmd, dq, kd, tau_ff, tau_sat, streak):
     return best
 
 
-@_compile(_T.void(_F8, _R8, _R8, _RI))
-def load_qpos(qpos, quat_wxyz, q, qadr):
-    """The free joint's orientation and the joint positions into MjData.qpos."""
+@_compile(_T.void(_F8, _R8, _R8, _RI, _RI))
+def load_qpos(qpos, quat_wxyz, q, idx, qadr):
+    """The free joint's orientation and the joint positions q[idx] into MjData.qpos[qadr]."""
     for i in range(4):
         qpos[3 + i] = quat_wxyz[i]
-    for i in range(q.shape[0]):
-        qpos[qadr[i]] = q[i]
+    for i in range(idx.shape[0]):
+        qpos[qadr[i]] = q[idx[i]]
 
 
 @_compile(_T.float64(_R8, _R8, _RI, _R8))

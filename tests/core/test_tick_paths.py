@@ -5,6 +5,7 @@ import dataclasses
 import logging
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -218,3 +219,24 @@ def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
         gravity = np.full(3, 7.0)
         assert not scan_state(*arrays, safety.q_low, safety.q_high, safety.dq_max, gravity)[0]
         assert np.all(gravity == 7.0)  # nothing written for a state that is not kept
+
+
+@pytest.mark.parametrize("robot_name", ["h1", "gr1"])
+def test_base_height_on_the_leg_chains_is_the_full_models(robot_name):
+    robot = load_robot_config(robot_name)
+    bh = BaseHeight(robot, robot.joint_names)
+    full = mujoco.MjModel.from_xml_path(str(robot.model_path))
+    data = mujoco.MjData(full)
+    assert bh.model.nbody < full.nbody
+    adr = [full.jnt_qposadr[mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in robot.joint_names]
+    feet = {mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies}
+    soles = [g for g in range(full.ngeom) if full.geom_bodyid[g] in feet and full.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.uniform(-0.4, 0.4, len(robot.joint_names))
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        data.qpos[3:7], data.qpos[adr] = quat, q
+        mujoco.mj_kinematics(full, data)
+        low = min(data.geom_xpos[g, 2] - np.abs(data.geom_xmat[g].reshape(3, 3)[2]) @ full.geom_size[g] for g in soles)
+        assert bh(q, quat) == pytest.approx(data.qpos[2] - low, abs=1e-12)
