@@ -24,6 +24,9 @@ def parser() -> OneLineParser:
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--transport", help="h1: zenoh (default); gr1: fsa-udp (default) or can")
     p.add_argument("--terrain", default="flat")
+    p.add_argument("--lidar", choices=("auto", "off"), default="auto",
+                   help="serve the simulated Mid-360 (auto: when the robot config has a LiDAR mount; "
+                        "the terrain then stands in a hall, whose walls the odometry needs)")
     p.add_argument("--duration", type=float, default=3600.0, help="seconds to serve")
     p.add_argument("--write-endpoints", metavar="FILE", help="write the connection settings served here")
     p.add_argument("--summary", metavar="FILE", help="write ground truth and counters as JSON at exit")
@@ -39,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
         from pimd.drivers.emulator import Emulator
+        from pimd.drivers.lidar_face import LidarFace
         from pimd.drivers.wire_emulator import serve, write_endpoints
+        from pimd.perception.scripted_motion import hall
         from pimd.terrain import make_terrain
 
         robot = load_robot_config(args.robot, args.variant)
@@ -48,12 +53,18 @@ def main(argv: list[str] | None = None) -> int:
         if transport not in faces:
             raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(faces)})")
         terrain = make_terrain(args.terrain)
+        with_lidar = args.lidar == "auto" and robot.lidar is not None
+        if with_lidar:
+            terrain = hall(terrain)
         module, factory = faces[transport].split(":")
         face = getattr(importlib.import_module(module), factory)(robot, args)
         # a face whose robot model differs from the config's (GR-1: closed-chain ankles) builds it
         make_emulator = getattr(face, "make_emulator", None)
         emulator = make_emulator(terrain) if make_emulator is not None else Emulator(robot, terrain)
         endpoints = face.open()
+        lidar = LidarFace(robot, emulator) if with_lidar else None
+        if lidar is not None:
+            endpoints["lidar"] = lidar.open()
         if args.write_endpoints:
             write_endpoints(args.write_endpoints, robot.robot, transport, endpoints)
         print(f"pimd-emulate: {robot.robot} over {transport}: {json.dumps(endpoints)}", file=sys.stderr, flush=True)
@@ -63,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    result = serve(emulator, face, args.duration, stop=stop)
+    result = serve(emulator, face, args.duration, stop=stop, lidar=lidar)
     if args.summary:
         with open(args.summary, "w") as f:
             json.dump(result, f)

@@ -49,9 +49,9 @@ def write_endpoints(path: str | Path, robot: str, transport: str, endpoints: dic
 
 
 def serve(emulator: Emulator, face: WireFace, duration_s: float, steps_per_publish: int = 2,
-          stop: threading.Event | None = None) -> dict:
+          stop: threading.Event | None = None, lidar=None) -> dict:
     """Run the robot in real time for `duration_s` (or until `stop`); returns the face's stats
-    and ground truth."""
+    and ground truth. `lidar` (a LidarFace, opened) scans and sends after each step."""
     stop = stop or threading.Event()
     dt = emulator.cfg.physics_dt * steps_per_publish
     deadline = time.monotonic()
@@ -68,6 +68,8 @@ def serve(emulator: Emulator, face: WireFace, duration_s: float, steps_per_publi
                 commands += 1
             emulator.step(steps_per_publish)
             face.publish(emulator.state(time.monotonic()))
+            if lidar is not None:
+                lidar.tick()
             if not emulator.hoist.attached:
                 min_height = min(min_height, emulator.base_height_above_terrain())
                 max_tilt = max(max_tilt, emulator.tilt())
@@ -80,6 +82,8 @@ def serve(emulator: Emulator, face: WireFace, duration_s: float, steps_per_publi
                 deadline = time.monotonic()
     finally:
         face.close()
+        if lidar is not None:
+            lidar.close()
     return {
         "commands": commands,
         "late": late,
@@ -89,4 +93,5 @@ def serve(emulator: Emulator, face: WireFace, duration_s: float, steps_per_publi
         "max_tilt": round(max_tilt, 4),
         "distance_x": round(float(emulator.base_pos[0]) - start_x, 4),
         **face.stats(),
+        **(lidar.stats() if lidar is not None else {}),
     }

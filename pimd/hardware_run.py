@@ -57,7 +57,9 @@ def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | Non
     if transport not in known:
         raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(known)})")
     module, factory = known[transport].split(":")
-    return getattr(importlib.import_module(module), factory)(robot, endpoints)
+    # the 'lidar' object is the perception process's (lidar_endpoints), not the driver's
+    own = None if endpoints is None else {k: v for k, v in endpoints.items() if k != "lidar"}
+    return getattr(importlib.import_module(module), factory)(robot, own)
 
 
 def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *, endpoints: str | None,
@@ -88,7 +90,7 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
     ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
     try:
         asyncio.run(loop.run(ticks, on_tick))
-    finally:
+        return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)
+    finally:  # after the summary: the perception process's figures are read from it
         if perception is not None:
             perception.close()
-    return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)

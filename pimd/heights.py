@@ -25,15 +25,17 @@ class HeightSample:
 
 class HeightEncoder:
     """`HeightGrid.encode` with the same float64 arithmetic in the same order, compiled: this runs
-    every control tick. Returns a new float32 array (the policy and the recorder keep it)."""
+    every control tick. Returns a new float32 array (the policy and the recorder keep it) and sets
+    `finite`."""
 
     def __init__(self, grid: HeightGrid):
         self.n, self.offset, self.clip, self.scale = grid.size, float(grid.offset), float(grid.clip), float(grid.scale)
+        self.finite = True  # the last call's heights (and base z) are all finite
 
     def __call__(self, terrain_z: np.ndarray, base_z: float) -> np.ndarray:
         out = np.empty(self.n, dtype=np.float32)
         z = terrain_z if terrain_z.dtype in _HEIGHT_DTYPES else np.asarray(terrain_z, dtype=np.float64)
-        encode_heights(z, float(base_z), self.offset, self.clip, self.scale, out)
+        self.finite = encode_heights(z, float(base_z), self.offset, self.clip, self.scale, out)
         return out
 
 
@@ -51,6 +53,9 @@ class GroundTruthHeights:
         self._grid = np.vstack([self.points.T, np.ones(len(self.points))])
         self._floor = np.zeros(len(self.points))
         self._floor.flags.writeable = False  # every flat-terrain sample shares it
+
+    def stats(self) -> dict:
+        return {"source": "ground-truth"}
 
     def sample(self) -> HeightSample:
         pos, quat = self.pose()

@@ -40,6 +40,8 @@ class Clock(Protocol):
 class HeightSource(Protocol):
     def sample(self) -> HeightSample: ...
 
+    def stats(self) -> dict: ...
+
 
 @dataclass
 class TickTimes:
@@ -76,6 +78,11 @@ class ControlLoop:
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
         self.last_heights: np.ndarray | None = None  # what the policy saw (recorder)
+        # A perceptive policy walks only once its height source has given one usable sample;
+        # until then (the map still building in hold: gravity alignment, first frames) a stale
+        # or empty map is not a fault, and a walk request is refused.
+        self.heights_ready = heights is None
+        self._waiting_logged = -1e9
         self.record_times = False  # benchmarks: keep per-tick compute times
         self.started_at = 0.0
         self.stop_requested = False
@@ -91,6 +98,9 @@ class ControlLoop:
             return self.modes.request(name, self.clock.now()) or cleared
         if name in ("stand", "walk") and self.safety.latched is not None:
             log.warning("request '%s' refused: %s is latched until an operator reset", name, self.safety.latched.monitor)
+            return False
+        if name == "walk" and not self.heights_ready:
+            log.warning("request 'walk' refused: no usable terrain heights yet (the perception map is still building)")
             return False
         return self.modes.request(name, self.clock.now())
 
@@ -163,9 +173,15 @@ class ControlLoop:
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
-            safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
             heights = self._encode_heights(h.z, h.base_z)
             self.last_heights = heights
+            finite = self._encode_heights.finite
+            if not self.heights_ready:
+                self._await_heights(h, finite)
+            else:
+                safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
+                if not finite:  # a broken height source: no step on it (a stop, as for stale heights)
+                    obs_ok = safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid")
         if mode != Mode.WALK or not obs_ok:
             return None, 0.0
         t0 = time.perf_counter()
@@ -175,6 +191,16 @@ class ControlLoop:
         if targets is None:
             safety.check_finite("action", raw, ticks)
         return targets, t_inf
+
+    def _await_heights(self, h: HeightSample, finite: bool) -> None:
+        cfg, now = self.safety.cfg, self.clock.now()
+        if finite and h.age_s <= cfg.perception_max_age_s and h.valid_fraction >= cfg.perception_min_valid:
+            self.heights_ready = True
+            log.info("terrain heights ready (age %.3f s, valid %.2f): walking allowed", h.age_s, h.valid_fraction)
+        elif now - self._waiting_logged >= 5.0:
+            self._waiting_logged = now
+            log.warning("waiting for usable terrain heights (age %.3g s, valid %.2f): walk requests are refused",
+                        h.age_s, h.valid_fraction)
 
     # --- running ----------------------------------------------------------------
     async def run(self, ticks: int | None, on_tick=None) -> None:

@@ -70,11 +70,12 @@ class Safety:
         if age > self.cfg.state_timeout_s:
             self.trip("state_stale", age, self.cfg.state_timeout_s, self.reaction_of("state_stale"), tick)
 
-    def check_finite(self, name: str, values: np.ndarray, tick: int) -> bool:
+    def check_finite(self, name: str, values: np.ndarray, tick: int, monitor: str = "nan") -> bool:
+        """A trip 'nan_<name>' (the count of non-finite values) with `monitor`'s reaction."""
         finite = np.isfinite(values)
         if finite.all():
             return True
-        self.trip(f"nan_{name}", int(finite.size - np.count_nonzero(finite)), 0, self.reaction_of("nan"), tick)
+        self.trip(f"nan_{name}", int(finite.size - np.count_nonzero(finite)), 0, self.reaction_of(monitor), tick)
         return False
 
     def check_tilt(self, tilt_rad: float, tick: int) -> None:

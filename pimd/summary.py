@@ -25,6 +25,7 @@ def summarize(loop: ControlLoop, terrain: str | None, *, fell: bool = False, bas
         "modes": [{"t": round(t - loop.started_at, 3), "mode": m, "why": w} for t, m, w in loop.modes.history],
         "trips": [str(t) for t in loop.safety.trips],
         "driver": loop.driver.stats(),
+        "heights": None if loop.heights is None else loop.heights.stats(),  # None: a blind policy
         "stopped_by_signal": loop.stop_requested,
         **extra,
     }

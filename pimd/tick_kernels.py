@@ -118,11 +118,14 @@ def push_step(ring, k, window, H, fill, starts, command, gyro, gravity, q_hw, dq
     return True
 
 
-@_compile(_T.void(_R8, _T.float64, _T.float64, _T.float64, _T.float64, _F4),
-          _T.void(_R4, _T.float64, _T.float64, _T.float64, _T.float64, _F4))
+@_compile(_T.boolean(_R8, _T.float64, _T.float64, _T.float64, _T.float64, _F4),
+          _T.boolean(_R4, _T.float64, _T.float64, _T.float64, _T.float64, _F4))
 def encode_heights(terrain_z, base_z, offset, clip, scale, out):
-    """clip(z - base_z - offset, +-clip) * scale in float64, stored as float32."""
+    """clip(z - base_z - offset, +-clip) * scale in float64, stored as float32. Returns whether
+    every height is finite (a nan stays nan through the clip)."""
+    finite = np.isfinite(base_z)
     for i in range(terrain_z.shape[0]):
+        finite &= np.isfinite(terrain_z[i])
         r = np.float64(terrain_z[i]) - base_z
         r -= offset
         if r < -clip:
@@ -130,6 +133,7 @@ def encode_heights(terrain_z, base_z, offset, clip, scale, out):
         if r > clip:
             r = clip
         out[i] = r * scale
+    return finite
 
 
 @_compile(_T.boolean(_R4, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8),

@@ -392,7 +392,7 @@ class PerceptionPipeline:
         return h
 
     def stats(self) -> dict:
-        out: dict = {"samples": self.samples}
+        out: dict = {"source": "perception", "samples": self.samples}
         if self.core is not None:
             out.update(self.core.stats())
             out["assembler_empty_frames"] = self.assembler.empty_frames

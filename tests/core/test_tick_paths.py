@@ -74,8 +74,12 @@ def test_height_encoder_is_the_grids_encode(dtype):
         base = float(rng.normal())
         got, want = enc(z, base), GRID.encode(z, base)
         assert got.dtype == want.dtype == np.float32 and np.array_equal(got, want)
+        assert enc.finite
     z[5] = np.nan
-    assert np.array_equal(enc(z, 0.2), GRID.encode(z, 0.2), equal_nan=True)
+    assert np.array_equal(enc(z, 0.2), GRID.encode(z, 0.2), equal_nan=True) and not enc.finite
+    z[5] = 0.0
+    enc(z, np.inf)
+    assert not enc.finite
 
 
 @pytest.mark.parametrize("order", ["newest_first", "newest_last"])

@@ -92,6 +92,7 @@ class Harness:
                                                             lambda: (emu.base_pos, emu.base_quat)))
         self.loop = ControlLoop(robot, self.driver, self.policy, self.clock, self.heights)
         self.loop.modes.enter(Mode.HOLD, 0.0, "standing snapshot")
+        self.loop.heights_ready = True  # a robot that stood this long has its heights flowing
         self.velocity = np.array(velocity)
         self.loop.set_velocity(*velocity)
         if phase == Mode.WALK:

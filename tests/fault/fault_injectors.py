@@ -118,6 +118,9 @@ class FaultyHeights:
     def clear(self) -> None:
         self.age_s = self.valid_fraction = self.pose_jump_m = None
 
+    def stats(self) -> dict:
+        return self.inner.stats()
+
     def sample(self) -> HeightSample:
         h = self.inner.sample()
         return HeightSample(z=h.z, base_z=h.base_z,
