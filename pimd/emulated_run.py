@@ -27,7 +27,8 @@ WALK_AFTER_RELEASE_S = 0.5
 
 @dataclass
 class Operator:
-    """Scripted operator: stand after PASSIVE_S, walk once the hoist has let go."""
+    """Scripted operator: stand after PASSIVE_S, walk once the hoist has let go and the policy's
+    terrain heights are usable."""
 
     emulator: Emulator
     walk: bool = True  # False: only watch the hoist, a Sequence gives the requests
@@ -42,7 +43,7 @@ class Operator:
         if self.released_at is None and not self.emulator.hoist.attached:
             self.released_at = t
         if (self.walk and not self.asked_walk and mode == Mode.HOLD and self.released_at is not None
-                and t - self.released_at >= WALK_AFTER_RELEASE_S):
+                and t - self.released_at >= WALK_AFTER_RELEASE_S and loop.heights_ready):
             self.asked_walk = True
             loop.request("walk")
 
