@@ -1,8 +1,9 @@
 """Robot-centred elevation map in the gravity-aligned map frame (the method of Miki et al.
 2022 on the CPU): per-cell 1-D Kalman fusion of height and variance, distance-dependent point
 noise, a Mahalanobis outlier gate, variance growth with time, shifts by whole cells as the
-robot moves, drift compensation, ground-point filtering. Every step is a vectorised numpy
-reduction over the points of one frame (np.bincount per cell); no per-point Python loop.
+robot moves, drift compensation, ground-point filtering. The passes over a frame's points and
+the cells they hit are compiled kernels (pimd.perception.map_kernels): one loop each where a
+run of numpy reductions per cell was, with the same arithmetic; the medians stay numpy calls.
 
 Layers (n x n, row = x index, column = y index, cell (i, j) centred at
 origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time, and
@@ -13,6 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from pimd.perception.map_kernels import (cell_measurements, extend_bounds, face_points, face_residuals, fade_faces,
+                                         fuse_cells, select_points, shift_cells)
 
 
 @dataclass(frozen=True)
@@ -111,15 +115,11 @@ class ElevationMap:
             self.face_n[:] = 0.0
             self.bounds[:] = np.nan
             return
-        # each layer moved by slicing into a kept-clear copy (np.roll and masking cost twice this)
-        n, (a, b) = self.n, (int(d[0]), int(d[1]))
-        src = (slice(max(a, 0), n + min(a, 0)), slice(max(b, 0), n + min(b, 0)))
-        dst = (slice(max(-a, 0), n + min(-a, 0)), slice(max(-b, 0), n + min(-b, 0)))
+        # each layer moved in place (slicing into a kept-clear copy costs three passes)
+        n, a, b = self.n, int(d[0]), int(d[1])
         for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf),
                              (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0), (self.bounds, np.nan)):
-            kept = layer[(..., *src)].copy()
-            layer.fill(empty)
-            layer[(..., *dst)] = kept
+            shift_cells(layer.reshape(-1, n * n), n, a, b, empty)
 
     def seed(self, xy_min: np.ndarray, xy_max: np.ndarray, z: float, variance: float, t: float) -> None:
         """Give the invalid cells inside the rectangle the height z with `variance` (a prior)."""
@@ -145,61 +145,34 @@ class ElevationMap:
         st = MapUpdateStats(points_in=len(points_m))
         self.age(t)
         pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-        rel = pts - sensor_m
-        rng = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-        finite = np.isfinite(rng)  # NaN or inf in any coordinate
-        st.nonfinite_points = int(len(pts) - np.count_nonzero(finite))
+        sensor = np.asarray(sensor_m, dtype=np.float64).reshape(3)
         o = self.origin
-        ix = np.floor((pts[:, 0] - o[0]) / self.res)
-        iy = np.floor((pts[:, 1] - o[1]) / self.res)
-        with np.errstate(invalid="ignore"):
-            keep = (finite & (rng >= c.min_range_m) & (rel[:, 0] ** 2 + rel[:, 1] ** 2 >= c.min_xy_distance_m ** 2)
-                    & (rel[:, 2] <= -c.ground_below_sensor_m) & (ix >= 0) & (ix < self.n) & (iy >= 0) & (iy < self.n))
-        if not keep.any():
+        buf, cell, kept, st.nonfinite_points = select_points(
+            pts, sensor, o[0], o[1], self.res, self.n, c.min_range_m, c.min_xy_distance_m ** 2,
+            -c.ground_below_sensor_m, c.noise_const_m, c.noise_per_m)
+        if kept == 0:
             return st
-        z = pts[keep, 2]
-        xy = pts[keep, :2]
-        uv = np.stack([(xy[:, 0] - o[0]) / self.res - ix[keep], (xy[:, 1] - o[1]) / self.res - iy[keep]], axis=1)
-        cell = (ix[keep] * self.n + iy[keep]).astype(np.int64)
-        vp = (c.noise_const_m + c.noise_per_m * rng[keep]) ** 2
+        x, y, z, u, v, vp = buf[:, :kept]
+        cell = cell[:kept]
         nn = self.n * self.n
         # points on vertical faces (stair risers) are not the cell's surface: a cell whose points
         # span more than vertical_spread keeps only those near its lowest and highest (the treads)
-        lo = np.full(nn, np.inf)
-        hi = np.full(nn, -np.inf)
-        np.minimum.at(lo, cell, z)
-        np.maximum.at(hi, cell, z)
-        lo_p, hi_p = lo[cell], hi[cell]
-        face = ((hi_p - lo_p > c.vertical_spread_m) & (z > lo_p + c.vertical_band_m) & (z < hi_p - c.vertical_band_m))
-        if face.any():
-            self._face_shift(cell[face], xy[face], st)
-        seen = np.zeros(nn, dtype=bool)  # the face memory of cells in view fades; out of view it stays
-        seen[cell] = True
-        for layer in (self.face_n, self.face_x, self.face_y):
-            layer.ravel()[seen] *= c.face_decay
-        if face.any():
-            st.face_points = int(np.count_nonzero(face))
-            fc = cell[face]
-            self.face_n.ravel()[:] += np.bincount(fc, minlength=nn)
-            self.face_x.ravel()[:] += np.bincount(fc, xy[face, 0], nn)
-            self.face_y.ravel()[:] += np.bincount(fc, xy[face, 1], nn)
-            z, cell, vp, uv = z[~face], cell[~face], vp[~face], uv[~face]
-        st.points_used = len(z)
+        face, st.face_points = face_points(z, cell, nn, c.vertical_spread_m, c.vertical_band_m)
+        if st.face_points:
+            self._face_shift(cell, x, y, face, st)
+        # the face memory of cells in view fades; out of view it stays
+        fade_faces(cell, x, y, face, st.face_points, c.face_decay, self.face_n.ravel(), self.face_x.ravel(),
+                   self.face_y.ravel())
+        st.points_used = kept - st.face_points
         elev, var = self.elevation.ravel(), self.variance.ravel()
 
         # this frame's measurement per cell: weighted mean; its variance is the mean's plus the
         # spread of the cell's points (a cell across a stair edge measures a mix, uncertainly)
-        w = 1.0 / vp
-        wsum = np.bincount(cell, w, nn)
-        upd = upd_mask = wsum > 0
-        ws = wsum[upd]
-        zm = np.bincount(cell, w * z, nn)[upd] / ws
-        spread = np.maximum(np.bincount(cell, w * z * z, nn)[upd] / ws - zm * zm, 0.0)
-        vm = 1.0 / ws + spread
+        idx, zm, vm, has_points = cell_measurements(cell, z, vp, face, nn)
 
         # drift: the median over confident cells of (measurement - map), loosely gated
-        h, vc = elev[upd], var[upd]
-        moved = self._drift_from is None or np.linalg.norm(sensor_m - self._drift_from) >= c.drift_min_motion_m
+        h, vc = elev[idx], var[idx]
+        moved = self._drift_from is None or np.linalg.norm(sensor - self._drift_from) >= c.drift_min_motion_m
         if moved:
             conf = (vc <= c.drift_cell_variance) & (np.abs(zm - h) <= c.drift_gate_m)
             if np.count_nonzero(conf) >= c.drift_min_cells:
@@ -207,88 +180,46 @@ class ElevationMap:
                 elev += st.drift_m
                 h = h + st.drift_m
                 self.drift_total_m += st.drift_m
-                self._drift_from = np.array(sensor_m, dtype=float)
+                self._drift_from = sensor.copy()
 
         # outlier gate per cell on the innovation; a gated cell grows uncertain instead, so a
-        # lasting change is taken over once it exceeds max_variance
-        fresh = vc > c.max_variance  # invalid cells (too uncertain, never seen) restart from the measurement
-        with np.errstate(invalid="ignore"):
-            outlier = ~fresh & ((zm - h) ** 2 > c.mahalanobis ** 2 * (vc + vm))
-        st.outlier_cells = int(np.count_nonzero(outlier))
-        idx = np.flatnonzero(upd)
-        var[idx[outlier]] += c.outlier_variance
-        ok = ~outlier
-        idx, zm, vm, vc, h, fresh = idx[ok], zm[ok], vm[ok], vc[ok], h[ok], fresh[ok]
-        vk = np.where(fresh, 1.0, vc)
-        gain = np.where(fresh, 1.0, vk / (vk + vm))
-        elev[idx] = h + gain * (zm - h)
-        var[idx] = np.maximum(np.where(fresh, vm, vk * vm / (vk + vm)), c.min_variance)
-        self._extend_bounds(cell, uv, idx, fresh, upd_mask, sensor_m)
-        upd = idx
-        self.time.ravel()[upd] = t
-        st.cells_updated = len(upd)
+        # lasting change is taken over once it exceeds max_variance. Invalid cells (too
+        # uncertain, never seen) restart from the measurement.
+        fused, fresh, st.outlier_cells = fuse_cells(idx, zm, vm, h, vc, elev, var, self.time.ravel(), t,
+                                                    c.max_variance, c.mahalanobis ** 2, c.outlier_variance,
+                                                    c.min_variance)
+        self._extend_bounds(cell, u, v, face, fused, fresh, has_points, sensor)
+        st.cells_updated = len(fused)
         self.frames += 1
         return st
 
-    def _extend_bounds(self, cell: np.ndarray, uv: np.ndarray, fused: np.ndarray, fresh: np.ndarray,
-                       has_points: np.ndarray, sensor_m: np.ndarray) -> None:
-        """The fused cells' point extent grows by this frame's points; restarted cells take it
-        anew. Per cell, not per point: the far side's pull-back (extent_noise_std) uses the ray
-        to the cell's centre, and only where the next cell on that side got no points (inside a
-        surface the points run on into it)."""
-        n, nn = self.n, self.n * self.n
-        lo = np.full((2, nn), np.inf)
-        hi = np.full((2, nn), -np.inf)
-        for k in (0, 1):
-            np.minimum.at(lo[k], cell, uv[:, k])
-            np.maximum.at(hi[k], cell, uv[:, k])
-        new = np.stack([lo[0, fused], hi[0, fused], lo[1, fused], hi[1, fused]])
-        c = self.cfg
-        if c.extent_noise_std > 0.0:
-            # cells whose next cell away from the sensor (along x, along y) got no points and
-            # holds none from before (a shadow): few
-            s = (sensor_m[:2] - self.origin) / self.res  # the sensor in cell units
-            si, sj = (int(np.clip(np.floor(v), 0, n - 1)) for v in s)
-            has = (has_points | (self.variance.ravel() <= c.max_variance)).reshape(n, n)  # or valid: not an end
-            open_ = np.ones((2, n, n), dtype=bool)
-            open_[0, si:-1] = ~has[si + 1:]
-            open_[0, 1:si] = ~has[:si - 1]
-            open_[1, :, sj:-1] = ~has[:, sj + 1:]
-            open_[1, :, 1:sj] = ~has[:, :sj - 1]
-            ox, oy = open_[0].ravel()[fused], open_[1].ravel()[fused]
-            sel = np.flatnonzero(ox | oy)
-            f = fused[sel]
-            i, j = f // n, f % n
-            d = np.stack([i + 0.5 - s[0], j + 0.5 - s[1]])
-            rng = np.sqrt((d[0] * d[0] + d[1] * d[1]) * self.res ** 2 + (self.elevation.ravel()[f] - sensor_m[2]) ** 2)
-            back = c.extent_noise_std * (c.noise_const_m + c.noise_per_m * rng) / rng  # per cell unit of ray
-            for k, o in enumerate((ox[sel], oy[sel])):
-                pull = np.where(o, back * np.abs(d[k]), 0.0)
-                far = d[k] > 0  # the far side is u1 (v1) beyond the sensor along the axis, else u0 (v0)
-                e0, e1 = new[2 * k, sel], new[2 * k + 1, sel]
-                e1 = np.where(far, np.maximum(e1 - pull, 0.0), e1)
-                e0 = np.where(far, np.minimum(e0, e1), np.minimum(e0 + pull, 1.0))
-                new[2 * k, sel], new[2 * k + 1, sel] = e0, np.where(far, e1, np.maximum(e1, e0))
-        b = self.bounds.reshape(4, nn)
-        for r in range(4):
-            old = b[r, fused]
-            merged = np.fmin(old, new[r]) if r % 2 == 0 else np.fmax(old, new[r])
-            b[r, fused] = np.where(fresh | np.isnan(old), new[r], merged)
+    def _extend_bounds(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray, face: np.ndarray, fused: np.ndarray,
+                       fresh: np.ndarray, has_points: np.ndarray, sensor_m: np.ndarray) -> None:
+        """The fused cells' point extent grows by this frame's points (off faces); restarted
+        cells take it anew. Per cell, not per point: the far side's pull-back
+        (extent_noise_std) uses the ray to the cell's centre, and only where the next cell on
+        that side got no points and is not valid (a shadow; inside a surface the points run on
+        into it)."""
+        c, n = self.cfg, self.n
+        s = (sensor_m[:2] - self.origin) / self.res  # the sensor in cell units
+        si, sj = (int(np.clip(np.floor(w), 0, n - 1)) for w in s)
+        extend_bounds(cell, u, v, face, fused, fresh, has_points, self.elevation.ravel(), self.variance.ravel(),
+                      self.bounds.reshape(4, n * n), s[0], s[1], sensor_m[2], si, sj, n, c.max_variance,
+                      self.res ** 2, c.extent_noise_std, c.noise_const_m, c.noise_per_m)
 
-    def _face_shift(self, cell: np.ndarray, xy: np.ndarray, st: MapUpdateStats) -> None:
+    def _face_shift(self, cell: np.ndarray, x: np.ndarray, y: np.ndarray, face: np.ndarray,
+                    st: MapUpdateStats) -> None:
         """This frame's face points against the faces the map remembers (pooled 3 x 3, as in
         faces()): a riser seen now a few cm from where earlier frames put it is odometry drift
         (the risers the robot walks onto are in the blind zone by then: their cells keep the
         earlier frames' placement). Along a face the residuals scatter symmetrically."""
-        step = max(1, len(cell) // self.cfg.shift_max_points)  # a median of a few thousand is plenty
-        cell, xy = cell[::step], xy[::step]
-        n_, x_, y_ = (_sum3x3(a).ravel()[cell] for a in (self.face_n, self.face_x, self.face_y))
-        ok = n_ >= 3 * self.cfg.face_min_points
-        st.shift_points = int(np.count_nonzero(ok))
+        step = max(1, st.face_points // self.cfg.shift_max_points)  # a median of a few thousand is plenty
+        res = face_residuals(cell, x, y, face, step, self.face_n.ravel(), self.face_x.ravel(), self.face_y.ravel(),
+                             self.n, 3 * self.cfg.face_min_points)
+        st.shift_points = len(res)
         if st.shift_points < self.cfg.shift_min_points:
             return
-        n_ = n_[ok]
-        st.shift_xy = np.median(np.stack([xy[ok, 0] - x_[ok] / n_, xy[ok, 1] - y_[ok] / n_], axis=1), axis=0)
+        st.shift_xy = np.median(res, axis=0)
 
     def faces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells holding a vertical face, and the mean xy of its points there (NaN elsewhere)."""

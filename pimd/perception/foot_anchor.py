@@ -12,11 +12,13 @@ of the current offset (a swing foot is higher than that, or over a cell the map 
 confident height for)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pimd.perception.elevation_map import ElevationMap
+from pimd.perception.map_kernels import confident_median
 
 
 @dataclass(frozen=True)
@@ -44,14 +46,16 @@ class FootAnchor:
         there, or None. (An upper quantile, for a sole overhanging an edge, biases every
         flat-ground reading up by a fraction of the cells' noise: measured 1 cm too low heights.)"""
         c = self.cfg
-        rel = (xy - m.origin) / m.res
-        i0, j0 = (max(0, min(m.n, int(v))) for v in np.floor(rel - self._half / m.res))
-        i1, j1 = (max(0, min(m.n, int(v) + 1)) for v in np.floor(rel + self._half / m.res))
-        ok = m.variance[i0:i1, j0:j1] <= c.cell_variance
-        h = m.elevation[i0:i1, j0:j1][ok]
-        if len(h) < c.min_cells:
+        o, res, n = m.origin, m.res, m.n
+        # in Python floats: the same float64 arithmetic as on the numpy 2-vectors, without the calls
+        rx, ry = (float(xy[0]) - float(o[0])) / res, (float(xy[1]) - float(o[1])) / res
+        hx, hy = float(self._half[0]) / res, float(self._half[1]) / res
+        i0, j0 = max(0, min(n, math.floor(rx - hx))), max(0, min(n, math.floor(ry - hy)))
+        i1, j1 = max(0, min(n, math.floor(rx + hx) + 1)), max(0, min(n, math.floor(ry + hy) + 1))
+        count, h = confident_median(m.elevation, m.variance, i0, i1, j0, j1, c.cell_variance)
+        if count < c.min_cells or count == 0:
             return None
-        return float(np.partition(h, len(h) // 2)[len(h) // 2])  # the (upper) median
+        return h
 
     def update(self, m: ElevationMap, p_mb: np.ndarray, r_mb: np.ndarray, soles_b: np.ndarray) -> None:
         c = self.cfg

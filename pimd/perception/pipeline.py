@@ -33,6 +33,7 @@ from pimd.heights import HeightSample
 from pimd.perception.elevation_map import ElevationMap, ElevationMapConfig
 from pimd.perception.foot_anchor import FootAnchor, FootAnchorConfig
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
+from pimd.perception.map_kernels import translate
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.mount import MountKinematics
 from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
@@ -178,7 +179,8 @@ class PerceptionCore:
         est = self.tracker.estimate()
         shift = np.array([self.xy_offset[0], self.xy_offset[1], 0.0])
         est.p_mb = est.p_mb + shift
-        pts_m = pts_s @ t_ms[:3, :3].T + (t_ms[:3, 3] + shift)
+        pts_m = pts_s @ t_ms[:3, :3].T
+        translate(pts_m, t_ms[:3, 3] + shift)  # in place: numpy's 3-wide broadcast add cost as much as the product
         self.map.move_to(est.p_mb[:2])
         if self.counts["frames_mapped"] < self.cfg.footprint_frames and self.cfg.standing_height_m is not None:
             half = np.asarray(self.cfg.footprint_half_m)

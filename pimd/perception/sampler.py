@@ -29,6 +29,7 @@ import numpy as np
 
 from pimd.contract import HeightGrid
 from pimd.heights import HeightSample
+from pimd.perception.map_kernels import sample_raster
 from pimd.perception.snapshot import MapSnapshot, Raster
 
 _BIG = 1 << 20
@@ -254,50 +255,34 @@ class HeightSampler:
         self.pts = grid.points()  # (n, 2)
         self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
-        self._rot = np.zeros((2, 2))  # per-call scratch: rotation / resolution, offset, raster strides
-        self._off = np.zeros(2)
-        self._strides = np.array([0, 1], dtype=np.intp)
+        self._rot = np.zeros((2, 2))  # per-call scratch: rotation / resolution
         self._last: tuple[float, float, float, float] | None = None  # t, x, y, z of the previous sample
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
-        # a tick-time path: one lookup per point in the raster, few numpy calls on 96 values
+        # a tick-time path: one lookup per point in the raster, in one compiled call
         c = self.cfg
         if s is None or not math.isfinite(s.pose_t):
             return HeightSample(z=self.nominal.copy(), base_z=-self.grid.offset, age_s=math.inf, valid_fraction=0.0)
         dt = min(max(now - s.pose_t, 0.0), c.max_extrapolation_s)
-        r, w, v, p = s.r_mb, s.omega_b, s.v_m, s.p_mb
+        # as Python floats (the same float64 arithmetic, without numpy's per-scalar cost)
+        (r0, r1, r2), w, v, p = s.r_mb.tolist(), s.omega_b.tolist(), s.v_m.tolist(), s.p_mb.tolist()
         # yaw after propagating with the gyro: d(yaw)/dt = z row of R applied to omega
-        yaw = math.atan2(r[1, 0], r[0, 0]) + float(r[2, 0] * w[0] + r[2, 1] * w[1] + r[2, 2] * w[2]) * dt
-        px, py, pz = float(p[0] + v[0] * dt), float(p[1] + v[1] * dt), float(p[2] + v[2] * dt)
+        yaw = math.atan2(r1[0], r0[0]) + (r2[0] * w[0] + r2[1] * w[1] + r2[2] * w[2]) * dt
+        px, py, pz = p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt
         cy, sy = math.cos(yaw), math.sin(yaw)
         ras = s.raster if s.raster is not None else rasterize(s, self.fill)
         inv = 1.0 / ras.resolution
         # raster coordinates of the points, straight from the rotation: (pts R^T + pos - origin) / res
-        rot, off = self._rot, self._off
+        rot = self._rot
         rot[0, 0] = rot[1, 1] = cy * inv
         rot[0, 1], rot[1, 0] = sy * inv, -sy * inv
-        off[0], off[1] = (px - ras.origin[0]) * inv, (py - ras.origin[1]) * inv
-        cij = self.pts @ rot
-        cij += off
-        ij = np.floor(cij).astype(np.intp)
+        cij = self.pts @ rot  # numpy's product (BLAS fuses its multiply-adds); the rest in one kernel
         n0, n1 = ras.shape
-        strides = self._strides
-        strides[0] = n1
-        if 0 <= ij.min() and ij[:, 0].max() < n0 and ij[:, 1].max() < n1:
-            cell = ras.cells[ij @ strides]
-            z = cell[:, 0].copy()
-            measured = cell[:, 1] > 0.5
-        else:  # part of the grid off the raster (a fresh map, a far jump)
-            inside = (ij[:, 0] >= 0) & (ij[:, 0] < n0) & (ij[:, 1] >= 0) & (ij[:, 1] < n1)
-            cell = ras.cells[np.where(inside, ij @ strides, 0)] if len(ras.cells) else np.full((self.n, 2), np.nan)
-            z = np.where(inside, cell[:, 0], np.nan)
-            measured = inside & (cell[:, 1] > 0.5)
-        hole = z != z
-        if np.count_nonzero(hole):
-            known = z[~hole]  # the median of the others (np.median costs ten times this on 96 values)
-            z[hole] = np.partition(known, len(known) // 2)[len(known) // 2] if len(known) else pz + self.grid.offset
+        z = np.empty(self.n)
+        ox, oy = ras.origin.tolist()
+        measured = sample_raster(cij, (px - ox) * inv, (py - oy) * inv, ras.cells, n0, n1, pz + self.grid.offset, z)
         age = now - min(s.map_t, s.pose_t)
-        valid = np.count_nonzero(measured) / self.n
+        valid = measured / self.n
         if now - s.pose_t > c.pose_timeout_s:
             valid = 0.0
         # a jump: the pose moved more than its velocity explains since the previous sample
