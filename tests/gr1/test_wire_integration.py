@@ -4,16 +4,14 @@ as the in-process emulated run, and the emulated robot (closed-chain ankles) sto
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from wire_emulation import pimd_emulate
 
 DURATION_S = 13.0
 SEQUENCE = "stand@0.5,damp@12.5"
-START_S = 60.0  # bound on the emulator coming up (MuJoCo model, servers)
 CLEAN = {"fsa-udp": ("short", "long", "nan", "implausible", "unknown_source", "send_errors"),
          "can": ("short", "long", "unknown_id", "error_frames", "bus_errors", "command_clamped")}
 
@@ -37,33 +35,16 @@ def baseline() -> dict:
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("transport", ["fsa-udp", "can"])
 def test_pimd_against_pimd_emulate(tmp_path, baseline, transport):
-    endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
-    emu_log = (tmp_path / "emulator.err").open("w")
-    emulator = subprocess.Popen(
-        [sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", "gr1", "--transport", transport,
-         "--write-endpoints", str(endpoints), "--summary", str(truth_file), "--duration", "120"],
-        stdout=subprocess.DEVNULL, stderr=emu_log,
-    )
-    try:
-        deadline = time.monotonic() + START_S
-        while not endpoints.exists() and emulator.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert endpoints.exists(), f"pimd-emulate wrote no endpoints file (exit {emulator.poll()})"
-        served = json.loads(endpoints.read_text())
+    with pimd_emulate("gr1", tmp_path, "--transport", transport) as emulator:
+        served = emulator.served()
         assert served["transport"] == transport and all(
             ep["ip"].startswith("127.") for ep in served.get("actuators", {}).values())
-        run = pimd("--endpoints", str(endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
+        run = pimd("--endpoints", str(emulator.endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
                    timeout=DURATION_S + 60)
-        emulator.send_signal(signal.SIGTERM)  # serve() stops, writes the summary, exits 0
-        assert emulator.wait(timeout=30) == 0
-    finally:
-        if emulator.poll() is None:
-            emulator.kill()
-            emulator.wait(timeout=10)
-        emu_log.close()
+    assert emulator.exit_code == 0  # serve() stopped, wrote the summary
     assert run.returncode == 0, run.stderr[-2000:]
     wire = last_json(run.stdout)
-    truth = json.loads(truth_file.read_text())
+    truth = emulator.truth()
     print(f"{transport}: overruns {wire['overruns']}; driver {wire['driver']}; emulator {truth}")
 
     # the same summary as the in-process emulated run

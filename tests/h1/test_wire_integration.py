@@ -3,17 +3,16 @@ processes: stand up, hold 10 s, damp; the same summary as the in-process emulate
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
 
 import pytest
+from wire_emulation import pimd_emulate
 
 
 DURATION_S = 13.0
 SEQUENCE = "stand@0.5,damp@12.5"
-START_S = 60.0  # bound on the emulator coming up (MuJoCo model, zenoh session)
 
 
 def last_json(stdout: str) -> dict:
@@ -27,32 +26,15 @@ def pimd(*args: str, timeout: float) -> subprocess.CompletedProcess:
 
 @pytest.mark.timeout(180)
 def test_pimd_against_pimd_emulate(tmp_path):
-    endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
-    emu_log = (tmp_path / "emulator.err").open("w")
-    emulator = subprocess.Popen(
-        [sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", "h1", "--write-endpoints", str(endpoints),
-         "--summary", str(truth_file), "--duration", "120"],
-        stdout=subprocess.DEVNULL, stderr=emu_log,
-    )
-    try:
-        deadline = time.monotonic() + START_S
-        while not endpoints.exists() and emulator.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert endpoints.exists(), f"pimd-emulate wrote no endpoints file (exit {emulator.poll()})"
+    with pimd_emulate("h1", tmp_path) as emulator:
         t0 = time.monotonic()
-        run = pimd("--endpoints", str(endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
+        run = pimd("--endpoints", str(emulator.endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
                    timeout=DURATION_S + 60)
         wire_s = time.monotonic() - t0
-        emulator.send_signal(signal.SIGTERM)  # serve() stops, writes the summary, exits 0
-        assert emulator.wait(timeout=30) == 0
-    finally:
-        if emulator.poll() is None:
-            emulator.kill()
-            emulator.wait(timeout=10)
-        emu_log.close()
+    assert emulator.exit_code == 0  # serve() stopped, wrote the summary
     assert run.returncode == 0, run.stderr[-2000:]
     wire = last_json(run.stdout)
-    truth = json.loads(truth_file.read_text())
+    truth = emulator.truth()
     baseline_run = pimd("--emulate", "--duration", str(DURATION_S), "--sequence", SEQUENCE, timeout=120)
     assert baseline_run.returncode == 0, baseline_run.stderr[-2000:]
     baseline = last_json(baseline_run.stdout)

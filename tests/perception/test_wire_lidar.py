@@ -5,50 +5,32 @@ through stand-up, hold and walk with no perception trip."""
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from wire_emulation import pimd_emulate
 
 from pimd.export.quiet_policy import quiet_pim_artifacts
 from pimd.robot_config import load_robot_config
 
 DURATION_S = 16.0
 SEQUENCE = "stand@0.5,walk@8"
-START_S = 60.0
 
 
 @pytest.mark.timeout(180)
 def test_perceptive_policy_over_the_wire_lidar(tmp_path):
     policy = quiet_pim_artifacts(load_robot_config("h1"), tmp_path / "h1_pim")[0]
-    endpoints, truth_file = tmp_path / "endpoints.json", tmp_path / "emulator.json"
-    emu_log = (tmp_path / "emulator.err").open("w")
-    emulator = subprocess.Popen(
-        [sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", "h1", "--write-endpoints", str(endpoints),
-         "--summary", str(truth_file), "--duration", "120"],
-        stdout=subprocess.DEVNULL, stderr=emu_log)
-    try:
-        deadline = time.monotonic() + START_S
-        while not endpoints.exists() and emulator.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert endpoints.exists(), f"pimd-emulate wrote no endpoints file (exit {emulator.poll()})"
-        lidar = json.loads(endpoints.read_text())["lidar"]
+    with pimd_emulate("h1", tmp_path) as emulator:
+        lidar = emulator.served()["lidar"]
         assert lidar["discovery_addr"][0] == "127.0.0.1" and lidar["host_ip"] == "127.0.0.1"
-        run = subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "h1", "--endpoints", str(endpoints),
-                              "--policy", str(policy), "--duration", str(DURATION_S), "--sequence", SEQUENCE, "--json"],
-                             capture_output=True, text=True, timeout=DURATION_S + 60)
-        emulator.send_signal(signal.SIGTERM)
-        assert emulator.wait(timeout=30) == 0
-    finally:
-        if emulator.poll() is None:
-            emulator.kill()
-            emulator.wait(timeout=10)
-        emu_log.close()
+        run = subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "h1", "--endpoints",
+                              str(emulator.endpoints), "--policy", str(policy), "--duration", str(DURATION_S),
+                              "--sequence", SEQUENCE, "--json"], capture_output=True, text=True, timeout=DURATION_S + 60)
+    assert emulator.exit_code == 0
     assert run.returncode == 0, run.stderr[-2000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
-    truth = json.loads(truth_file.read_text())
+    truth = emulator.truth()
     assert out["policy_kind"] == "pim" and out["final_mode"] == "walk", out
     assert [m["mode"] for m in out["modes"]] == ["standup", "hold", "walk"]
     assert out["trips"] == [], out["trips"]  # no perception_stale / perception_invalid / odometry_jump
