@@ -21,26 +21,27 @@ class Fault:
     message: str = ""
 
 
-@dataclass
+@dataclass(slots=True)  # slots: read several times per tick, built once per state
 class ImuState:
     quat: np.ndarray  # (4,) w, x, y, z: base (pelvis) orientation in the world frame
     gyro: np.ndarray  # (3,) rad/s, base frame
     acc: np.ndarray  # (3,) m/s^2, base frame (specific force, +z up when standing)
 
 
-@dataclass
+@dataclass(slots=True)
 class RobotState:
     stamp: float  # seconds, time.monotonic() of the host when the sample arrived
-    q: np.ndarray  # (n,) rad, hardware order
+    q: np.ndarray  # (n,) rad, hardware order; float64 (the tick's compiled checks take that dtype)
     dq: np.ndarray  # (n,) rad/s
     tau: np.ndarray  # (n,) N*m, estimated
     imu: ImuState
     seq: int = 0  # source sequence number (tick counter), 0 when unknown
 
 
-@dataclass
+@dataclass(slots=True)
 class JointCommand:
-    """Per-joint PD targets, applied by the motor as tau = kp(q-q_m) + kd(dq-dq_m) + tau_ff."""
+    """Per-joint PD targets, applied by the motor as tau = kp(q-q_m) + kd(dq-dq_m) + tau_ff
+    (float64 arrays, hardware order)."""
 
     q: np.ndarray
     dq: np.ndarray

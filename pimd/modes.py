@@ -95,5 +95,5 @@ class ModeMachine:
         if self.mode == Mode.WALK and policy_q is not None:
             q = self.default.copy()
             self.policy_map.scatter(policy_q, q)
-            return JointCommand(q=q, dq=z, kp=self.walk_kp, kd=self.walk_kd, tau_ff=z)
+            return JointCommand(q, z, self.walk_kp, self.walk_kd, z)  # positional: the tick's command, ~0.4 us less
         return JointCommand(q=self.default.copy(), dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)

@@ -33,8 +33,6 @@ class Observer:
         self.default = np.asarray(contract.default_joint_pos, dtype=np.float32)
         self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
         self.clip = contract.obs_clip
-        self._scale_bounds = np.stack([self.scale, np.full(self.one_step, -self.clip), np.full(self.one_step, self.clip)]
-                                      ).astype(np.float32)
         self.newest_first = contract.history_order == "newest_first"
         self.H = contract.history_length
         # A ring of H slots stored twice (rows k and k + H): the H rows from `_p` on are always the
@@ -50,8 +48,12 @@ class Observer:
         for t in contract.obs_terms:
             starts[t.name] = start
             start += t.dim
-        self._starts = np.array([starts[k] for k in ("commands", "base_ang_vel", "projected_gravity", "joint_pos",
-                                                     "joint_vel", "last_action")], dtype=np.intp)
+        order = ("commands", "base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "last_action")
+        self._layout = np.concatenate([[starts[k] for k in order], self.idx]).astype(np.intp)  # see push_step
+        default = np.zeros(self.one_step)
+        default[:self.n] = self.default
+        self._consts = np.stack([self.scale, np.full(self.one_step, -self.clip), np.full(self.one_step, self.clip),
+                                 default]).astype(np.float32)
 
     @property
     def history(self) -> np.ndarray:
@@ -65,8 +67,8 @@ class Observer:
         self._filled = False
 
     def _step(self, ring, k, window, H, fill, command, ang_vel, gravity, q, dq) -> bool:
-        return push_step(ring, k, window, H, fill, self._starts, _f4(command), _f8(ang_vel), _f8(gravity), _f8(q),
-                         _f8(dq), self.idx, self.default, self.last_action, self._scale_bounds)
+        return push_step(ring, k, window, H, fill, self._layout, _f4(command), _f8(ang_vel), _f8(gravity), _f8(q),
+                         _f8(dq), self.last_action, self._consts)
 
     def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
                      q: np.ndarray, dq: np.ndarray) -> np.ndarray:

@@ -78,17 +78,18 @@ def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
     return True, math.acos(c), i_lim, i_vel
 
 
-@_compile(_T.boolean(_T.float32[:, ::1], _T.intp, _T.intp, _T.intp, _T.boolean, _RI, _R4, _R8, _R8, _R8, _R8, _RI,
-                     _R4, _R4, _T.Array(_T.float32, 2, "C", readonly=True)))
-def push_step(ring, k, window, H, fill, starts, command, gyro, gravity, q_hw, dq_hw, idx, default, last_action,
-              scale_bounds):
+@_compile(_T.boolean(_T.float32[:, ::1], _T.intp, _T.intp, _T.intp, _T.boolean, _RI, _R4, _R8, _R8, _R8, _R8, _R4,
+                     _T.Array(_T.float32, 2, "C", readonly=True)))
+def push_step(ring, k, window, H, fill, layout, command, gyro, gravity, q_hw, dq_hw, last_action, consts):
     """One observation step into ring rows k and k + H (every row when `fill`): commands, angular
-    velocity, gravity, q - default, dq (gathered by `idx` from hardware order), last action at
-    `starts`, then scaled and clipped in float32 (`scale_bounds` rows: scale, low, high). Returns
-    whether the H rows from `window` on (the history the policy sees) are all finite."""
-    scale, low, high = scale_bounds[0], scale_bounds[1], scale_bounds[2]
+    velocity, gravity, q - default, dq, last action, then scaled and clipped in float32.
+    `layout`: the six terms' starts in the step, then the hardware index of each policy joint;
+    `consts` rows: scale, low, high (per step value), default joint positions (first n).
+    Returns whether the H rows from `window` on (the history the policy sees) are all finite."""
+    scale, low, high, default = consts[0], consts[1], consts[2], consts[3]
+    c0, g0, p0, q0, d0, a0 = layout[0], layout[1], layout[2], layout[3], layout[4], layout[5]
+    idx = layout[6:]
     s = ring[k]
-    c0, g0, p0, q0, d0, a0 = starts[0], starts[1], starts[2], starts[3], starts[4], starts[5]
     for i in range(3):
         s[c0 + i] = command[i]
         s[g0 + i] = gyro[i]
