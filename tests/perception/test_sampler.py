@@ -160,12 +160,21 @@ def test_a_sample_in_a_cell_across_a_stair_edge_takes_its_side():
     fy = np.zeros((N, N))
     s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face, fx, fy)
     assert s.edge_nx[i, 50] == 1.0 and s.edge_hi[i, 50] == np.float32(0.15) and s.edge_lo[i, 50] == 0.0
-    sampler = HeightSampler(GRID)
+    step = HeightSampler(GRID, fill=FillConfig(edge_ramp_m=0.0))
     for dx in (0.045, 0.065):  # the grid column x = 0.25 + dx lies in the cut cell, below / above the edge
         s.p_mb = np.array([dx, 0.0, 1.0])
-        z = sampler.sample(s, 1.0).z
+        z = step.sample(s, 1.0).z
         np.testing.assert_allclose(z, expected(stairs, 0.0, (dx, 0.0)), atol=1e-6)
         assert z[8 * 8] == (0.0 if dx < 0.06 else np.float32(0.15))  # column 8 is x = 0.25
+    # with a ramp (the default, +-2 cm) the level rises linearly across the line; the sample reads
+    # its 1 cm sub-cell, whose centre is what the ramp is evaluated at
+    ramp = HeightSampler(GRID)
+    w = FillConfig().edge_ramp_m
+    for dx in (0.045, 0.052, 0.058, 0.065, 0.075, 0.09):
+        s.p_mb = np.array([dx, 0.0, 1.0])
+        sub_centre = (np.floor((0.25 + dx + 2.0) / 0.01) + 0.5) * 0.01 - 2.0
+        want = 0.15 * np.clip(0.5 + (sub_centre - 0.31) / (2 * w), 0.0, 1.0)
+        assert ramp.sample(s, 1.0).z[8 * 8] == pytest.approx(want, abs=1e-6), dx
 
 
 def test_pose_jumps_are_reported():
