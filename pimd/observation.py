@@ -10,12 +10,6 @@ from pimd.robot_config import RobotConfig
 from pimd.tick_kernels import action_targets, push_step
 
 
-def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
-    """World -z expressed in the base frame (R^T @ [0, 0, -1]) for a unit quaternion."""
-    w, x, y, z = quat_wxyz.tolist()  # python floats: numpy scalar arithmetic is ~10x slower
-    return np.array([-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y))])
-
-
 def yaw_of(quat_wxyz: np.ndarray) -> float:
     w, x, y, z = quat_wxyz.tolist()
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

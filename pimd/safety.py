@@ -10,7 +10,7 @@ import numpy as np
 
 from pimd.drivers.base import Fault, JointCommand
 from pimd.robot_config import RobotConfig
-from pimd.tick_kernels import joint_excess, torque_streaks
+from pimd.tick_kernels import torque_streaks
 
 log = logging.getLogger("pimd.safety")
 
@@ -83,12 +83,9 @@ class Safety:
         if tilt_rad > self.cfg.max_tilt_rad:
             self.trip("fall_tilt", tilt_rad, self.cfg.max_tilt_rad, self.reaction_of("fall_tilt"), tick)
 
-    def check_joints(self, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
-        """Measured positions beyond the hard limits (plus margin), velocities beyond the limit."""
-        self.report_joints(*joint_excess(q, dq, self.q_low, self.q_high, self.dq_max), q, dq, tick)
-
     def report_joints(self, i: int, j: int, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
-        """Trips for joint i past its position limits and joint j past its velocity limit (-1: none)."""
+        """Trips for joint i past its position limits (hard limit + margin) and joint j past its
+        velocity limit, as tick_kernels.scan_state finds them (-1: none)."""
         if i >= 0:
             self.trip(f"joint_limit:{self.names[i]}", float(q[i]), float(self.q_high[i] if q[i] > self.q_high[i] else self.q_low[i]),
                       self.reaction_of("joint_limit"), tick)

@@ -54,17 +54,12 @@ def _joint_excess(q, dq, q_low, q_high, dq_max):
     return i_lim, i_vel
 
 
-@_compile(_T.UniTuple(_T.intp, 2)(_R8, _R8, _R8, _R8, _R8))
-def joint_excess(q, dq, q_low, q_high, dq_max):
-    """(joint furthest past its position limits, joint furthest past its velocity limit), each -1
-    when none is past. Excess: max(q_low - q, q - q_high) and |dq| - dq_max, first on ties."""
-    return _joint_excess(q, dq, q_low, q_high, dq_max)
-
-
 @_compile(_T.Tuple((_T.boolean, _T.float64, _T.intp, _T.intp))(_R8, _R8, _R8, _R8, _R8, _R8, _R8, _F8))
 def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
-    """A state's checks in one pass: (all finite, tilt, joint_excess's two joints), with the
-    projected gravity R^T (0, 0, -1) written into `gravity`. Nothing is written, and
+    """A state's checks in one pass: (all finite, tilt, joint furthest past its position limits,
+    joint furthest past its velocity limit), with the projected gravity R^T (0, 0, -1) written
+    into `gravity`. Excess: max(q_low - q, q - q_high) and |dq| - dq_max; -1 when no joint is
+    past, the first on ties. Nothing is written, and
     (False, nan, -1, -1) returned, when a value is not finite."""
     if not (_finite(q) and _finite(dq) and _finite(quat_wxyz) and _finite(gyro)):
         return False, np.nan, -1, -1

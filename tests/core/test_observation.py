@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from pimd.contract import PolicyContract
-from pimd.observation import ActionMap, JointMap, Observer, projected_gravity
+from pimd.observation import ActionMap, JointMap, Observer
 from pimd.robot_config import load_robot_config
+from pimd.tick_kernels import scan_state
 
 
 @pytest.fixture(scope="module")
@@ -15,10 +16,15 @@ def h1():
 
 
 def test_projected_gravity():
-    assert np.allclose(projected_gravity(np.array([1.0, 0, 0, 0])), [0, 0, -1])
+    def gravity(quat):
+        n = np.zeros(1)
+        g = np.empty(3)
+        assert scan_state(n, n, np.asarray(quat, dtype=float), np.zeros(3), n - 1, n + 1, n + 1, g)[0]
+        return g
+
+    assert np.allclose(gravity([1.0, 0, 0, 0]), [0, 0, -1])
     # pitched 90 degrees nose down about y: gravity points along +x of the base
-    q = np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])
-    assert np.allclose(projected_gravity(q), [1, 0, 0], atol=1e-12)
+    assert np.allclose(gravity([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]), [1, 0, 0], atol=1e-12)
 
 
 def test_one_step_layout_hand_computed(h1):

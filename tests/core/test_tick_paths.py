@@ -15,7 +15,7 @@ from pimd.drivers.emulated import EmulatedDriver
 from pimd.drivers.emulator import Emulator
 from pimd.heights import GroundTruthHeights, HeightEncoder
 from pimd.kinematics import BaseHeight
-from pimd.observation import Observer, projected_gravity
+from pimd.observation import Observer
 from pimd.robot_config import load_robot_config
 from pimd.safety import Safety
 from pimd.terrain import TERRAIN_NAMES, make_terrain
@@ -116,21 +116,28 @@ def test_check_finite_trips_on_nan_and_inf_only(h1):
     assert [(t.monitor, t.value) for t in safety.trips] == [("nan_v0", 1.0), ("nan_v1", 2.0), ("nan_v2", 2.0)]
 
 
+def check_joints(safety: Safety, q: np.ndarray, dq: np.ndarray, tick: int) -> None:
+    """The loop's path: the state scan finds the joints, safety trips on them."""
+    _, _, i_lim, i_vel = scan_state(q, dq, np.array([1.0, 0, 0, 0]), np.zeros(3), safety.q_low, safety.q_high,
+                                    safety.dq_max, np.empty(3))
+    safety.report_joints(i_lim, i_vel, q, dq, tick)
+
+
 def test_joint_checks_name_the_worst_joint_and_its_limit(h1, caplog):
     safety = Safety(h1)
     n = len(h1.joint_names)
     q, dq = np.zeros(n), np.zeros(n)
-    safety.check_joints(q, dq, 0)
+    check_joints(safety, q, dq, 0)
     assert not safety.trips
     knee = h1.joint_names.index("left_knee_joint")
     q[knee] = safety.q_high[knee]  # on the limit (margin included) is inside
     dq[3] = -safety.dq_max[3]
-    safety.check_joints(q, dq, 1)
+    check_joints(safety, q, dq, 1)
     assert not safety.trips
     q[knee] += 0.01
     dq[3] -= 0.5
     with caplog.at_level(logging.ERROR, logger="pimd.safety"):
-        safety.check_joints(q, dq, 2)
+        check_joints(safety, q, dq, 2)
     assert [t.monitor for t in safety.trips] == ["joint_limit:left_knee_joint", f"joint_velocity:{h1.joint_names[3]}"]
     assert safety.trips[0].value == q[knee] and safety.trips[0].threshold == safety.q_high[knee]
     assert safety.trips[1].value == dq[3] and safety.trips[1].threshold == safety.dq_max[3]
@@ -199,6 +206,13 @@ def test_emulated_driver_reads_the_sample_taken_after_physics(h1):
     assert s.seq == 1 and np.abs(s.q - emu.data.qpos[emu.qadr]).max() < 0.01 and driver.read() is None
 
 
+def plain_gravity(quat: np.ndarray) -> np.ndarray:
+    """R(quat)^T (0, 0, -1), the rotation matrix's third row negated, for a unit quaternion (and
+    the same expression applied as is to any other)."""
+    w, x, y, z = quat
+    return np.array([-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y))])
+
+
 def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
     safety, rng = Safety(h1), np.random.default_rng(6)
     n = len(h1.joint_names)
@@ -211,7 +225,7 @@ def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
             a.flags.writeable = False  # read-only state arrays (frombuffer views) are taken as they are
         gravity = np.empty(3)
         ok, tilt, i_lim, i_vel = scan_state(q, dq, quat, np.zeros(3), safety.q_low, safety.q_high, safety.dq_max, gravity)
-        assert ok and np.array_equal(gravity, projected_gravity(quat))
+        assert ok and np.array_equal(gravity, plain_gravity(quat))
         assert tilt == math.acos(min(1.0, max(-1.0, -gravity[2])))
         over = np.maximum(safety.q_low - q, q - safety.q_high)
         fast = np.abs(dq) - safety.dq_max

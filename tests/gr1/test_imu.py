@@ -19,14 +19,12 @@ from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.imu import (IMU_READ, REPLY_LENGTH, ImuServer, ImuUdpClient, decode_imu_reply, decode_imu_request,
                                   encode_imu_reply, encode_imu_request, make_imu, remap_upside_down)
 from pimd.errors import ConfigError
-from pimd.observation import projected_gravity
 
 # The mounting, written independently of the remap's formulas: body vectors v_base = M v_imu
 # (a half turn about (1, -1, 0)/sqrt 2); the IMU's reference frame (z up, like the world's) is
 # yawed a quarter turn from the one the remap reports in.
 M = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 YAW90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-
 
 def rot(q_wxyz) -> np.ndarray:
     w, x, y, z = q_wxyz
@@ -86,7 +84,7 @@ def test_remap_formula_literally():
 def test_upright_robot_reads_upright():
     q, g, a = imu_reading(np.eye(3), np.zeros(3), np.array([0.0, 0.0, 9.81]))
     out = remap_upside_down(q, g, a)
-    assert np.allclose(projected_gravity(out.quat), [0.0, 0.0, -1.0], atol=1e-12)
+    assert np.allclose(-rot(out.quat)[2], [0.0, 0.0, -1.0], atol=1e-12)
     assert np.allclose(out.acc, [0.0, 0.0, 9.81]) and np.allclose(out.gyro, 0.0)
     assert np.allclose(a, [0.0, 0.0, 1.0])  # the IMU's own z points down: it reports gravity along it
 
@@ -98,7 +96,6 @@ def test_remap_recovers_base_orientation_rates_and_force():
         omega, force = rng.normal(size=3), rng.normal(size=3) * 5
         out = remap_upside_down(*imu_reading(r_base, omega, force))
         assert np.allclose(rot(out.quat), r_base, atol=1e-9)
-        assert np.allclose(projected_gravity(out.quat), r_base.T @ [0.0, 0.0, -1.0], atol=1e-9)
         assert np.allclose(out.gyro, omega, atol=1e-12) and np.allclose(out.acc, force, atol=1e-12)
 
 
