@@ -1,7 +1,7 @@
 """The control tick's arithmetic as compiled loops (numba), one call per step of the tick.
 
 Each numpy call inside the tick costs 1.5-3 us once the physics and the network have evicted
-the caches, and the tick needs ~55 of them; a compiled loop does one step's work in one call.
+the caches, and the tick needed ~55 of them; a compiled loop does one step's work in one call.
 The arithmetic is the numpy formulation's, in the same dtypes and order (no fast-math, no
 fused multiply-add), so results are bit-identical; tests/core/test_tick_paths.py checks that.
 
@@ -59,8 +59,7 @@ def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
     """A state's checks in one pass: (all finite, tilt, joint furthest past its position limits,
     joint furthest past its velocity limit), with the projected gravity R^T (0, 0, -1) written
     into `gravity`. Excess: max(q_low - q, q - q_high) and |dq| - dq_max; -1 when no joint is
-    past, the first on ties. Nothing is written, and
-    (False, nan, -1, -1) returned, when a value is not finite."""
+    past, the first on ties. When a value is not finite: nothing written, (False, nan, -1, -1)."""
     if not (_finite(q) and _finite(dq) and _finite(quat_wxyz) and _finite(gyro)):
         return False, np.nan, -1, -1
     w, x, y, z = quat_wxyz[0], quat_wxyz[1], quat_wxyz[2], quat_wxyz[3]
