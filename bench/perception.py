@@ -20,7 +20,8 @@
    p50/p95 (KISS-ICP included) over the last 100 frames, from the worker.
 The machine is shared: its load average and a fixed reference workload are printed first.
 
-    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--no-joints] [--skip-wire] [--json]
+    python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--no-joints]
+        [--seeds N] [--skip-wire] [--json]
 """
 from __future__ import annotations
 
@@ -102,7 +103,7 @@ class TruthOdometry:
         pass
 
 
-def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: bool = True) -> dict:
+def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: bool = True, seed: int = 1) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
     terrain = course(walls)
@@ -110,7 +111,7 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
     cfg = PerceptionConfig(fill=FillConfig(rule=fill))
     map_s: list[float] = []
     fill_s: list[float] = []
-    pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=1))
+    pipe = PerceptionPipeline.lockstep(robot, grid, bot, cfg, SimulatedMid360Config(range_noise_m=0.02, seed=seed))
     if truth_poses:
         pipe.core.odometry = TruthOdometry(bot, cfg.frame_period_s)
         pipe.core.odometry.sensor = pipe.sensor
@@ -287,8 +288,12 @@ def main() -> None:
                     "KISS-ICP: the map's own share of the error")
     ap.add_argument("--no-joints", action="store_true", help="accuracy without the measured joint positions "
                     "(no foot anchor: the sensor at the default pose)")
+    ap.add_argument("--seeds", type=int, default=1, help="accuracy also with sensor seeds 2..N (range noise, scan "
+                    "pattern): KISS-ICP's error varies with them; height_rmse_m stays seed 1's")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error(f"--seeds: must be at least 1, got {args.seeds}")
     load = os.getloadavg()[0]
     ref = reference_ms()
     print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")
@@ -308,6 +313,14 @@ def main() -> None:
           f"hole fill + edges p50 {out['fill_p50_ms']:.3f} ms, p99 {out['fill_p99_ms']:.3f} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
           f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "
           f"KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
+    if args.seeds > 1:
+        runs = [out] + [accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses,
+                                 joints=not args.no_joints, seed=s) for s in range(2, args.seeds + 1)]
+        rmse = [r["height_rmse_m"] for r in runs]
+        out.update(height_rmse_seeds_m=rmse, height_p95_abs_err_seeds_m=[r["height_p95_abs_err_m"] for r in runs])
+        print(f"sensor seeds 1..{args.seeds}: RMSE " + " / ".join(f"{v * 100:.2f}" for v in rmse)
+              + f" cm; mean {np.mean(rmse) * 100:.2f}, worst {max(rmse) * 100:.2f}; p95 |err| worst "
+              f"{max(out['height_p95_abs_err_seeds_m']) * 100:.2f} cm")
     if not args.skip_wire:
         w = wire(args.seconds_wire, pin=not args.no_pin)
         out.update(w)

@@ -40,7 +40,10 @@ class ElevationMapConfig:
     drift_min_cells: int = 100  # drift compensation needs this many confident inlier cells
     drift_cell_variance: float = 0.001  # confident cells
     drift_gate_m: float = 0.05  # per-cell |z - h| used for the drift estimate
-    drift_max_m: float = 0.1  # bound per frame
+    # bound per frame: KISS-ICP's z drift is a fraction of a mm per frame, while the frame's median
+    # moves by up to 2 cm when new surfaces come into view (measured with exact poses stepping onto
+    # the platform), which a looser bound passes into the whole map
+    drift_max_m: float = 0.002
     drift_min_motion_m: float = 0.02  # only while the sensor moves (odometry drifts with motion)
     shift_min_points: int = 50  # horizontal drift: this frame's face points in cells of remembered faces
     shift_max_points: int = 2000  # ... of which at most about this many are used

@@ -31,7 +31,9 @@ class OdometryConfig:
     max_range: float = 12.0  # m: farther returns (a hall's far wall) made KISS-ICP drift in z while standing
     min_range: float = 0.3
     max_points_per_voxel: int = 5  # few: the correspondence search dominates the time
-    max_num_iterations: int = 10  # ICP starts from the constant-velocity guess: 10 are as accurate here as 30, and bound the time
+    # ICP starts from the constant-velocity guess. 15 rather than 10: over five sensor seeds of the stairs
+    # benchmark the height RMSE falls from a mean of 2.36 to 2.16 cm (worst 2.89 -> 2.26), for +3.5 ms a frame
+    max_num_iterations: int = 15
     convergence_criterion: float = 1e-4
     max_num_threads: int = 1  # leave the other core to the control loop
     initial_threshold: float = 0.5  # m; KISS-ICP's 2.0 keeps ICP slow and loose while the robot stands
