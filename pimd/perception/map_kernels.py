@@ -373,6 +373,49 @@ def confident_median(elev, var, i0, i1, j0, j1, max_var):
 
 
 # --- sampler --------------------------------------------------------------------------------
+@_compile(_F8x2(_R8x2, _R8))
+def blur_nan(z, taps):
+    """z convolved with the separable kernel taps x taps (odd length, centred), NaN cells left
+    out and the weights renormalised (a normalised convolution); NaN cells stay NaN. The sums
+    along x (rows) come first, then along y, each over the kernel's offsets in ascending order,
+    the inner loops over contiguous row views (indexing the 2-d arrays there does not vectorise)."""
+    n0, n1 = z.shape
+    r = taps.shape[0] // 2
+    v = np.zeros((n0, n1))
+    ok = np.zeros((n0, n1))
+    for i in range(n0):
+        for j in range(n1):
+            if z[i, j] == z[i, j]:
+                v[i, j] = z[i, j]
+                ok[i, j] = 1.0
+    sx = np.zeros((n0, n1))
+    wx = np.zeros((n0, n1))
+    for i in range(n0):
+        si, wi = sx[i], wx[i]
+        for k in range(max(0, i - r), min(n0, i + r + 1)):
+            t = taps[k - i + r]
+            vk, okk = v[k], ok[k]
+            for j in range(n1):
+                si[j] += t * vk[j]
+                wi[j] += t * okk[j]
+    out = np.empty((n0, n1))
+    s = np.zeros(n1)
+    w = np.zeros(n1)
+    for i in range(n0):
+        s[:] = 0.0
+        w[:] = 0.0
+        si, wi = sx[i], wx[i]
+        for d in range(-r, r + 1):
+            t = taps[d + r]
+            for j in range(max(0, -d), min(n1, n1 - d)):
+                s[j] += t * si[j + d]
+                w[j] += t * wi[j + d]
+        oki = ok[i]
+        for j in range(n1):
+            out[i, j] = s[j] / w[j] if oki[j] > 0.0 else np.nan
+    return out
+
+
 @_compile(_I(_R8x2, _F, _F, _R8x2, _I, _I, _F, _F8))
 def sample_raster(cij, off0, off1, cells, n0, n1, fallback, z):
     """z[p]: the terrain z of the raster cell floor(cij[p] + off) (cells: rows * columns x (z,

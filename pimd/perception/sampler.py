@@ -7,12 +7,12 @@ sample also carries the base z in that frame, so `HeightGrid.encode(z, base_z)` 
 relative to the base link with the contract's offset, scale and clip.
 
 Cells cut by a stair edge (vertical-face points in them) carry the edge line and the levels
-on both sides (`edge_split`): a point there takes the level of its side, ramped over
-`FillConfig.edge_ramp_m` across the line (its position is uncertain by the odometry's error). A point outside the
+on both sides (`edge_split`): a point there takes the level of its side. A point outside the
 extent of the points its cell holds takes the neighbouring cell on that side: the cell on a
 stair's top edge, seen from above, holds points only up to the edge (the riser below faces
 away), and the rest of it belongs to the level beyond. Both are resolved on the producer side
-into a raster at sub-cell resolution (`rasterize`), which the tick reads with one lookup.
+into a raster at sub-cell resolution (`rasterize`), blurred by the edges' placement error, which
+the tick reads with one lookup.
 
 Holes are filled on the producer side (`fill_holes`, once per map update, never in the tick)
 by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
@@ -30,7 +30,7 @@ import numpy as np
 
 from pimd.contract import HeightGrid
 from pimd.heights import HeightSample
-from pimd.perception.map_kernels import sample_raster
+from pimd.perception.map_kernels import blur_nan, sample_raster
 from pimd.perception.snapshot import MapSnapshot, Raster
 
 _BIG = 1 << 20
@@ -46,11 +46,13 @@ class FillConfig:
     window_m: float = 2.4  # only the square of this side around the base is filled (the sampler's reach)
     subcells: int = 4  # the raster the sampler reads: each cell split into subcells^2 (0.01 m at 0.04 m cells)
     extent_margin: float = 0.1  # cell units: how far beyond its cell's points a sub-cell still takes that cell
-    # Across a resolved stair edge line the level ramps linearly from the low to the high side
-    # over +-edge_ramp_m (0: a step). Where the line lies is uncertain by about the odometry's
-    # centimetre, and under that uncertainty the ramp is the better estimate: in the stairs
-    # benchmark the height RMSE falls 7-9% (2.35 -> 2.17 cm), the 95th percentile rises 2.1 -> 2.35 cm.
-    edge_ramp_m: float = 0.02
+    # The raster is blurred with a Gaussian of this std (0: not at all). Where a stair edge lies
+    # is uncertain by about the odometry's centimetre, and under that uncertainty the expected
+    # terrain is the step blurred by it: over five sensor seeds of the stairs benchmark the height
+    # RMSE falls from a mean of 2.16 to 1.93 cm (the 95th percentile rises from 2.4 to 2.5 cm).
+    # Every step is blurred alike: riser lines, tread ends, cell borders.
+    blur_sigma_m: float = 0.014
+    blur_reach: float = 2.0  # the kernel is cut off this many stds out
 
 
 @dataclass(frozen=True)
@@ -127,7 +129,8 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
     sub-cell holding its cell's height, except
     - past the extent of its cell's points (the cell on a stair's top edge seen from above
       holds points only up to the edge): the neighbour's on that side, when it has one;
-    - in a cell cut by a stair edge: the level of its side of the edge line.
+    - in a cell cut by a stair edge: the level of its side of the edge line;
+    then blurred (`FillConfig.blur_sigma_m`: an edge's place is uncertain by the odometry's error).
     Done once per map update, so the tick's sample is one lookup. Most cells are whole: only
     the cut and partly seen ones are worked per sub-cell."""
     n0, n1 = s.elevation.shape
@@ -145,7 +148,7 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
         if len(pi):
             ri = np.broadcast_to(pi[:, None, None] * k + sub[None, :, None], (len(pi), k, k)).ravel()
             rj = np.broadcast_to(pj[:, None, None] * k + sub[None, None, :], (len(pi), k, k)).ravel()
-            _edge_side(s, z, ri, rj, ri // k + rows.start, rj // k + cols.start, origin, res, cfg.edge_ramp_m)
+            _edge_side(s, z, ri, rj, ri // k + rows.start, rj // k + cols.start, origin, res)
     if s.bound_u0 is not None:
         u0, u1, v0, v1 = (np.asarray(b, dtype=np.float64)[rows, cols]
                           for b in (s.bound_u0, s.bound_u1, s.bound_v0, s.bound_v1))
@@ -169,7 +172,11 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
             if s.edge_nx is not None:
                 cut = np.isfinite(s.edge_nx[gi, gj])
                 if cut.any():
-                    _edge_side(s, z, ri[cut], rj[cut], gi[cut], gj[cut], origin, res, cfg.edge_ramp_m)
+                    _edge_side(s, z, ri[cut], rj[cut], gi[cut], gj[cut], origin, res)
+    if cfg.blur_sigma_m > 0:
+        sig = cfg.blur_sigma_m / res
+        r = math.ceil(cfg.blur_reach * sig)
+        z = blur_nan(z, np.exp(-0.5 * (np.arange(-r, r + 1) / sig) ** 2))
     cells = np.empty((z.size, 2))
     cells[:, 0] = z.ravel()
     cells[:, 1] = meas.ravel()
@@ -177,17 +184,12 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
 
 
 def _edge_side(s: MapSnapshot, z: np.ndarray, ri: np.ndarray, rj: np.ndarray, si: np.ndarray, sj: np.ndarray,
-               origin: np.ndarray, res: float, ramp_m: float) -> None:
-    """Sub-cells (ri, rj) of the raster take the level of their side of cell (si, sj)'s edge,
-    ramped linearly over +-ramp_m across the line (a step when 0)."""
+               origin: np.ndarray, res: float) -> None:
+    """Sub-cells (ri, rj) of the raster take the level of their side of cell (si, sj)'s edge."""
     x = origin[0] + (ri + 0.5) * res
     y = origin[1] + (rj + 0.5) * res
     side = x * s.edge_nx[si, sj] + y * s.edge_ny[si, sj] - s.edge_d[si, sj]
-    hi, lo = s.edge_hi[si, sj], s.edge_lo[si, sj]
-    if ramp_m > 0:
-        z[ri, rj] = lo + np.clip(0.5 + side / (2.0 * ramp_m), 0.0, 1.0) * (hi - lo)
-    else:
-        z[ri, rj] = np.where(side > 0, hi, lo)
+    z[ri, rj] = np.where(side > 0, s.edge_hi[si, sj], s.edge_lo[si, sj])
 
 
 def fill_holes(elevation: np.ndarray, measured: np.ndarray, centre_cell: tuple[int, int], cfg: FillConfig,

@@ -517,3 +517,38 @@ def test_a_raster_shorter_than_its_shape_gives_holes_not_a_fault():
     cij = np.array([[0.5, 0.5], [0.5, 1.5], [1.5, 0.5]])
     measured = mk.sample_raster(cij, 0.0, 0.0, cells, 2, 2, -9.0, z)
     assert measured == 2 and list(z) == [0.1, 0.2, 0.2]  # the hole takes the upper median of the others
+
+
+def blur_reference(z: np.ndarray, taps: np.ndarray) -> np.ndarray:
+    """The raster blur in numpy, in the kernel's order of sums: along x over the offsets in
+    ascending order, then along y; NaN cells out of the sums, the weights renormalised."""
+    n0, n1 = z.shape
+    r = len(taps) // 2
+    ok = ~np.isnan(z)
+    v, okf = np.where(ok, z, 0.0), ok.astype(np.float64)
+    sx, wx = np.zeros((n0, n1)), np.zeros((n0, n1))
+    for i in range(n0):
+        for k in range(max(0, i - r), min(n0, i + r + 1)):
+            sx[i] += taps[k - i + r] * v[k]
+            wx[i] += taps[k - i + r] * okf[k]
+    s, w = np.zeros((n0, n1)), np.zeros((n0, n1))
+    for d in range(-r, r + 1):
+        lo, hi = max(0, -d), min(n1, n1 - d)
+        if hi > lo:
+            s[:, lo:hi] += taps[d + r] * sx[:, lo + d:hi + d]
+            w[:, lo:hi] += taps[d + r] * wx[:, lo + d:hi + d]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(ok, s / w, np.nan)
+
+
+@pytest.mark.parametrize("shape", [(240, 240), (40, 300), (3, 2), (1, 1), (0, 0), (5, 0)])
+def test_raster_blur_is_bit_identical(shape):
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    taps = np.exp(-0.5 * (np.arange(-4, 5) / 1.4) ** 2)
+    z = rng.normal(0, 0.2, shape)
+    z[rng.random(shape) < 0.1] = np.nan
+    z[rng.random(shape) < 0.01] = np.inf  # not NaN: taken as a value, as in numpy
+    with np.errstate(invalid="ignore"):
+        assert same_bits(mk.blur_nan(z, taps), blur_reference(z, taps))
+    allnan = np.full(shape, np.nan)
+    assert same_bits(mk.blur_nan(allnan, taps), blur_reference(allnan, taps))

@@ -160,21 +160,28 @@ def test_a_sample_in_a_cell_across_a_stair_edge_takes_its_side():
     fy = np.zeros((N, N))
     s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face, fx, fy)
     assert s.edge_nx[i, 50] == 1.0 and s.edge_hi[i, 50] == np.float32(0.15) and s.edge_lo[i, 50] == 0.0
-    step = HeightSampler(GRID, fill=FillConfig(edge_ramp_m=0.0))
+    step = HeightSampler(GRID, fill=FillConfig(blur_sigma_m=0.0))
     for dx in (0.045, 0.065):  # the grid column x = 0.25 + dx lies in the cut cell, below / above the edge
         s.p_mb = np.array([dx, 0.0, 1.0])
         z = step.sample(s, 1.0).z
         np.testing.assert_allclose(z, expected(stairs, 0.0, (dx, 0.0)), atol=1e-6)
         assert z[8 * 8] == (0.0 if dx < 0.06 else np.float32(0.15))  # column 8 is x = 0.25
-    # with a ramp (the default, +-2 cm) the level rises linearly across the line; the sample reads
-    # its 1 cm sub-cell, whose centre is what the ramp is evaluated at
-    ramp = HeightSampler(GRID)
-    w = FillConfig().edge_ramp_m
-    for dx in (0.045, 0.052, 0.058, 0.065, 0.075, 0.09):
+    # blurred (the default): the sample reads its 1 cm sub-cell, which holds the step at 0.31
+    # convolved with the Gaussian along x (the edge runs along y)
+    blurred = HeightSampler(GRID)
+    c = FillConfig()
+    sig = c.blur_sigma_m / 0.01
+    k = np.arange(-math.ceil(c.blur_reach * sig), math.ceil(c.blur_reach * sig) + 1)
+    taps = np.exp(-0.5 * (k / sig) ** 2)
+    got = []
+    for dx in (0.02, 0.035, 0.045, 0.052, 0.058, 0.065, 0.075, 0.095, 0.11):
         s.p_mb = np.array([dx, 0.0, 1.0])
         sub_centre = (np.floor((0.25 + dx + 2.0) / 0.01) + 0.5) * 0.01 - 2.0
-        want = 0.15 * np.clip(0.5 + (sub_centre - 0.31) / (2 * w), 0.0, 1.0)
-        assert ramp.sample(s, 1.0).z[8 * 8] == pytest.approx(want, abs=1e-6), dx
+        want = 0.15 * np.sum(taps * (sub_centre + 0.01 * k > 0.31)) / np.sum(taps)
+        got.append(blurred.sample(s, 1.0).z[8 * 8])
+        assert got[-1] == pytest.approx(want, abs=1e-6), dx
+    assert got[0] == pytest.approx(0.0, abs=1e-6) and got[-1] == pytest.approx(0.15, abs=1e-6)
+    assert np.all(np.diff(got) >= 0)
 
 
 def test_pose_jumps_are_reported():
@@ -201,7 +208,7 @@ def test_a_sample_beyond_its_cells_points_takes_the_next_cell():
     s.bound_v0, s.bound_v1 = s.bound_u0.copy(), s.bound_u1.copy()
     i = int((0.29 + 2.0) / RES)
     s.bound_u1[i, :] = 0.25  # points up to x = 0.29
-    sampler = HeightSampler(GRID)
+    sampler = HeightSampler(GRID, fill=FillConfig(blur_sigma_m=0.0))  # the step itself
     for dx in (0.035, 0.055):  # the grid column x = 0.25 + dx lies in the edge cell, before / past the edge
         s.p_mb = np.array([dx, 0.0, 1.0])
         z = sampler.sample(s, 1.0).z
