@@ -70,7 +70,9 @@ class PerceptionConfig:
     # horizontal drift compensation at stair risers: the pose (for fusing and sampling) is moved
     # by this fraction of each frame's face offset from the map (0: off). Elevation mapping
     # compensates z only; here x drift is what moves stair edges under the sampled points.
-    face_shift_gain: float = 0.3
+    # 0.6: over five sensor seeds of the stairs benchmark the height RMSE is 1.93 cm at 0.3, 1.90 at
+    # 0.6 (0.45-0.8 alike; worst seed 2.01 -> 1.98), 2.15 at 0
+    face_shift_gain: float = 0.6
     cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
