@@ -379,6 +379,8 @@ def blur_nan(z, taps):
     out and the weights renormalised (a normalised convolution); NaN cells stay NaN. The sums
     along x (rows) come first, then along y, each over the kernel's offsets in ascending order,
     the inner loops over contiguous row views (indexing the 2-d arrays there does not vectorise)."""
+    if taps.shape[0] % 2 == 0:
+        raise ValueError("blur_nan: the kernel needs an odd number of taps")
     n0, n1 = z.shape
     r = taps.shape[0] // 2
     v = np.zeros((n0, n1))

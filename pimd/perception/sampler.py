@@ -175,7 +175,7 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
                     _edge_side(s, z, ri[cut], rj[cut], gi[cut], gj[cut], origin, res)
     if cfg.blur_sigma_m > 0:
         sig = cfg.blur_sigma_m / res
-        r = math.ceil(cfg.blur_reach * sig)
+        r = max(0, math.ceil(cfg.blur_reach * sig))
         z = blur_nan(z, np.exp(-0.5 * (np.arange(-r, r + 1) / sig) ** 2))
     cells = np.empty((z.size, 2))
     cells[:, 0] = z.ravel()

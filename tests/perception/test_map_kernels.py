@@ -552,3 +552,9 @@ def test_raster_blur_is_bit_identical(shape):
         assert same_bits(mk.blur_nan(z, taps), blur_reference(z, taps))
     allnan = np.full(shape, np.nan)
     assert same_bits(mk.blur_nan(allnan, taps), blur_reference(allnan, taps))
+
+
+def test_raster_blur_refuses_an_even_kernel():
+    for taps in (np.zeros(0), np.ones(4)):
+        with pytest.raises(ValueError, match="odd number of taps"):
+            mk.blur_nan(np.zeros((3, 3)), taps)
