@@ -383,23 +383,17 @@ def blur_nan(z, taps):
         raise ValueError("blur_nan: the kernel needs an odd number of taps")
     n0, n1 = z.shape
     r = taps.shape[0] // 2
-    v = np.zeros((n0, n1))
-    ok = np.zeros((n0, n1))
-    for i in range(n0):
-        for j in range(n1):
-            if z[i, j] == z[i, j]:
-                v[i, j] = z[i, j]
-                ok[i, j] = 1.0
     sx = np.zeros((n0, n1))
     wx = np.zeros((n0, n1))
-    for i in range(n0):
-        si, wi = sx[i], wx[i]
-        for k in range(max(0, i - r), min(n0, i + r + 1)):
+    for k in range(n0):  # row k into the rows it reaches, which so receive their rows in ascending order
+        zk = z[k]
+        for i in range(max(0, k - r), min(n0, k + r + 1)):
             t = taps[k - i + r]
-            vk, okk = v[k], ok[k]
+            si, wi = sx[i], wx[i]
             for j in range(n1):
-                si[j] += t * vk[j]
-                wi[j] += t * okk[j]
+                good = zk[j] == zk[j]
+                si[j] += t * zk[j] if good else 0.0
+                wi[j] += t if good else 0.0
     out = np.empty((n0, n1))
     s = np.zeros(n1)
     w = np.zeros(n1)
@@ -412,9 +406,9 @@ def blur_nan(z, taps):
             for j in range(max(0, -d), min(n1, n1 - d)):
                 s[j] += t * si[j + d]
                 w[j] += t * wi[j + d]
-        oki = ok[i]
+        zi = z[i]
         for j in range(n1):
-            out[i, j] = s[j] / w[j] if oki[j] > 0.0 else np.nan
+            out[i, j] = s[j] / w[j] if zi[j] == zi[j] else np.nan
     return out
 
 
