@@ -8,6 +8,11 @@ of the training run and nothing else. Each iteration is replayed right after it 
 the same load on a shared machine. ratio = train / bare; collect_ratio leaves the learning out
 (physics + observations + rewards + policy inference).
 
+ratio_bound: the ratio if collecting cost nothing but the bare physics and every floating-point
+operation of the learning (counted on the last iteration's batch) ran at this CPU's matmul rate
+(`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation of the
+same method, networks and batch that does the same arithmetic on this machine can exceed it.
+
     python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat] [--json]
 """
 from __future__ import annotations
@@ -17,6 +22,9 @@ import dataclasses
 import json
 import tempfile
 import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from pimd.train.config import EnvConfig, TrainConfig
 from pimd.train.runner import Runner
@@ -47,6 +55,26 @@ class Recorder:
         return b.num_envs * len(self.periods) / dt
 
 
+def learn_flops(r: Runner) -> int:
+    """Floating-point operations of one PPO + estimator update on the runner's current batch."""
+    s = r.storage
+    with FlopCounterMode(display=False) as fc:
+        r.ppo.update(s)
+        r.est.update(s.flat("history"), s.flat("heights"), s.flat("next_vel"), s.flat("next_target"))
+    return fc.get_total_flops()
+
+
+def sgemm_gflops(rows: int, k: int, n: int, seconds: float = 0.5) -> float:
+    """Best matmul rate over repeated (rows, k) @ (k, n) products, the torch threads as set."""
+    a, b = torch.randn(rows, k), torch.randn(k, n)
+    best, end = 0.0, time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        t0 = time.perf_counter()
+        a @ b
+        best = max(best, 2 * rows * k * n / (time.perf_counter() - t0) / 1e9)
+    return best
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="gr1", choices=("h1", "gr1"))
@@ -71,6 +99,9 @@ def main() -> None:
             collect += row["collect_s"]
             learn += row["learn_s"]
             bare_s += a.num_envs * len(rec.periods) / rec.replay()
+        flop_per_sample = learn_flops(r) / r.storage.rewards.numel()
+        hidden = r.dims.actor_hidden
+        gemm = sgemm_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1])
         r.close()
     samples = a.num_envs * steps
     bare_rate = samples / bare_s
@@ -82,12 +113,17 @@ def main() -> None:
         "ratio": round(samples / (collect + learn) / bare_rate, 3),
         "collect_ratio": round(samples / collect / bare_rate, 3),
         "learn_share": round(learn / (collect + learn), 3),
+        "learn_gflop_per_sample": round(flop_per_sample / 1e9, 5),
+        "sgemm_gflops": round(gemm, 1),
+        "ratio_bound": round(1.0 / (1.0 + bare_rate * flop_per_sample / (gemm * 1e9)), 3),
     }
     print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed")
     print(f"  bare MuJoCo stepping : {bare_rate:9.0f} env-steps/s (the same periods replayed)")
     print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")
+    print(f"  bound                : ratio {res['ratio_bound']:.2f} with the physics alone and the learning's "
+          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (this CPU's matmul rate)")
     if a.json:
         print(json.dumps(res))
 
