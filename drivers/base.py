@@ -6,7 +6,7 @@ maps them to policy order by name, never by index.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,12 +57,6 @@ class JointCommand:
     @classmethod
     def zero_torque(cls, n: int) -> "JointCommand":
         return cls.damping(n, 0.0)
-
-
-@dataclass
-class DriverInfo:
-    name: str
-    extras: dict = field(default_factory=dict)
 
 
 class Driver(ABC):

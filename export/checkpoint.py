@@ -21,7 +21,6 @@ from pimd.contract import TORCHSCRIPT_CONTRACT_FILE, PolicyContract
 from pimd.errors import PimdError
 
 CONTRACT_KEY = "contract"
-RUNNER_KEYS = ("model_state_dict", "optimizer_state_dict", "estimator_optimizer_state_dict", "iter", "infos")
 _SCAN_LIMIT = 64 << 20  # bytes of a raw pickle scanned for code calls when torch refuses it
 
 

@@ -99,7 +99,6 @@ class TrainEnv:
             force_threshold=float(world.model.body_subtreemass[world.base_body]) * 9.81)
         self.noise = self._noise_vector()
         self.max_len = int(round(cfg.episode_s / self.dt))
-        self.total_mass = float(world.model.body_subtreemass[world.base_body])
         self._alloc()
 
     # --- setup helpers -------------------------------------------------------------------

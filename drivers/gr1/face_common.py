@@ -42,7 +42,6 @@ class EmulatedMotors:
         self.q = np.zeros(self.n)
         self.dq = np.zeros(self.n)
         self.tau = np.zeros(self.n)
-        self.has_state = False
         self.max_tilt_controlled = 0.0  # while any motor holds a position (kp > 0)
         self.controlled = False
 
@@ -53,7 +52,6 @@ class EmulatedMotors:
             q, dq, tau = state.q, state.dq, state.tau
         with self.lock:
             self.q, self.dq, self.tau = q, dq, tau
-            self.has_state = True
             if self.controlled:
                 self.max_tilt_controlled = max(self.max_tilt_controlled, tilt(state.imu.quat))
 

@@ -79,9 +79,6 @@ class Robot:
     def joints(self) -> list[Joint]:
         return [link.joint for link in self.links() if link.joint is not None]
 
-    def total_mass(self) -> float:
-        return sum(link.mass for link in self.links())
-
 
 def mirror_range(r: tuple[float, float]) -> tuple[float, float]:
     """Range of the right-side twin of a left roll/yaw joint (the motion is mirrored)."""

@@ -71,13 +71,15 @@ class DriverStats:
     frames: int = 0
     empty_frames: int = 0
     dropped_points: int = 0
+    overflow_points: int = 0  # past the assembler's per-frame bound
     time_resyncs: int = 0
 
     def as_dict(self) -> dict:
         return {"point_packets": self.points.packets, "point_lost": self.points.lost,
                 "point_reordered": self.points.reordered, "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
                 "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
-                "dropped_points": self.dropped_points, "time_resyncs": self.time_resyncs}
+                "dropped_points": self.dropped_points, "overflow_points": self.overflow_points,
+                "time_resyncs": self.time_resyncs}
 
 
 class Mid360Driver:
@@ -220,6 +222,7 @@ class Mid360Driver:
         off = self._host_ns("points", max(h.timestamp for h in batch.headers), arrival_ns)
         # frames are cut in sensor time (exact, whatever the offset does), then moved to host time
         frames = self.assembler.add(batch.xyz, batch.t_ns, lost)
+        self.stats.overflow_points = self.assembler.overflow_points
         for f in frames:
             f.t_ns, f.t0_ns, f.t1_ns = f.t_ns + off, f.t0_ns + off, f.t1_ns + off
             self.stats.frames += 1

@@ -335,7 +335,6 @@ class PoseTracker:
         self.set_extrinsic(t_base_sensor)
         self._gyro: deque[ImuSample] = deque(maxlen=int(400 * history_s))
         self.lidar: tuple[int, np.ndarray] | None = None  # t, T_map_sensor
-        self._prev_lidar: tuple[int, np.ndarray] | None = None
         self.v_m = np.zeros(3)  # sensor velocity in the map frame
         self._t_prop: int | None = None
         self._r_prop = np.eye(3)
@@ -404,7 +403,7 @@ class PoseTracker:
             r_pred = self.lidar[1][:3, :3] @ so3_exp(self.rotation_to(np.array([self.lidar[0]], dtype=np.int64), t_ns)[0])
             t_ms[:3, :3] = r_pred @ so3_exp(self.rotation_gain * so3_log(r_pred.T @ t_ms[:3, :3]))
         t_ms[:3, 3] = self.position.correct(t_ns, t_ms[:3, 3])
-        self._prev_lidar, self.lidar = self.lidar, (t_ns, t_ms)
+        self.lidar = (t_ns, t_ms)
         self.v_m = self.position.v.copy()
         # re-propagate from the new LiDAR pose with the gyro samples after it
         r, t_prev = t_ms[:3, :3].copy(), t_ns

@@ -126,7 +126,6 @@ class PerceptionCore:
         self.t_fill = Percentiles(100)
         self.t_odometry = Percentiles(100)
         self.t_end_to_end = Percentiles(100)
-        self.last_map_stats = None
 
     def on_imu(self, s: ImuSample) -> None:
         self.tracker.on_imu(s)
@@ -194,7 +193,6 @@ class PerceptionCore:
         if self.soles_b is not None:
             self.anchor.update(self.map, est.p_mb, est.r_mb, self.soles_b)
         t1 = time.perf_counter()
-        self.last_map_stats = st
         self.counts["frames_mapped"] += 1
         self.counts["outlier_cells"] += st.outlier_cells
         self.counts["face_points"] += st.face_points

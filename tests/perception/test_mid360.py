@@ -118,6 +118,16 @@ def test_nan_points_and_empty_frames_are_dropped_and_counted(link):
     assert driver.stats.empty_frames == 1 and driver.stats.dropped_points == 1000 + 5000
 
 
+def test_points_past_the_frame_bound_are_dropped_and_counted(link):
+    sensor, driver = link
+    driver.assembler.max_points = 15_000
+    for k in range(21):  # two frames of 20000 points, then the packet that closes the second
+        sensor.send(scan(k * 10_000_000))
+    frames, _ = drain(driver)
+    assert [len(f.points) for f in frames] == [15_000, 15_000]
+    assert driver.stats.overflow_points == 2 * 5000 and driver.stats.as_dict()["overflow_points"] == 10_000
+
+
 def test_a_sensor_that_stops_is_stale(link):
     sensor, driver = link
     assert driver.stale()  # nothing yet
