@@ -11,6 +11,7 @@ the extent of the fused points inside each cell (`bounds`: where in the cell the
 seen; a cell on a stair's top edge seen from above holds points only up to the edge)."""
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,7 +28,12 @@ class ElevationMapConfig:
     noise_per_m: float = 0.005
     mahalanobis: float = 2.5  # outlier gate on the innovation
     outlier_variance: float = 0.0025  # added to a cell per frame whose measurement was gated out
-    time_variance: float = 2e-4  # m^2 per second on every cell
+    time_variance: float = 2e-4  # m^2 per second on every cell, while the sensor moves:
+    # farther than still_distance_m over the last still_window_s. Standing, even stepping in place,
+    # the map keeps what the sensor cannot see (the ground under the robot), instead of losing it
+    # after (max_variance - variance) / time_variance seconds (40 s for the start-up footprint).
+    still_distance_m: float = 0.1
+    still_window_s: float = 2.0
     max_variance: float = 0.01  # above: the cell is invalid
     min_variance: float = 2.5e-5  # floor, so cells keep following the data
     vertical_spread_m: float = 0.06  # a cell whose points in one frame span more holds a vertical face
@@ -92,6 +98,7 @@ class ElevationMap:
         self.bounds = np.full((4, n, n), np.nan)
         self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
         self.t_last: float | None = None
+        self._track: deque[tuple[float, np.ndarray]] = deque()  # (t, sensor) over the last still_window_s
         self.drift_total_m = 0.0
         self._drift_from: np.ndarray | None = None  # sensor position at the last compensation
         self.frames = 0
@@ -136,19 +143,24 @@ class ElevationMap:
         self.time[region][unseen] = t
 
     # --- update --------------------------------------------------------------------
-    def age(self, t: float) -> None:
-        """Variance grows with time; cells beyond max_variance become invalid."""
-        if self.t_last is not None and t > self.t_last:
-            self.variance += self.cfg.time_variance * (t - self.t_last)
+    def age(self, t: float, sensor: np.ndarray) -> None:
+        """Variance grows with time while the sensor moves; cells beyond max_variance become invalid."""
+        c, track = self.cfg, self._track
+        track.append((t, np.array(sensor, dtype=np.float64)))
+        while len(track) > 1 and track[1][0] <= t - c.still_window_s:
+            track.popleft()
+        moving = float(np.linalg.norm(track[-1][1] - track[0][1])) >= c.still_distance_m
+        if moving and self.t_last is not None and t > self.t_last:
+            self.variance += c.time_variance * (t - self.t_last)
         self.t_last = t if self.t_last is None else max(self.t_last, t)
 
     def update(self, points_m: np.ndarray, sensor_m: np.ndarray, t: float) -> MapUpdateStats:
         """Fuse one frame of points (map frame, n x 3) seen from sensor_m at time t (s)."""
         c = self.cfg
         st = MapUpdateStats(points_in=len(points_m))
-        self.age(t)
-        pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
         sensor = np.asarray(sensor_m, dtype=np.float64).reshape(3)
+        self.age(t, sensor)
+        pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
         o = self.origin
         buf, cell, kept, st.nonfinite_points = select_points(
             pts, sensor, o[0], o[1], self.res, self.n, c.min_range_m, c.min_xy_distance_m ** 2,

@@ -61,21 +61,33 @@ def test_outliers_are_gated_and_raise_the_cell_variance():
     inside = (np.abs(gx - 1.0) < 0.16) & (np.abs(gy) < 0.16) & m.valid
     assert st.outlier_cells > 50
     assert np.abs(m.elevation[inside]).max() < 0.02  # gated: the map keeps the ground
-    assert (m.variance[inside] > before[inside]).all()  # ... but trusts it less
+    # ... but trusts it less (the few cells that got no points this frame keep their variance)
+    assert (m.variance[inside] > before[inside]).sum() >= 50 and (m.variance[inside] >= before[inside]).all()
     for k in range(6):  # it stays: the cells give in and take it over
         m.update(pts, SENSOR, 0.7 + 0.1 * k)
     assert np.median(m.elevation[inside & m.valid]) > 0.35
 
 
-def test_variance_grows_with_time_until_cells_are_invalid():
+def test_variance_grows_with_time_while_moving_until_cells_are_invalid():
     cfg = ElevationMapConfig(time_variance=1e-3, max_variance=0.01)
     m = ElevationMap(cfg)
     m.update(cloud(lambda x, y: np.zeros_like(x)), SENSOR, 0.0)
     n0 = m.valid.sum()
-    m.age(5.0)
+    m.age(5.0, SENSOR + [0.5, 0.0, 0.0])
     assert m.valid.sum() == n0  # 5e-3 more: still valid
-    m.age(20.0)
+    m.age(20.0, SENSOR + [1.0, 0.0, 0.0])
     assert m.valid.sum() == 0
+
+
+def test_a_sensor_standing_or_swaying_in_place_keeps_its_map():
+    m = ElevationMap(ElevationMapConfig(time_variance=1e-3, max_variance=0.01))
+    m.update(cloud(lambda x, y: np.zeros_like(x)), SENSOR, 0.0)
+    n0, var0 = m.valid.sum(), m.variance.copy()
+    for k in range(1, 600):  # 60 s at 10 Hz, swaying +-4 cm: 6e-2 m^2 of ageing if it counted
+        m.age(0.1 * k, SENSOR + [0.04 * np.sin(k), 0.04 * np.cos(0.7 * k), 0.0])
+    assert m.valid.sum() == n0 and np.array_equal(m.variance, var0)
+    m.age(60.5, SENSOR + [0.3, 0.0, 0.0])  # it walks off: only the time since the last frame counts
+    assert np.allclose(m.variance[m.valid], var0[m.valid] + 1e-3 * 0.6)
 
 
 def test_shift_by_whole_cells_keeps_world_heights():

@@ -43,7 +43,7 @@ class NumpyMap(ElevationMap):
         """Fuse one frame of points (map frame, n x 3) seen from sensor_m at time t (s)."""
         c = self.cfg
         st = MapUpdateStats(points_in=len(points_m))
-        self.age(t)
+        self.age(t, sensor_m)
         pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
         rel = pts - sensor_m
         rng = np.sqrt(np.einsum("ij,ij->i", rel, rel))
