@@ -13,19 +13,24 @@ operation of the learning (counted on the last iteration's batch) ran at this CP
 (`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation of the
 same method, networks and batch that does the same arithmetic on this machine can exceed it.
 
-    python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat] [--json]
+    python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat]
+                                     [--set SECTION.FIELD=VALUE ...] [--json]
+`--set` changes the training config as pimd-train's does, e.g. `--set ppo.epochs=2 --set estimator.epochs=2`.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import sys
 import tempfile
 import time
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from pimd.errors import PimdError
+from pimd.train.cli import with_overrides
 from pimd.train.config import EnvConfig, TrainConfig
 from pimd.train.runner import Runner
 
@@ -82,10 +87,17 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=3, help="timed iterations (after one warm-up)")
     p.add_argument("--terrain", default="flat", choices=("flat", "curriculum"))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a training-config field (repeatable), as pimd-train --set")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    cfg = TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,
-                      env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain=a.terrain, nthread=a.threads))
+    try:
+        cfg = with_overrides(TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,
+                                         env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain=a.terrain,
+                                                                 nthread=a.threads)), a.set)
+    except PimdError as e:
+        print(f"train_throughput: {e}", file=sys.stderr)
+        sys.exit(2)
     with tempfile.TemporaryDirectory() as tmp:
         r = Runner(cfg, tmp, log=False)
         r.iterate()  # warm-up: first allocations, robots off their spawn
@@ -107,6 +119,7 @@ def main() -> None:
     bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
+        "ppo_epochs": cfg.ppo.epochs, "estimator_epochs": cfg.estimator.epochs,
         "train_samples_per_s": round(samples / (collect + learn), 1),
         "collect_samples_per_s": round(samples / collect, 1),
         "bare_steps_per_s": round(bare_rate, 1),

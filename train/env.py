@@ -380,8 +380,10 @@ class TrainEnv:
             z = z + self.h_z_offset[:, None] + self.rng.uniform(-hn.jitter, hn.jitter, z.shape)
             holes = self.rng.random(z.shape) < hn.hole_probability
             if holes.any():
-                fill = np.where(holes, np.nan, z)
-                mean = np.nanmean(np.where(holes.all(1, keepdims=True), z, fill), axis=1, keepdims=True)
+                # a hole takes the mean of its row's other cells (np.nanmean's sum and count); in a row of
+                # holes, the mean of all its cells
+                kept = ~holes | holes.all(1, keepdims=True)
+                mean = np.where(kept, z, 0.0).sum(1, keepdims=True) / kept.sum(1, keepdims=True)
                 z = np.where(holes, mean, z)
         return z
 

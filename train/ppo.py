@@ -4,6 +4,7 @@ The estimator is frozen here: its outputs for the stored observations are comput
 update (also for the mirrored observations) and the actor is trained on them."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -25,6 +26,7 @@ class Storage:
     actions: Tensor
     rewards: Tensor
     dones: Tensor
+    timeouts: Tensor
     values: Tensor
     log_probs: Tensor
     mu: Tensor
@@ -38,12 +40,21 @@ class Storage:
     @classmethod
     def empty(cls, T: int, N: int, hist: int, nh: int, crit: int, n: int, one_step: int) -> "Storage":
         z = torch.zeros
-        return cls(z(T, N, hist), z(T, N, nh), z(T, N, crit), z(T, N, n), z(T, N), z(T, N), z(T, N), z(T, N),
+        return cls(z(T, N, hist), z(T, N, nh), z(T, N, crit), z(T, N, n), z(T, N), z(T, N), z(T, N), z(T, N), z(T, N),
                    z(T, N, n), z(T, N, n), z(T, N, 3), z(T, N, one_step), z(T, N), z(T, N))
 
     def flat(self, name: str) -> Tensor:
         x = getattr(self, name)
         return x.reshape(-1, *x.shape[2:])
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def log_prob(a: Tensor, mu: Tensor, sigma: Tensor) -> Tensor:
+    """Log density of the diagonal Gaussian, summed over actions (torch.distributions' arithmetic, without
+    its per-call validation and object set-up, which cost more than the sum itself on a 128-env batch)."""
+    return (-((a - mu) ** 2) / (2 * sigma ** 2) - sigma.log() - _HALF_LOG_2PI).sum(-1)
 
 
 class PPO:
@@ -57,12 +68,20 @@ class PPO:
         return self.model.std.clamp_min(self.cfg.min_std)
 
     @torch.no_grad()
-    def act(self, history: Tensor, heights: Tensor, critic: Tensor) -> tuple[Tensor, ...]:
+    def act(self, history: Tensor, heights: Tensor) -> tuple[Tensor, ...]:
+        """Sampled actions, their log-probabilities, mean and std. The critic is evaluated later, on the
+        whole iteration at once (`values`): nothing during collection needs it."""
         mu = self.model.actor(self.model.actor_input(history, heights))
         sigma = self.std().expand_as(mu)
         a = torch.normal(mu, sigma)
-        logp = torch.distributions.Normal(mu, sigma).log_prob(a).sum(-1)
-        return a, self.model.critic(critic).squeeze(-1), logp, mu, sigma
+        return a, log_prob(a, mu, sigma), mu, sigma
+
+    @torch.no_grad()
+    def values(self, s: Storage) -> None:
+        """The critic on every stored step in one batch; time-outs are bootstrapped with it (rsl_rl's
+        r += gamma * V(s_t) on the steps that ended by the time limit)."""
+        s.values[:] = self.model.critic(s.flat("critic")).reshape(s.values.shape)
+        s.rewards += self.cfg.gamma * s.values * s.timeouts
 
     @torch.no_grad()
     def returns(self, s: Storage, last_values: Tensor) -> None:
@@ -82,10 +101,10 @@ class PPO:
         c, m, mir = self.cfg, self.model, self.mirror
         hist, hts = s.flat("history"), s.flat("heights")
         with torch.no_grad():  # the frozen estimator, once for the batch and its mirror image
-            actor_in = m.actor_input(hist, hts)
-            actor_in_m = m.actor_input(mir.history(hist), mir.heights(hts))
+            # rows [0, n) the batch, [n, 2n) its mirror image: one gather per minibatch takes both
+            actor_in = torch.cat([m.actor_input(hist, hts), m.actor_input(mir.history(hist), mir.heights(hts))])
         crit = s.flat("critic")
-        crit_m = mir.critic(crit)
+        crit = torch.cat([crit, mir.critic(crit)])
         act, old_lp, old_v = s.flat("actions"), s.flat("log_probs"), s.flat("values")
         old_mu, old_sigma = s.flat("mu"), s.flat("sigma")
         ret, adv = s.flat("returns"), s.flat("advantages")
@@ -97,14 +116,14 @@ class PPO:
             for i in range(c.minibatches):
                 idx = order[i * mb:(i + 1) * mb]
                 k = len(idx)
-                mu_all = m.actor(torch.cat([actor_in[idx], actor_in_m[idx]]))
+                both = torch.cat([idx, idx + n])
+                mu_all = m.actor(actor_in[both])
                 mu, mu_m = mu_all[:k], mu_all[k:]
-                v_all = m.critic(torch.cat([crit[idx], crit_m[idx]])).squeeze(-1)
+                v_all = m.critic(crit[both]).squeeze(-1)
                 v, v_m = v_all[:k], v_all[k:]
                 sigma = self.std().expand_as(mu)
-                dist = torch.distributions.Normal(mu, sigma)
-                logp = dist.log_prob(act[idx]).sum(-1)
-                entropy = dist.entropy().sum(-1).mean()
+                logp = log_prob(act[idx], mu, sigma)
+                entropy = (0.5 + _HALF_LOG_2PI + sigma.log()).sum(-1).mean()
                 with torch.no_grad():
                     os_, om = old_sigma[idx], old_mu[idx]
                     kl = torch.sum(torch.log(sigma / os_) + (os_ ** 2 + (om - mu) ** 2) / (2 * sigma ** 2) - 0.5, -1).mean()

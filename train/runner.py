@@ -93,23 +93,31 @@ class Runner:
         return 1.0 if n <= 0 else min(1.0, self.iteration / n)
 
     def collect(self) -> None:
+        # Inference on one env batch is too small to share across threads, and torch's idle worker threads
+        # spin-wait on the cores the physics threads need: collection runs torch on one thread.
+        torch.set_num_threads(1)
+        try:
+            self._collect()
+        finally:
+            torch.set_num_threads(self.cfg.torch_threads)
+        with torch.no_grad():
+            self.ppo.values(self.storage)
+            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
+        self.ppo.returns(self.storage, last)
+
+    def _collect(self) -> None:
         s, e = self.storage, self.env
-        gamma = self.cfg.ppo.gamma
         for t in range(s.history.shape[0]):
             o = self.obs
             h, hts, cr = _t(o.history), _t(o.heights), _t(o.critic)
-            a, v, lp, mu, sigma = self.ppo.act(h, hts, cr)
+            a, lp, mu, sigma = self.ppo.act(h, hts)
             st = e.step(a.numpy().astype(np.float64))
-            r = torch.from_numpy(st.reward.astype(np.float32))
-            r += gamma * v * torch.from_numpy(st.timeout.astype(np.float32))  # bootstrap time-outs
             s.history[t], s.heights[t], s.critic[t], s.actions[t] = h, hts, cr, a
-            s.rewards[t], s.dones[t], s.values[t], s.log_probs[t] = r, torch.from_numpy(st.done.astype(np.float32)), v, lp
+            s.rewards[t], s.dones[t] = torch.from_numpy(st.reward.astype(np.float32)), torch.from_numpy(st.done.astype(np.float32))
+            s.timeouts[t], s.log_probs[t] = torch.from_numpy(st.timeout.astype(np.float32)), lp
             s.mu[t], s.sigma[t] = mu, sigma
             s.next_vel[t], s.next_target[t] = _t(st.next_vel), torch.from_numpy(st.next_target)
             self.obs = st.obs
-        with torch.no_grad():
-            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
-        self.ppo.returns(s, last)
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()

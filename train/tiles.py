@@ -10,9 +10,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from pimd.errors import ConfigError
+from pimd.tick_kernels import _compile
+
+_T = numba.types
 
 KINDS = ("flat", "slope_up", "slope_down", "stairs_up", "stairs_down", "platform", "gap")
 
@@ -110,6 +114,19 @@ def tile_boxes(kind: str, d: float, p: TileParams, cx: float, cy: float) -> tupl
     raise ConfigError(f"unknown terrain kind '{kind}' (known: {', '.join(KINDS)})")
 
 
+@_compile(_T.void(_T.float64[::1], _T.float64[::1], _T.Array(_T.float32, 2, "C", readonly=True),
+                  _T.float64, _T.float64, _T.float64, _T.float32[::1]))
+def _lookup(x, y, data, x0, y0, res, z):
+    """z[p] = data[floor((x - x0) / res), floor((y - y0) / res)], 0 off the raster: the env reads
+    ~60k points a step, and numpy's ten passes over them cost 7x this one."""
+    nx, ny = data.shape
+    for p in range(x.shape[0]):
+        fi = np.floor((x[p] - x0) / res)
+        fj = np.floor((y[p] - y0) / res)
+        inside = 0 <= fi < nx and 0 <= fj < ny  # compared as floats: NaN and huge values fall outside
+        z[p] = data[int(fi), int(fj)] if inside else np.float32(0.0)
+
+
 class HeightMap:
     """Terrain top surface on a raster (nearest cell); 0 (the floor) outside it."""
 
@@ -119,12 +136,14 @@ class HeightMap:
         self.data = np.ascontiguousarray(data, dtype=np.float32)
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        ix = np.floor((x - self.x0) / self.res).astype(np.int64)
-        iy = np.floor((y - self.y0) / self.res).astype(np.int64)
-        nx, ny = self.data.shape
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        z = self.data[np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1)]
-        return np.where(inside, z, np.float32(0.0))
+        """float32 heights at points x, y (arrays of one shape)."""
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if x.shape != y.shape:
+            raise ValueError(f"height lookup: x has shape {x.shape}, y {y.shape}")
+        z = np.empty(x.shape, dtype=np.float32)
+        _lookup(np.ascontiguousarray(x).reshape(-1), np.ascontiguousarray(y).reshape(-1), self.data, self.x0, self.y0,
+                float(self.res), z.reshape(-1))
+        return z
 
     def fill(self, box: TileBox) -> None:
         """Raise the raster to the box's top surface where a vertical ray hits it."""

@@ -140,3 +140,29 @@ def test_stand_gains_go_into_the_world_and_the_contract():
     assert np.allclose(w.kp[pa], [cfg.stand.kp[j] for j in c.joint_names])
     assert np.allclose(w.kd[pa], [cfg.stand.kd[j] for j in c.joint_names])
     assert tuple(w.kp[pa]) == c.kp
+
+
+@pytest.mark.parametrize("p_hole", [0.0, 0.3, 1.0])
+def test_height_holes_take_the_mean_of_their_row(p_hole):
+    """With every other noise term off, a hole reads the mean of its row's measured cells (a row of
+    holes: the mean of all its cells) and every other cell reads the terrain."""
+    import dataclasses
+
+    from pimd.train.config import HeightNoiseConfig
+    w = build_train_world(load_robot_config("h1"), build_terrain_world("curriculum", levels=3))
+    hn = HeightNoiseConfig(z_offset=0.0, xy_offset=0.0, jitter=0.0, dilation_radius=0.0, hole_probability=p_hole)
+    env = TrainEnv(w, dataclasses.replace(EnvConfig(), num_envs=14, nthread=0, terrain="curriculum", height_noise=hn), seed=2)
+    env.level[:] = 2
+    env._reset(np.arange(14), curriculum=False)
+    kin = env._kinematics()
+    clean, noisy = env.terrain_heights(kin, noisy=False), env.terrain_heights(kin, noisy=True)
+    env.close()
+    assert clean.std(axis=1).max() > 0.02  # tile edges under some of the robots: rows are not flat
+    for c, z in zip(clean, noisy):
+        kept = np.isclose(z, c, atol=1e-12)
+        if p_hole == 0.0:
+            assert kept.all()
+        elif p_hole == 1.0:
+            assert np.allclose(z, c.mean(), atol=1e-12)
+        elif not kept.all():
+            assert np.allclose(z[~kept], c[kept].mean(), atol=1e-12)
