@@ -1,6 +1,7 @@
-"""Training curves from a pimd-train log.csv as a PNG (needs matplotlib, an optional extra).
+"""Training curves from pimd-train log.csv files as a PNG (needs matplotlib, an optional extra);
+several logs are drawn over each other, against iterations, wall time or samples.
 
-    python -m pimd.train.plot RUN/log.csv [-o RUN/curves.png]"""
+    python -m pimd.train.plot RUN/log.csv [RUN2/log.csv ...] [--x iteration|wall_s|samples] [-o RUN/curves.png]"""
 from __future__ import annotations
 
 import argparse
@@ -11,6 +12,7 @@ from pathlib import Path
 
 from pimd.errors import PimdError
 
+X_AXES = {"iteration": "iteration", "wall_s": "wall time (s)", "samples": "samples"}
 PANELS = (("mean_reward", "mean episode reward"), ("mean_episode_length", "mean episode length (steps)"),
           ("estimator_vel_loss", "estimator velocity loss"), ("terrain_level", "terrain level"))
 
@@ -25,21 +27,24 @@ def read_log(path: Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) if r[k] not in ("", None) else math.nan for r in rows] for k in rows[0]}
 
 
-def plot(log: Path, out: Path) -> Path:
+def plot(logs: list[Path], out: Path, x: str = "iteration") -> Path:
+    runs = [(log, read_log(log)) for log in logs]
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
         raise PimdError("plotting needs matplotlib (pip install matplotlib)") from None
-    data = read_log(log)
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5))
     for ax, (key, title) in zip(axes.ravel(), PANELS):
-        ax.plot(data["iteration"], data[key], lw=1.2)
+        for log, data in runs:
+            ax.plot(data[x], data[key], lw=1.2, label=log.parent.name or str(log))
         ax.set_title(title)
-        ax.set_xlabel("iteration")
+        ax.set_xlabel(X_AXES[x])
         ax.grid(alpha=0.3)
-    fig.suptitle(f"pimd-train: {log}")
+    if len(runs) > 1:
+        axes[0, 0].legend()
+    fig.suptitle(f"pimd-train: {', '.join(str(log) for log in logs)}")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     return out
@@ -47,12 +52,13 @@ def plot(log: Path, out: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m pimd.train.plot", description=__doc__.splitlines()[0])
-    p.add_argument("log")
-    p.add_argument("-o", "--out")
+    p.add_argument("logs", nargs="+", metavar="log")
+    p.add_argument("--x", choices=tuple(X_AXES), default="iteration", help="horizontal axis (default iteration)")
+    p.add_argument("-o", "--out", help="PNG to write (default: curves.png beside the first log)")
     a = p.parse_args(argv)
-    log = Path(a.log)
+    logs = [Path(log) for log in a.logs]
     try:
-        print(f"wrote {plot(log, Path(a.out) if a.out else log.with_name('curves.png'))}")
+        print(f"wrote {plot(logs, Path(a.out) if a.out else logs[0].with_name('curves.png'), a.x)}")
     except PimdError as e:
         print(f"pimd-train plot: {e}", file=sys.stderr)
         return 2
