@@ -93,19 +93,6 @@ class Runner:
         return 1.0 if n <= 0 else min(1.0, self.iteration / n)
 
     def collect(self) -> None:
-        # Inference on one env batch is too small to share across threads, and torch's idle worker threads
-        # spin-wait on the cores the physics threads need: collection runs torch on one thread.
-        torch.set_num_threads(1)
-        try:
-            self._collect()
-        finally:
-            torch.set_num_threads(self.cfg.torch_threads)
-        with torch.no_grad():
-            self.ppo.values(self.storage)
-            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
-        self.ppo.returns(self.storage, last)
-
-    def _collect(self) -> None:
         s, e = self.storage, self.env
         for t in range(s.history.shape[0]):
             o = self.obs
@@ -118,6 +105,10 @@ class Runner:
             s.mu[t], s.sigma[t] = mu, sigma
             s.next_vel[t], s.next_target[t] = _t(st.next_vel), torch.from_numpy(st.next_target)
             self.obs = st.obs
+        with torch.no_grad():
+            self.ppo.values(s)
+            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
+        self.ppo.returns(s, last)
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()
