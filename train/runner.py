@@ -93,6 +93,16 @@ class Runner:
         return 1.0 if n <= 0 else min(1.0, self.iteration / n)
 
     def collect(self) -> None:
+        # One env batch is too small to share across threads, and torch's idle workers spin on the cores the
+        # physics threads need: on one torch thread collection ran at 0.83 of the bare physics rate, on two at
+        # 0.80 (bench/train_throughput.py, 3 alternating runs each)
+        torch.set_num_threads(1)
+        try:
+            self._collect()
+        finally:
+            torch.set_num_threads(self.cfg.torch_threads)
+
+    def _collect(self) -> None:
         s, e = self.storage, self.env
         for t in range(s.history.shape[0]):
             o = self.obs
