@@ -44,7 +44,7 @@ def plot(logs: list[Path], out: Path, x: str = "iteration") -> Path:
         ax.grid(alpha=0.3)
     if len(runs) > 1:
         axes[0, 0].legend()
-    fig.suptitle(f"pimd-train: {', '.join(str(log) for log in logs)}")
+    fig.suptitle(f"pimd-train: {logs[0]}" if len(logs) == 1 else f"pimd-train: {len(logs)} runs")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     return out
