@@ -118,7 +118,8 @@ def tile_boxes(kind: str, d: float, p: TileParams, cx: float, cy: float) -> tupl
                   _T.float64, _T.float64, _T.float64, _T.float32[::1]))
 def _lookup(x, y, data, x0, y0, res, z):
     """z[p] = data[floor((x - x0) / res), floor((y - y0) / res)], 0 off the raster: the env reads
-    ~60k points a step, and numpy's ten passes over them cost 7x this one."""
+    ~60k points a step, and numpy's ten passes over them cost about 6x this one (0.40 vs 0.06-0.07 ms
+    for 12,288 points)."""
     nx, ny = data.shape
     for p in range(x.shape[0]):
         fi = np.floor((x[p] - x0) / res)
