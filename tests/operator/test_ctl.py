@@ -78,10 +78,15 @@ def test_teleop_from_injected_keys(bus, ctl_args, wait_for):
         assert ctl.main(ctl_args("operator", "teleop", "--step", "0.1", "--turn-step", "0.2"), in_fd=r) == 0
     finally:
         os.close(r)
-    got = _drain(bus, wait_for, 7)
+    got = []
+
+    def changes():  # teleop also resends the current velocity at its rate: count changes, not messages
+        got.extend(bus.poll())
+        return [k for k, _ in itertools.groupby((v.vx, v.vy, v.wz) for v in got if isinstance(v, Velocity))]
+
+    wait_for(lambda: len(changes()) >= 7)
     wait_for(lambda: bus.stats().get("heartbeats", 0) >= 2 and bus.heartbeat_age() is None)
-    vels = [(v.vx, v.vy, v.wz) for v in got if isinstance(v, Velocity)]
-    assert [k for k, _ in itertools.groupby(vels)] == [
+    assert changes() == [
         (0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.2, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, -0.2),
         (0.0, 0.0, 0.0)]
     assert bus.heartbeat_age() is None, "teleop ended without telling the daemon"
