@@ -101,6 +101,11 @@ class Runner:
             self._collect()
         finally:
             torch.set_num_threads(self.cfg.torch_threads)
+        s = self.storage
+        with torch.no_grad():  # the critic on the whole iteration: no physics runs now, so on all threads
+            self.ppo.values(s)
+            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
+        self.ppo.returns(s, last)
 
     def _collect(self) -> None:
         s, e = self.storage, self.env
@@ -115,10 +120,6 @@ class Runner:
             s.mu[t], s.sigma[t] = mu, sigma
             s.next_vel[t], s.next_target[t] = _t(st.next_vel), torch.from_numpy(st.next_target)
             self.obs = st.obs
-        with torch.no_grad():
-            self.ppo.values(s)
-            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
-        self.ppo.returns(s, last)
 
     def iterate(self) -> dict[str, float]:
         t0 = time.perf_counter()
