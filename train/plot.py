@@ -1,7 +1,7 @@
 """Training curves from pimd-train log.csv files as a PNG (needs matplotlib, an optional extra);
-several logs are drawn over each other, against iterations, wall time or samples.
+several logs are drawn over each other, against iterations, wall time, CPU time or samples.
 
-    python -m pimd.train.plot RUN/log.csv [RUN2/log.csv ...] [--x iteration|wall_s|samples] [-o RUN/curves.png]"""
+    python -m pimd.train.plot RUN/log.csv [RUN2/log.csv ...] [--x iteration|wall_s|cpu_s|samples] [-o RUN/curves.png]"""
 from __future__ import annotations
 
 import argparse
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pimd.errors import PimdError
 
-X_AXES = {"iteration": "iteration", "wall_s": "wall time (s)", "samples": "samples"}
+X_AXES = {"iteration": "iteration", "wall_s": "wall time (s)", "cpu_s": "CPU time (s, all threads)", "samples": "samples"}
 PANELS = (("mean_reward", "mean episode reward"), ("mean_episode_length", "mean episode length (steps)"),
           ("estimator_vel_loss", "estimator velocity loss"), ("terrain_level", "terrain level"))
 
@@ -29,6 +29,9 @@ def read_log(path: Path) -> dict[str, list[float]]:
 
 def plot(logs: list[Path], out: Path, x: str = "iteration") -> Path:
     runs = [(log, read_log(log)) for log in logs]
+    for log, data in runs:
+        if x not in data:
+            raise PimdError(f"{log}: no '{x}' column to plot against")
     try:
         import matplotlib
         matplotlib.use("Agg")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import sys
 import time
 from collections import deque
@@ -28,7 +29,7 @@ from pimd.train.world import build_train_world
 from pimd.typed_config import from_dict, to_dict
 
 TRAIN_STATE_KEY = "pimd_train_state"
-LOG_COLUMNS = ("iteration", "wall_s", "samples", "iters_per_s", "samples_per_s", "mean_reward", "mean_episode_length",
+LOG_COLUMNS = ("iteration", "wall_s", "cpu_s", "samples", "iters_per_s", "samples_per_s", "mean_reward", "mean_episode_length",
                "terrain_level", "action_range", "estimator_vel_loss", "estimator_swap_loss", "him_vel_loss",
                "surrogate", "value", "entropy", "sym_policy", "sym_value", "kl", "learning_rate", "action_std",
                "collect_s", "learn_s")
@@ -81,6 +82,7 @@ class Runner:
         self.iteration = 0
         self.samples = 0
         self.wall = 0.0
+        self.cpu = 0.0  # CPU seconds of all the process's threads: compares runs that shared a machine
         self.rewards: deque[float] = deque(maxlen=100)
         self.lengths: deque[float] = deque(maxlen=100)
         self.obs: Obs = e.reset_all()
@@ -122,7 +124,7 @@ class Runner:
             self.obs = st.obs
 
     def iterate(self) -> dict[str, float]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.env.action_range = self._action_range()
         self.collect()
         t1 = time.perf_counter()
@@ -140,8 +142,9 @@ class Runner:
         self.iteration += 1
         self.samples += n
         self.wall += t2 - t0
+        self.cpu += time.process_time() - c0
         row = {
-            "iteration": self.iteration, "wall_s": round(self.wall, 3), "samples": self.samples,
+            "iteration": self.iteration, "wall_s": round(self.wall, 3), "cpu_s": round(self.cpu, 3), "samples": self.samples,
             "iters_per_s": 1.0 / (t2 - t0), "samples_per_s": n / (t2 - t0),
             "mean_reward": float(np.mean(self.rewards)) if self.rewards else float("nan"),
             "mean_episode_length": float(np.mean(self.lengths)) if self.lengths else float("nan"),
@@ -195,7 +198,7 @@ class Runner:
                     "critic": torch.from_numpy(self.obs.critic)},
             "torch_rng": torch.get_rng_state(),
             "ppo_lr": self.ppo.lr,
-            "samples": self.samples, "wall_s": self.wall,
+            "samples": self.samples, "wall_s": self.wall, "cpu_s": self.cpu,
             "rewards": list(self.rewards), "lengths": list(self.lengths),
         }
         if self.him is not None:
@@ -228,6 +231,7 @@ class Runner:
         r.ppo.lr = float(st["ppo_lr"])
         r.iteration = int(ck["iter"])
         r.samples, r.wall = int(st["samples"]), float(st["wall_s"])
+        r.cpu = float(st.get("cpu_s", math.nan))  # not counted by checkpoints older than the column
         r.rewards.extend(st["rewards"])
         r.lengths.extend(st["lengths"])
         r.env.set_state(_to_numpy(st["env"]))

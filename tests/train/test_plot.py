@@ -12,6 +12,10 @@ def test_bad_logs_are_one_line_errors(tmp_path, capsys):
     other.write_text("a,b\n1,2\n")
     assert main([str(other)]) == 2
     assert "other.csv: not a pimd-train log" in capsys.readouterr().err
+    old = tmp_path / "old.csv"  # a log from before the cpu_s column
+    old.write_text(LOG + "1,1.0,100,0.1,1,0.01,0\n")
+    assert main([str(old), "--x", "cpu_s"]) == 2
+    assert "old.csv: no 'cpu_s' column to plot against" in capsys.readouterr().err
 
 
 def test_two_runs_against_wall_time(tmp_path, capsys):

@@ -30,7 +30,9 @@ def test_two_iterations_write_a_checkpoint_that_exports(tmp_path):
     res = export_policy(path, tmp_path / "policy")
     assert res.report["passed"] and res.onnx_path.is_file()
     lines = (tmp_path / "run" / "log.csv").read_text().splitlines()
-    assert len(lines) == 3 and lines[0].startswith("iteration,")
+    assert len(lines) == 3 and lines[0].startswith("iteration,wall_s,cpu_s,")
+    cpu = [float(line.split(",")[2]) for line in lines[1:]]
+    assert 0 < cpu[0] < cpu[1]
 
 
 def test_resume_is_exact(tmp_path):
@@ -42,6 +44,7 @@ def test_resume_is_exact(tmp_path):
     c = Runner.resume(ck, tmp_path / "b", log=False)
     c.learn(1)
     assert c.iteration == a.iteration == 2
+    assert c.cpu > b.cpu > 0  # CPU time carries on from the checkpoint
     sa, sc = a.model.state_dict(), c.model.state_dict()
     for k in sa:
         assert torch.equal(sa[k], sc[k]), k
