@@ -81,7 +81,7 @@ class PpoConfig:
 
     steps_per_env: int = 24
     # HIMLoco's 5. With 2 (and estimator.epochs 2) a 2-core run collects 1.4x the samples per second, but
-    # over two 40-minute seeds it learnt no faster per hour: docs/runs/gr1_epochs_compare.png
+    # over two seeds of 83 one-core minutes it learnt no faster: docs/runs/gr1_epochs_compare.png
     epochs: int = 5
     minibatches: int = 4
     gamma: float = 0.99
