@@ -67,7 +67,7 @@ def test_training_lowers_both_losses(gr1, mirror, one_thread):
     for _ in range(40):
         last = trainer.update(history, heights, vel, target)
     assert last["vel_loss"] < 0.2 * first["vel_loss"]
-    # from 0.108 (uniform scores) to 0.100-0.103 here; 0.088 is the floor at temperature 3 and 32 prototypes
+    # from 0.108 (uniform scores) to 0.100-0.103 here; no loss can go below 0.088 at temperature 3, 32 prototypes
     assert last["swap_loss"] < first["swap_loss"] - 0.003
     err = trainer.velocity_error(history, heights, vel)
     assert err < 0.5 * float(vel.norm(dim=1).pow(2).mean().sqrt())
