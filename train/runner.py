@@ -117,10 +117,9 @@ class Runner:
             a, lp, mu, sigma = self.ppo.act(h, hts)
             st = e.step(a.numpy().astype(np.float64))
             s.history[t], s.heights[t], s.critic[t], s.actions[t] = h, hts, cr, a
-            s.rewards[t], s.dones[t] = torch.from_numpy(st.reward.astype(np.float32)), torch.from_numpy(st.done.astype(np.float32))
-            s.timeouts[t], s.log_probs[t] = torch.from_numpy(st.timeout.astype(np.float32)), lp
+            s.rewards[t], s.dones[t], s.timeouts[t], s.log_probs[t] = _t(st.reward), _t(st.done), _t(st.timeout), lp
             s.mu[t], s.sigma[t] = mu, sigma
-            s.next_vel[t], s.next_target[t] = _t(st.next_vel), torch.from_numpy(st.next_target)
+            s.next_vel[t], s.next_target[t] = _t(st.next_vel), _t(st.next_target)
             self.obs = st.obs
 
     def iterate(self) -> dict[str, float]:
