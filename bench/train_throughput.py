@@ -15,7 +15,9 @@ same method, networks and batch that does the same arithmetic on this machine ca
 
     python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat]
                                      [--set SECTION.FIELD=VALUE ...] [--json]
-`--set` changes the training config as pimd-train's does, e.g. `--set ppo.epochs=2 --set estimator.epochs=2`.
+`--set` changes the training config as pimd-train's does, e.g. `--set ppo.epochs=2 --set estimator.epochs=2`,
+or `--set env.physics=warp` for MuJoCo Warp (on a GPU; `--set env.warp_device=cpu` runs it, slowly, on
+the CPU, where the ratio says only that the physics is slow).
 """
 from __future__ import annotations
 
@@ -116,9 +118,11 @@ def main() -> None:
         gemm = sgemm_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1])
         r.close()
     samples = a.num_envs * steps
+    physics = cfg.env.physics if cfg.env.physics == "mujoco" else f"{cfg.env.physics}:{cfg.env.warp_device}"
     bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
+        "physics": physics,
         "ppo_epochs": cfg.ppo.epochs, "estimator_epochs": cfg.estimator.epochs,
         "train_samples_per_s": round(samples / (collect + learn), 1),
         "collect_samples_per_s": round(samples / collect, 1),
@@ -131,7 +135,7 @@ def main() -> None:
         "ratio_bound": round(1.0 / (1.0 + bare_rate * flop_per_sample / (gemm * 1e9)), 3),
     }
     print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed")
-    print(f"  bare MuJoCo stepping : {bare_rate:9.0f} env-steps/s (the same periods replayed)")
+    print(f"  bare physics         : {bare_rate:9.0f} env-steps/s ({physics}, the same periods replayed)")
     print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")

@@ -64,7 +64,9 @@ class EnvConfig:
     init_level_max: int = 2
     episode_s: float = 20.0
     physics_dt: float = 0.002
-    nthread: int = 2
+    physics: Literal["mujoco", "warp"] = "mujoco"  # CPU MuJoCo's rollout, or MuJoCo Warp (a GPU; '.[warp]')
+    nthread: int = 2  # mujoco's threads
+    warp_device: str = "cuda:0"  # warp's: "cuda:0", ... or "cpu" (exact but slow: tests)
     only_positive_rewards: bool = True
     feet_contact_threshold: float = 1.0  # N
     commands: CommandConfig = field(default_factory=CommandConfig)

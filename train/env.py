@@ -15,7 +15,7 @@ import numpy as np
 from pimd.train import rewards as R
 from pimd.train.config import EnvConfig
 from pimd.train.mirror import LIN_SIGNS, Mirror
-from pimd.train.physics import MujocoRollout, PhysicsBackend
+from pimd.train.physics import PhysicsBackend, make_backend
 from pimd.train.world import TrainWorld
 
 ARM_KEYS, WAIST_KEYS, HIP_KEYS = ("shoulder", "elbow", "wrist"), ("waist", "torso"), ("hip_roll", "hip_yaw")
@@ -67,7 +67,7 @@ class TrainEnv:
         self.substeps = c.decimation
         self.dt = c.dt
         self.rng = np.random.default_rng(seed)
-        self.backend = backend or MujocoRollout(world, N, self.substeps, cfg.nthread)
+        self.backend = backend or make_backend(world, cfg, self.substeps)
         self.mirror = Mirror.build(world.model, c)
         self.one_step = c.one_step_dim
         self.H = c.history_length
@@ -338,7 +338,7 @@ class TrainEnv:
         }
 
     def _reward_state(self, kin: dict, q_target: np.ndarray) -> R.RewardState:
-        w, sd = self.world, self.backend.sensors()[:, -1]
+        w, sd = self.world, self.backend.sensors()
         lay, N = w.sensors, self.N
         pa = w.policy_act
         pts = sd[:, lay.foot_points].reshape(N, 2, 5, 3)

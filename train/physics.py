@@ -1,5 +1,5 @@
 """Batched physics behind a small interface, so a GPU engine (MJX, MuJoCo Warp) can take the
-place of CPU MuJoCo without touching the environment.
+place of CPU MuJoCo without touching the environment (`WarpBackend` in physics_warp.py).
 
 `MujocoRollout` steps every environment for one control period per call with `mujoco.rollout`
 on a persistent thread pool: the whole batch in one C call, no Python per environment. Each
@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from pimd.train.config import EnvConfig
 from pimd.train.world import TrainWorld
 
 _STATE = mujoco.mjtState
@@ -34,7 +35,7 @@ class PhysicsBackend(Protocol):
     def qvel(self) -> np.ndarray: ...
 
     def sensors(self) -> np.ndarray:
-        """(N, substeps, nsensordata) of the last period."""
+        """(N, nsensordata) of the period's last physics step."""
 
     def set_params(self, idx: np.ndarray, friction: np.ndarray, added_mass: np.ndarray, strength: np.ndarray) -> None:
         """Per-environment randomisation: friction (k,), base added mass (k,), motor strength (k, nu)."""
@@ -87,7 +88,7 @@ class MujocoRollout:
         return self.state[:, self.vs]
 
     def sensors(self) -> np.ndarray:
-        return self.out_sensor
+        return self.out_sensor[:, -1]
 
     def set_params(self, idx: np.ndarray, friction: np.ndarray, added_mass: np.ndarray, strength: np.ndarray) -> None:
         w, base = self.world, self.world.base_body
@@ -110,3 +111,10 @@ class MujocoRollout:
         if self.pool is not None:
             self.pool.close()
             self.pool = None
+
+
+def make_backend(world: TrainWorld, cfg: EnvConfig, substeps: int) -> PhysicsBackend:
+    if cfg.physics == "warp":
+        from pimd.train.physics_warp import WarpBackend  # optional dependency, imported only when asked for
+        return WarpBackend(world, cfg.num_envs, substeps, cfg.warp_device)
+    return MujocoRollout(world, cfg.num_envs, substeps, cfg.nthread)
