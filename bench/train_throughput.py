@@ -9,15 +9,15 @@ the same load on a shared machine. ratio = train / bare; collect_ratio leaves th
 (physics + observations + rewards + policy inference).
 
 ratio_bound: the ratio if collecting cost nothing but the bare physics and every floating-point
-operation of the learning (counted on the last iteration's batch) ran at this CPU's matmul rate
-(`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation of the
-same method, networks and batch that does the same arithmetic on this machine can exceed it.
+operation of the learning (counted on the last iteration's batch) ran at the training device's
+matmul rate (`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation
+of the same method, networks and batch that does the same arithmetic on this machine can exceed it.
 
     python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat]
                                      [--set SECTION.FIELD=VALUE ...] [--json]
 `--set` changes the training config as pimd-train's does, e.g. `--set ppo.epochs=2 --set estimator.epochs=2`,
 or `--set env.physics=warp` for MuJoCo Warp (on a GPU; `--set env.warp_device=cpu` runs it, slowly, on
-the CPU, where the ratio says only that the physics is slow).
+the CPU, where the ratio says only that the physics is slow); `--set device=cuda` runs the networks on a GPU.
 """
 from __future__ import annotations
 
@@ -71,13 +71,17 @@ def learn_flops(r: Runner) -> int:
     return fc.get_total_flops()
 
 
-def sgemm_gflops(rows: int, k: int, n: int, seconds: float = 0.5) -> float:
-    """Best matmul rate over repeated (rows, k) @ (k, n) products, the torch threads as set."""
-    a, b = torch.randn(rows, k), torch.randn(k, n)
+def sgemm_gflops(rows: int, k: int, n: int, device: torch.device, seconds: float = 0.5) -> float:
+    """Best matmul rate over repeated (rows, k) @ (k, n) products on the training device (CPU: the torch
+    threads as set)."""
+    a, b = torch.randn(rows, k, device=device), torch.randn(k, n, device=device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     best, end = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < end:
+        sync()
         t0 = time.perf_counter()
         a @ b
+        sync()
         best = max(best, 2 * rows * k * n / (time.perf_counter() - t0) / 1e9)
     return best
 
@@ -115,14 +119,14 @@ def main() -> None:
             bare_s += a.num_envs * len(rec.periods) / rec.replay()
         flop_per_sample = learn_flops(r) / r.storage.rewards.numel()
         hidden = r.dims.actor_hidden
-        gemm = sgemm_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1])
+        gemm = sgemm_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1], r.device)
         r.close()
     samples = a.num_envs * steps
     physics = cfg.env.physics if cfg.env.physics == "mujoco" else f"{cfg.env.physics}:{cfg.env.warp_device}"
     bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
-        "physics": physics,
+        "physics": physics, "device": cfg.device,
         "ppo_epochs": cfg.ppo.epochs, "estimator_epochs": cfg.estimator.epochs,
         "train_samples_per_s": round(samples / (collect + learn), 1),
         "collect_samples_per_s": round(samples / collect, 1),
@@ -140,7 +144,7 @@ def main() -> None:
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")
     print(f"  bound                : ratio {res['ratio_bound']:.2f} with the physics alone and the learning's "
-          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (this CPU's matmul rate)")
+          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (the {r.device.type}'s matmul rate)")
     if a.json:
         print(json.dumps(res))
 

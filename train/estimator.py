@@ -54,7 +54,7 @@ class EstimatorTrainer:
 
     def _mirrored(self, history, heights, vel, target):
         m = self.mirror
-        return (m.history(history), m.heights(heights), vel * torch.tensor(LIN_SIGNS, dtype=vel.dtype),
+        return (m.history(history), m.heights(heights), vel * torch.tensor(LIN_SIGNS, dtype=vel.dtype, device=vel.device),
                 Mirror._apply(target, self.target_perm, self.target_sign))
 
     def update(self, history: Tensor, heights: Tensor, next_vel: Tensor, next_target: Tensor) -> dict[str, float]:
@@ -67,7 +67,7 @@ class EstimatorTrainer:
         vel_sum = swap_sum = 0.0
         count = 0
         for _ in range(self.cfg.epochs):
-            order = torch.randperm(n)
+            order = torch.randperm(n, device=x.device)
             for i in range(self.cfg.minibatches):
                 idx = order[i * mb:(i + 1) * mb]
                 out = self.est.encoder(x.index_select(0, idx))  # 2x faster than x[idx] on these rows

@@ -96,7 +96,7 @@ class Mirror:
     @staticmethod
     def _apply(x, perm, sign):
         if isinstance(x, torch.Tensor):
-            return x[:, torch.as_tensor(perm)] * torch.as_tensor(sign, dtype=x.dtype)
+            return x[:, torch.as_tensor(perm, device=x.device)] * torch.as_tensor(sign, dtype=x.dtype, device=x.device)
         return x[..., perm] * sign.astype(x.dtype)
 
     def actions(self, a):

@@ -38,8 +38,10 @@ class Storage:
     t: int = 0
 
     @classmethod
-    def empty(cls, T: int, N: int, hist: int, nh: int, crit: int, n: int, one_step: int) -> "Storage":
-        z = torch.zeros
+    def empty(cls, T: int, N: int, hist: int, nh: int, crit: int, n: int, one_step: int,
+              device: torch.device | str = "cpu") -> "Storage":
+        def z(*shape):
+            return torch.zeros(*shape, device=device)
         return cls(z(T, N, hist), z(T, N, nh), z(T, N, crit), z(T, N, n), z(T, N), z(T, N), z(T, N), z(T, N), z(T, N),
                    z(T, N, n), z(T, N, n), z(T, N, 3), z(T, N, one_step), z(T, N), z(T, N))
 
@@ -112,7 +114,7 @@ class PPO:
         sums = dict.fromkeys(("surrogate", "value", "entropy", "sym_policy", "sym_value", "kl"), 0.0)
         count = 0
         for _ in range(c.epochs):
-            order = torch.randperm(n)
+            order = torch.randperm(n, device=act.device)
             for i in range(c.minibatches):
                 idx = order[i * mb:(i + 1) * mb]
                 k = len(idx)

@@ -40,6 +40,20 @@ def _t(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
 
+def training_device(name: str) -> torch.device:
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise PimdError(f"device '{name}': not a torch device (use 'cpu' or 'cuda[:N]')") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise PimdError(f"device '{name}': pimd-train runs on 'cpu' or 'cuda[:N]'")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise PimdError(f"device '{name}': this torch ({torch.__version__}) sees no CUDA GPU")
+    if dev.type == "cuda" and (dev.index or 0) >= torch.cuda.device_count():
+        raise PimdError(f"device '{name}': this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+    return dev
+
+
 def _to_torch(tree):
     if isinstance(tree, dict):
         return {k: _to_torch(v) for k, v in tree.items()}
@@ -61,7 +75,8 @@ class Runner:
         self.cfg, self.out = cfg, Path(out_dir)
         torch.set_num_threads(cfg.torch_threads)
         torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
-        torch.manual_seed(cfg.seed)
+        self.device = training_device(cfg.device)
+        torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
         terrain = build_terrain_world(cfg.env.terrain, levels=cfg.env.terrain_levels)
@@ -70,15 +85,17 @@ class Runner:
         c, e = self.contract, self.env
         self.dims = PimDims(one_step=c.one_step_dim, history_length=c.history_length, n_actions=c.n_actions,
                             critic_obs=e.critic_dim, n_heights=c.n_heights)
-        self.model = use_fast_elu(PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std))
+        self.model = use_fast_elu(PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std)).to(self.device)
         self.ppo = PPO(self.model, cfg.ppo, e.mirror)
         self.est = EstimatorTrainer(self.model.estimator, cfg.estimator, e.mirror, uses_heights=True)
         self.him = None
         if cfg.estimator.shadow_him:
-            blind = use_fast_elu(HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim, n_heights=0)))
+            blind = use_fast_elu(HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim,
+                                                      n_heights=0))).to(self.device)
             self.him = EstimatorTrainer(blind, cfg.estimator, e.mirror, uses_heights=False)
         T, N = cfg.ppo.steps_per_env, cfg.env.num_envs
-        self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim)
+        self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim,
+                                     device=self.device)
         self.iteration = 0
         self.samples = 0
         self.wall = 0.0
@@ -106,20 +123,23 @@ class Runner:
         s = self.storage
         with torch.no_grad():  # the critic on the whole iteration: no physics runs now, so on all threads
             self.ppo.values(s)
-            last = self.model.critic(_t(self.obs.critic)).squeeze(-1)
+            last = self.model.critic(self._dev(self.obs.critic)).squeeze(-1)
         self.ppo.returns(s, last)
 
+    def _dev(self, x: np.ndarray) -> torch.Tensor:
+        return _t(x).to(self.device)
+
     def _collect(self) -> None:
-        s, e = self.storage, self.env
+        s, e, d = self.storage, self.env, self._dev
         for t in range(s.history.shape[0]):
             o = self.obs
-            h, hts, cr = _t(o.history), _t(o.heights), _t(o.critic)
+            h, hts, cr = d(o.history), d(o.heights), d(o.critic)
             a, lp, mu, sigma = self.ppo.act(h, hts)
-            st = e.step(a.numpy().astype(np.float64))
+            st = e.step(a.cpu().numpy().astype(np.float64))
             s.history[t], s.heights[t], s.critic[t], s.actions[t] = h, hts, cr, a
-            s.rewards[t], s.dones[t], s.timeouts[t], s.log_probs[t] = _t(st.reward), _t(st.done), _t(st.timeout), lp
+            s.rewards[t], s.dones[t], s.timeouts[t], s.log_probs[t] = d(st.reward), d(st.done), d(st.timeout), lp
             s.mu[t], s.sigma[t] = mu, sigma
-            s.next_vel[t], s.next_target[t] = _t(st.next_vel), _t(st.next_target)
+            s.next_vel[t], s.next_target[t] = d(st.next_vel), d(st.next_target)
             self.obs = st.obs
 
     def iterate(self) -> dict[str, float]:
@@ -196,6 +216,7 @@ class Runner:
             "obs": {"history": torch.from_numpy(self.obs.history), "heights": torch.from_numpy(self.obs.heights),
                     "critic": torch.from_numpy(self.obs.critic)},
             "torch_rng": torch.get_rng_state(),
+            **({"cuda_rng": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
             "ppo_lr": self.ppo.lr,
             "samples": self.samples, "wall_s": self.wall, "cpu_s": self.cpu,
             "rewards": list(self.rewards), "lengths": list(self.lengths),
@@ -240,6 +261,8 @@ class Runner:
             r.him.est.load_state_dict(st["him"]["model"])
             r.him.opt.load_state_dict(st["him"]["optimizer"])
         torch.set_rng_state(st["torch_rng"])
+        if r.device.type == "cuda" and "cuda_rng" in st:
+            torch.cuda.set_rng_state(st["cuda_rng"], r.device)
         return r
 
     def close(self) -> None:

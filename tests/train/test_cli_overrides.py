@@ -1,5 +1,6 @@
 """pimd-train --set: any training-config field from the command line, typed and checked."""
 import pytest
+import torch
 
 from pimd.errors import PimdError
 from pimd.train.cli import main, with_overrides
@@ -33,3 +34,16 @@ def test_bad_overrides_are_one_line_errors_naming_the_field(item, names, capsys,
 def test_set_with_resume_is_refused(capsys, tmp_path):
     assert main(["--resume", str(tmp_path / "x.pt"), "--set", "ppo.clip=0.1", "--out", str(tmp_path / "o")]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("device, says", [
+    ("tpu", "device 'tpu': not a torch device"),
+    ("meta", "device 'meta': pimd-train runs on 'cpu' or 'cuda[:N]'"),
+    pytest.param("cuda", "device 'cuda': this torch (", marks=pytest.mark.skipif(
+        torch.cuda.is_available(), reason="this machine has a CUDA GPU")),
+])
+def test_bad_training_device_is_a_one_line_error(device, says, capsys, tmp_path):
+    assert main(["--robot", "gr1", "--num-envs", "4", "--out", str(tmp_path), "--set", f"device={device}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pimd-train:") and says in err and "\n" not in err
+    assert not any(tmp_path.iterdir())
