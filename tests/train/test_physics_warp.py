@@ -13,6 +13,7 @@ from pimd.robot_config import load_robot_config  # noqa: E402
 from pimd.train import physics_warp  # noqa: E402
 from pimd.train.cli import main  # noqa: E402
 from pimd.train.config import EnvConfig, PpoConfig, TrainConfig  # noqa: E402
+from pimd.train.env import TrainEnv  # noqa: E402
 from pimd.train.physics import MujocoRollout  # noqa: E402
 from pimd.train.physics_warp import WarpBackend  # noqa: E402
 from pimd.train.runner import Runner  # noqa: E402
@@ -133,3 +134,25 @@ def test_training_on_warp_resumes_exactly(tmp_path):
     assert np.array_equal(a.env.backend.get_state(), c.env.backend.get_state())
     a.close()
     c.close()
+
+
+def test_the_environment_on_every_terrain_kind_agrees_with_the_cpu_rollout():
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("curriculum", levels=4))
+    envs = [TrainEnv(w, dataclasses.replace(EnvConfig(), num_envs=7, terrain="curriculum", terrain_levels=4,
+                                            init_level_max=3, physics=p, warp_device="cpu"), seed=2)
+            for p in ("mujoco", "warp")]
+    for e in envs:
+        e.reset_all()
+    assert list(envs[0].kind) == list(range(7)) and envs[0].level.max() == 3  # every kind, up to level 3
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a = rng.normal(0.0, 0.3, (7, envs[0].n))
+        cpu, gpu = (e.step(a) for e in envs)
+        diff = np.abs(cpu.obs.history - gpu.obs.history).max(1)
+        # MuJoCo Warp's box collisions place foot-on-step-edge contacts a little differently: the stairs-down
+        # and gap envs (kinds 4 and 6, feet at tile edges) drift apart by ~2e-2 in 5 steps, the rest by < 1e-3
+        assert diff.max() < 0.05 and np.delete(diff, [4, 6]).max() < 1e-3
+        assert np.mean(np.abs(cpu.obs.heights - gpu.obs.heights) < 1e-3) > 0.99  # edges can flip a cell
+        assert np.abs(cpu.reward - gpu.reward).max() < 0.01 and np.array_equal(cpu.done, gpu.done)
+    for e in envs:
+        e.close()
