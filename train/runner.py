@@ -104,6 +104,9 @@ class Runner:
         self.lengths: deque[float] = deque(maxlen=100)
         self.obs: Obs = e.reset_all()
         self.log = log
+        if log and cfg.env.physics == "warp":
+            print("MuJoCo Warp compiles its kernels at the first step unless they are in Warp's cache "
+                  "(about a minute on 2 CPU cores)", file=sys.stdout, flush=True)
         self.last: dict[str, float] = {}
 
     # --- one iteration -------------------------------------------------------------------
