@@ -67,6 +67,8 @@ class EnvConfig:
     physics: Literal["mujoco", "warp"] = "mujoco"  # CPU MuJoCo's rollout, or MuJoCo Warp (a GPU; '.[warp]')
     nthread: int = 2  # mujoco's threads
     warp_device: str = "cuda:0"  # warp's: "cuda:0", ... or "cpu" (exact but slow: tests)
+    warp_nconmax: int = 96  # contacts per world (shared pool) and constraint rows per world (a cap)
+    warp_njmax: int = 512
     only_positive_rewards: bool = True
     feet_contact_threshold: float = 1.0  # N
     commands: CommandConfig = field(default_factory=CommandConfig)

@@ -116,5 +116,5 @@ class MujocoRollout:
 def make_backend(world: TrainWorld, cfg: EnvConfig, substeps: int) -> PhysicsBackend:
     if cfg.physics == "warp":
         from pimd.train.physics_warp import WarpBackend  # optional dependency, imported only when asked for
-        return WarpBackend(world, cfg.num_envs, substeps, cfg.warp_device)
+        return WarpBackend(world, cfg.num_envs, substeps, cfg.warp_device, cfg.warp_nconmax, cfg.warp_njmax)
     return MujocoRollout(world, cfg.num_envs, substeps, cfg.nthread)

@@ -12,10 +12,6 @@ import numpy as np
 from pimd.errors import PimdError
 from pimd.train.world import TrainWorld
 
-# Per world: contacts in the shared pool (a world may take more) and constraint rows (a hard cap).
-# A standing or walking humanoid has 8-16 foot contacts; a fall on box tiles reaches ~60.
-CONTACTS_PER_WORLD = 96
-ROWS_PER_WORLD = 512
 BATCHED = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
 
 
@@ -30,20 +26,24 @@ def _import_warp():
 
 
 class WarpBackend:
-    def __init__(self, world: TrainWorld, num_envs: int, substeps: int, device: str = "cuda:0"):
+    def __init__(self, world: TrainWorld, num_envs: int, substeps: int, device: str = "cuda:0",
+                 nconmax: int = 96, njmax: int = 512):
+        """nconmax: contacts per world in the shared pool (a world may take more); njmax: constraint rows
+        per world (a hard cap). A standing or walking humanoid has 8-16 foot contacts."""
         wp, mjw = self.wp, self.mjw = _import_warp()
         names = [str(d) for d in wp.get_devices()]
         if device not in names:
             raise PimdError(f"env.warp_device '{device}': not a Warp device on this machine (it has {', '.join(names)})")
         m = world.model
         self.world, self.num_envs, self.substeps, self.device = world, num_envs, substeps, device
+        self.nconmax, self.njmax = nconmax, njmax
         self.base = world.base_body
         d0 = mujoco.MjData(m)  # no mj_forward: no contacts yet, so the buffers are sized by the constants alone
         d0.qpos[:] = world.qpos0
         with wp.ScopedDevice(device):
             self.m = mjw.put_model(m, batch_sizes=dict.fromkeys(BATCHED, num_envs))
             self.m.opt.warn_overflow = 0  # overflows are checked after every period and raised, not printed
-            self.d = mjw.put_data(m, d0, nworld=num_envs, nconmax=CONTACTS_PER_WORLD, njmax=ROWS_PER_WORLD)
+            self.d = mjw.put_data(m, d0, nworld=num_envs, nconmax=nconmax, njmax=njmax)
             self.ctrl = wp.zeros((substeps, num_envs, m.nu), dtype=float)
         # host copies of the randomised fields: set_params edits rows, then uploads the whole field
         self.params = {k: getattr(self.m, k).numpy().copy() for k in BATCHED}
@@ -63,8 +63,7 @@ class WarpBackend:
         if flags.any():
             w = int(np.flatnonzero(flags)[0])
             raise PimdError(f"MuJoCo Warp: world {w} overflowed its buffers ({self.mjw.OverflowType(int(flags[w])).name}): "
-                            f"raise CONTACTS_PER_WORLD ({CONTACTS_PER_WORLD}) or ROWS_PER_WORLD ({ROWS_PER_WORLD}) "
-                            f"in pimd/train/physics_warp.py")
+                            f"raise env.warp_njmax ({self.njmax}) or env.warp_nconmax ({self.nconmax})")
 
     def reset(self, idx: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
         st = self.get_state()
@@ -109,7 +108,7 @@ class WarpBackend:
 
     def get_state(self) -> np.ndarray:
         """(N, 1 + nq + nv + na + nv): time, qpos, qvel, act and the solver's warm start, so that
-        set_state then step repeats a period exactly. Warp holds float32: so do these float64 values."""
+        set_state then step repeats a period exactly (float64 holding Warp's float32 values)."""
         d = self.d
         return np.concatenate([d.time.numpy()[:, None], d.qpos.numpy(), d.qvel.numpy(), d.act.numpy(),
                                d.qacc_warmstart.numpy()], axis=1, dtype=np.float64)
@@ -118,7 +117,7 @@ class WarpBackend:
         m, d = self.world.model, self.d
         if state.shape != (self.num_envs, 1 + m.nq + 2 * m.nv + m.na):
             raise PimdError(f"MuJoCo Warp state has shape {state.shape}: expected ({self.num_envs}, "
-                            f"{1 + m.nq + 2 * m.nv + m.na}) (a checkpoint from the other physics backend?)")
+                            f"{1 + m.nq + 2 * m.nv + m.na})")
         cut = np.cumsum([1, m.nq, m.nv, m.na])
         t, q, v, a, w = np.split(state, cut, axis=1)
         d.time.assign(np.ascontiguousarray(t[:, 0]))

@@ -6,20 +6,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco_warp")
+from pimd.errors import PimdError
+from pimd.robot_config import load_robot_config
+from pimd.train.cli import main
+from pimd.train.config import EnvConfig, PpoConfig, TrainConfig
+from pimd.train.env import TrainEnv
+from pimd.train.physics import MujocoRollout
+from pimd.train.physics_warp import WarpBackend
+from pimd.train.runner import Runner
+from pimd.train.tiles import build_terrain_world
+from pimd.train.world import build_train_world
 
-from pimd.errors import PimdError  # noqa: E402
-from pimd.robot_config import load_robot_config  # noqa: E402
-from pimd.train import physics_warp  # noqa: E402
-from pimd.train.cli import main  # noqa: E402
-from pimd.train.config import EnvConfig, PpoConfig, TrainConfig  # noqa: E402
-from pimd.train.env import TrainEnv  # noqa: E402
-from pimd.train.physics import MujocoRollout  # noqa: E402
-from pimd.train.physics_warp import WarpBackend  # noqa: E402
-from pimd.train.runner import Runner  # noqa: E402
-from pimd.train.tiles import build_terrain_world  # noqa: E402
-from pimd.train.world import build_train_world  # noqa: E402
-
+pytest.importorskip("mujoco_warp")  # the '.[warp]' extra (the test extra includes it)
 N, SUBSTEPS = 3, 10
 
 
@@ -100,10 +98,9 @@ def test_state_repeats_a_period_exactly(world):
     b.close()
 
 
-def test_overflowing_buffers_is_an_error_that_names_the_limit(world, monkeypatch):
-    monkeypatch.setattr(physics_warp, "ROWS_PER_WORLD", 8)  # a standing robot's contacts need more rows
-    b = WarpBackend(world, N, SUBSTEPS, device="cpu")
-    with pytest.raises(PimdError, match=r"world 0 overflowed .*NEFC.*ROWS_PER_WORLD \(8\)"):
+def test_overflowing_buffers_is_an_error_that_names_the_limit(world):
+    b = WarpBackend(world, N, SUBSTEPS, device="cpu", njmax=8)  # a standing robot's contacts need more rows
+    with pytest.raises(PimdError, match=r"world 0 overflowed .*NEFC.*env\.warp_njmax \(8\)"):
         b.step(*period_inputs(world, np.random.default_rng(0)))
     b.close()
 
