@@ -36,9 +36,9 @@ def evaluate(r: Runner, num_envs: int, steps: int, seed: int) -> dict:
     for _ in range(steps):
         h, he = torch.from_numpy(obs.history), torch.from_numpy(obs.heights)
         with torch.no_grad():
-            a = r.model.act_inference(h, he)
+            a = r.model.act_inference(h.to(r.device), he.to(r.device))
         kind.append(env.kind.copy())
-        st = env.step(a.numpy().astype(np.float64))
+        st = env.step(a.cpu().numpy().astype(np.float64))
         hist.append(h)
         hts.append(he)
         vel.append(torch.from_numpy(st.next_vel.astype(np.float32)))

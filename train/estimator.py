@@ -83,6 +83,7 @@ class EstimatorTrainer:
 
     @torch.no_grad()
     def velocity_error(self, history: Tensor, heights: Tensor, true_vel: Tensor) -> float:
-        """RMS velocity-estimate error, m/s."""
-        vel, _ = self.est(self.inputs(history, heights))
-        return float(torch.sqrt(torch.mean(torch.sum((vel - true_vel) ** 2, dim=1))))
+        """RMS velocity-estimate error, m/s (inputs on any device)."""
+        dev = self.est.proto.weight.device
+        vel, _ = self.est(self.inputs(history.to(dev), heights.to(dev)))
+        return float(torch.sqrt(torch.mean(torch.sum((vel - true_vel.to(dev)) ** 2, dim=1))))
