@@ -67,3 +67,24 @@ def test_curriculum_run_and_cli(tmp_path, capsys):
     assert "samples/s" in out and "est loss" in out and "wrote" in out
     assert main(["--resume", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "x")]) == 2
     assert "missing.pt" in capsys.readouterr().err
+
+
+def test_every_tensor_of_an_iteration_is_made_on_the_training_device(tmp_path):
+    """A GPU run needs each tensor made on the training device. With torch's default device set to 'meta',
+    a tensor made without naming its device is a meta tensor, and mixing it in raises or garbles the numbers:
+    an iteration (collection, PPO, the estimator and shadow HIM updates) and a checkpoint run inside it must
+    give what they give without it."""
+    cfg = small("gr1", estimator=dataclasses.replace(small().estimator, shadow_him=True))
+    a = Runner(cfg, tmp_path / "a", log=False)
+    want = a.iterate()
+    b = Runner(cfg, tmp_path / "b", log=False)  # seeds torch again, as a did
+    with torch.device("meta"):
+        got = b.iterate()
+        b.save(tmp_path / "b" / "ck.pt")
+    for key in ("surrogate", "value", "sym_policy", "estimator_vel_loss", "estimator_swap_loss", "him_vel_loss"):
+        assert np.isfinite(got[key]) and got[key] == want[key], key
+    sa, sb = a.model.state_dict(), b.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert read_source(tmp_path / "b" / "ck.pt").info["iter"] == 1
+    a.close()
+    b.close()
