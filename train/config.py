@@ -132,8 +132,8 @@ class TrainConfig:
     action_curriculum_iters: int = 500  # arm and waist ranges widen from 0 to full over these
     save_interval: int = 100
     torch_threads: int = 2
-    # where the networks and their updates run: "cpu", or "cuda" / "cuda:N" (written for a GPU machine
-    # with env.physics=warp; not yet run on one). Collection hands them each step's batch.
+    # where the networks and their updates run: "cpu", or "cuda" / "cuda:N" (written for a GPU machine,
+    # not yet run on one). Collection hands them each step's batch, whichever env.physics steps it.
     device: str = "cpu"
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
