@@ -372,10 +372,13 @@ class TrainEnv:
         hm = self.world.terrain.heightmap
         z = hm.height(x, y)
         if noisy:
-            r = self.h_dilation[:, None]
-            if np.any(r > 0):
+            d = np.flatnonzero(self.h_dilation > 0)  # the episodes with a dilated map (at r = 0 the max is z)
+            if d.size:
+                r, xd, yd = self.h_dilation[d, None], x[d], y[d]
+                zd = z[d]
                 for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                    z = np.maximum(z, hm.height(x + dx * r, y + dy * r))
+                    zd = np.maximum(zd, hm.height(xd + dx * r, yd + dy * r))
+                z[d] = zd
             hn = self.cfg.height_noise
             z = z + self.h_z_offset[:, None] + self.rng.uniform(-hn.jitter, hn.jitter, z.shape)
             holes = self.rng.random(z.shape) < hn.hole_probability
