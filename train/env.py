@@ -363,31 +363,20 @@ class TrainEnv:
 
     def terrain_heights(self, kin: dict, noisy: bool) -> np.ndarray:
         """(N, n_heights) terrain z at the grid points around each base (yaw-aligned)."""
-        c, s = np.cos(kin["yaw"])[:, None], np.sin(kin["yaw"])[:, None]
-        px, py = self.points[None, :, 0], self.points[None, :, 1]
-        if noisy:
-            px, py = px + self.h_xy_offset[:, :1], py + self.h_xy_offset[:, 1:]
-        x = kin["pos"][:, :1] + c * px - s * py
-        y = kin["pos"][:, 1:2] + s * px + c * py
         hm = self.world.terrain.heightmap
-        z = hm.height(x, y)
-        if noisy:
-            d = np.flatnonzero(self.h_dilation > 0)  # the episodes with a dilated map (at r = 0 the max is z)
-            if d.size:
-                r, xd, yd = self.h_dilation[d, None], x[d], y[d]
-                zd = z[d]
-                for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                    zd = np.maximum(zd, hm.height(xd + dx * r, yd + dy * r))
-                z[d] = zd
-            hn = self.cfg.height_noise
-            z = z + self.h_z_offset[:, None] + self.rng.uniform(-hn.jitter, hn.jitter, z.shape)
-            holes = self.rng.random(z.shape) < hn.hole_probability
-            if holes.any():
-                # a hole takes the mean of its row's other cells (np.nanmean's sum and count); in a row of
-                # holes, the mean of all its cells
-                kept = ~holes | holes.all(1, keepdims=True)
-                mean = np.where(kept, z, 0.0).sum(1, keepdims=True) / kept.sum(1, keepdims=True)
-                z = np.where(holes, mean, z)
+        if not noisy:
+            return hm.around(kin["pos"], kin["yaw"], self.points)
+        # the noisy map: drifted in xy, dilated on some episodes, offset in z, jittered, with holes
+        z = hm.around(kin["pos"], kin["yaw"], self.points, self.h_xy_offset, self.h_dilation)
+        hn = self.cfg.height_noise
+        z = z + self.h_z_offset[:, None] + self.rng.uniform(-hn.jitter, hn.jitter, z.shape)
+        holes = self.rng.random(z.shape) < hn.hole_probability
+        if holes.any():
+            # a hole takes the mean of its row's other cells (np.nanmean's sum and count); in a row of
+            # holes, the mean of all its cells
+            kept = ~holes | holes.all(1, keepdims=True)
+            mean = np.where(kept, z, 0.0).sum(1, keepdims=True) / kept.sum(1, keepdims=True)
+            z = np.where(holes, mean, z)
         return z
 
     def _encode(self, z: np.ndarray, base_z: np.ndarray) -> np.ndarray:

@@ -128,6 +128,36 @@ def _lookup(x, y, data, x0, y0, res, z):
         z[p] = data[int(fi), int(fj)] if inside else np.float32(0.0)
 
 
+@numba.njit(inline="always")
+def _cell(x, y, data, x0, y0, res):
+    nx, ny = data.shape
+    fi = np.floor((x - x0) / res)
+    fj = np.floor((y - y0) / res)
+    inside = 0 <= fi < nx and 0 <= fj < ny  # compared as floats: NaN and huge values fall outside
+    return data[int(fi), int(fj)] if inside else np.float32(0.0)
+
+
+_F64 = _T.float64[::1]
+
+
+@_compile(_T.void(_F64, _F64, _F64, _F64, _F64, _F64, _F64, _F64, _F64,
+                  _T.Array(_T.float32, 2, "C", readonly=True), _T.float64, _T.float64, _T.float64, _T.float32[:, ::1]))
+def _lookup_grid(bx, by, c, s, px, py, ox, oy, r, data, x0, y0, res, z):
+    """z[n, p]: the height at grid point p shifted by (ox[n], oy[n]) and turned by yaw (c, s) about base n,
+    the max over that point and its 4 neighbours at radius r[n] when r[n] > 0 (numpy's arithmetic and
+    order, so the same floats): the env's height sampling in one pass, not ~20 numpy passes."""
+    for n in range(bx.shape[0]):
+        for p in range(px.shape[0]):
+            qx, qy = px[p] + ox[n], py[p] + oy[n]
+            x = bx[n] + c[n] * qx - s[n] * qy
+            y = by[n] + s[n] * qx + c[n] * qy
+            h = _cell(x, y, data, x0, y0, res)
+            if r[n] > 0:
+                h = max(h, _cell(x + r[n], y, data, x0, y0, res), _cell(x - r[n], y, data, x0, y0, res),
+                        _cell(x, y + r[n], data, x0, y0, res), _cell(x, y - r[n], data, x0, y0, res))
+            z[n, p] = h
+
+
 class HeightMap:
     """Terrain top surface on a raster (nearest cell); 0 (the floor) outside it."""
 
@@ -144,6 +174,21 @@ class HeightMap:
         z = np.empty(x.shape, dtype=np.float32)
         _lookup(np.ascontiguousarray(x).reshape(-1), np.ascontiguousarray(y).reshape(-1), self.data, self.x0, self.y0,
                 float(self.res), z.reshape(-1))
+        return z
+
+    def around(self, base_xy: np.ndarray, yaw: np.ndarray, points: np.ndarray, offset: np.ndarray | None = None,
+               radius: np.ndarray | None = None) -> np.ndarray:
+        """(N, P) float32 heights at `points` (P, 2) in each base's yaw frame, shifted by `offset` (N, 2),
+        each the max over the point and its 4 neighbours at `radius` (N,) where that is > 0."""
+        n = len(yaw)
+        zeros = np.zeros(n)
+        off = zeros[:, None].repeat(2, 1) if offset is None else np.asarray(offset, dtype=np.float64)
+        f = np.ascontiguousarray
+        z = np.empty((n, len(points)), dtype=np.float32)
+        _lookup_grid(f(base_xy[:, 0], dtype=np.float64), f(base_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
+                     f(points[:, 0], dtype=np.float64), f(points[:, 1], dtype=np.float64), f(off[:, 0]), f(off[:, 1]),
+                     zeros if radius is None else f(radius, dtype=np.float64), self.data, self.x0, self.y0,
+                     float(self.res), z)
         return z
 
     def fill(self, box: TileBox) -> None:
