@@ -114,20 +114,6 @@ def tile_boxes(kind: str, d: float, p: TileParams, cx: float, cy: float) -> tupl
     raise ConfigError(f"unknown terrain kind '{kind}' (known: {', '.join(KINDS)})")
 
 
-@_compile(_T.void(_T.float64[::1], _T.float64[::1], _T.Array(_T.float32, 2, "C", readonly=True),
-                  _T.float64, _T.float64, _T.float64, _T.float32[::1]))
-def _lookup(x, y, data, x0, y0, res, z):
-    """z[p] = data[floor((x - x0) / res), floor((y - y0) / res)], 0 off the raster: the env reads
-    ~60k points a step, and numpy's ten passes over them cost about 6x this one (0.40 vs 0.06-0.07 ms
-    for 12,288 points)."""
-    nx, ny = data.shape
-    for p in range(x.shape[0]):
-        fi = np.floor((x[p] - x0) / res)
-        fj = np.floor((y[p] - y0) / res)
-        inside = 0 <= fi < nx and 0 <= fj < ny  # compared as floats: NaN and huge values fall outside
-        z[p] = data[int(fi), int(fj)] if inside else np.float32(0.0)
-
-
 @numba.njit(inline="always")
 def _cell(x, y, data, x0, y0, res):
     nx, ny = data.shape
@@ -137,7 +123,17 @@ def _cell(x, y, data, x0, y0, res):
     return data[int(fi), int(fj)] if inside else np.float32(0.0)
 
 
-_F64 = _T.float64[::1]
+@_compile(_T.void(_T.float64[::1], _T.float64[::1], _T.Array(_T.float32, 2, "C", readonly=True),
+                  _T.float64, _T.float64, _T.float64, _T.float32[::1]))
+def _lookup(x, y, data, x0, y0, res, z):
+    """z[p] = data[floor((x - x0) / res), floor((y - y0) / res)], 0 off the raster: the env reads
+    ~60k points a step, and numpy's ten passes over them cost about 6x this one (0.40 vs 0.06-0.07 ms
+    for 12,288 points)."""
+    for p in range(x.shape[0]):
+        z[p] = _cell(x[p], y[p], data, x0, y0, res)
+
+
+_F64 = _T.float64[::1]  # contiguous float64 vectors
 
 
 @_compile(_T.void(_F64, _F64, _F64, _F64, _F64, _F64, _F64, _F64, _F64,
