@@ -97,15 +97,15 @@ def main() -> None:
                    help="override a training-config field (repeatable), as pimd-train --set")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    try:
-        cfg = with_overrides(TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,
-                                         env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain=a.terrain,
-                                                                 nthread=a.threads)), a.set)
-    except PimdError as e:
-        print(f"train_throughput: {e}", file=sys.stderr)
-        sys.exit(2)
     with tempfile.TemporaryDirectory() as tmp:
-        r = Runner(cfg, tmp, log=False)
+        try:
+            cfg = with_overrides(TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,
+                                             env=dataclasses.replace(EnvConfig(), num_envs=a.num_envs, terrain=a.terrain,
+                                                                     nthread=a.threads)), a.set)
+            r = Runner(cfg, tmp, log=False)  # a device or physics backend this machine lacks is refused here
+        except PimdError as e:
+            print(f"train_throughput: {e}", file=sys.stderr)
+            sys.exit(2)
         r.iterate()  # warm-up: first allocations, robots off their spawn
         steps = cfg.ppo.steps_per_env * a.iterations
         rec = Recorder(r.env.backend)
