@@ -43,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+# where a run computes, not what: a resumed run may move (a GPU run continued on a CPU), and is then exact up to the
+# rounding of the other device or thread count
+PLACEMENT = ("device", "torch_threads", "env.nthread", "env.warp_device")
+
+
 def with_overrides(cfg, items: list[str]):
     """The config with each 'a.b.c=value' applied; the typed loader names any bad field or value."""
     import yaml
@@ -82,10 +87,12 @@ def run(args: argparse.Namespace) -> None:
 
     if args.iterations < 1:
         raise PimdError(f"--iterations {args.iterations}: needs at least 1")
-    if args.resume and args.set:
-        raise PimdError("--set with --resume: a resumed run keeps its checkpoint's config exactly")
     if args.resume:
-        runner = Runner.resume(args.resume, args.out, log=not args.quiet)
+        for item in args.set:
+            if item.partition("=")[0] not in PLACEMENT:
+                raise PimdError(f"--set {item!r} with --resume: a resumed run keeps its checkpoint's config; only "
+                                f"where it runs may change ({', '.join(PLACEMENT)})")
+        runner = Runner.resume(args.resume, args.out, log=not args.quiet, overrides=args.set)
     else:
         if args.robot is None:
             raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")

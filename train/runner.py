@@ -237,7 +237,8 @@ class Runner:
         return path
 
     @classmethod
-    def resume(cls, path: str | Path, out_dir: str | Path, *, log: bool = True) -> "Runner":
+    def resume(cls, path: str | Path, out_dir: str | Path, *, log: bool = True, overrides: list[str] = ()) -> "Runner":
+        """The run saved at `path`, exactly; `overrides` ('a.b=value', as pimd-train --set) may change its config."""
         path = Path(path)
         try:
             ck = torch.load(path, map_location="cpu", weights_only=True)
@@ -247,6 +248,9 @@ class Runner:
             raise PimdError(f"{path}: has no key '{TRAIN_STATE_KEY}': not a pimd-train checkpoint, cannot resume")
         st = ck[TRAIN_STATE_KEY]
         cfg = from_dict(TrainConfig, json.loads(st["config"]), f"{path}: training config")
+        if overrides:
+            from pimd.train.cli import with_overrides
+            cfg = with_overrides(cfg, list(overrides))
         r = cls(cfg, out_dir, log=log)
         r.model.load_state_dict(ck["model_state_dict"])
         r.ppo.opt.load_state_dict(ck["optimizer_state_dict"])

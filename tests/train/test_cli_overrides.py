@@ -5,6 +5,7 @@ import torch
 from pimd.errors import PimdError
 from pimd.train.cli import main, with_overrides
 from pimd.train.config import TrainConfig
+from pimd.train.runner import Runner
 
 
 def test_overrides_reach_nested_fields_with_their_types():
@@ -31,9 +32,18 @@ def test_bad_overrides_are_one_line_errors_naming_the_field(item, names, capsys,
     assert not any(tmp_path.iterdir())  # nothing started
 
 
-def test_set_with_resume_is_refused(capsys, tmp_path):
-    assert main(["--resume", str(tmp_path / "x.pt"), "--set", "ppo.clip=0.1", "--out", str(tmp_path / "o")]) == 2
-    assert "--resume" in capsys.readouterr().err
+def test_resume_may_move_the_run_but_not_change_its_method(capsys, tmp_path):
+    assert main(["--robot", "gr1", "--num-envs", "4", "--iterations", "1", "--out", str(tmp_path / "a"),
+                 "--set", "ppo.steps_per_env=4", "--quiet"]) == 0
+    ck = str(tmp_path / "a" / "model_last.pt")
+    assert main(["--resume", ck, "--set", "ppo.clip=0.1", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "'ppo.clip=0.1' with --resume" in err and "device, torch_threads" in err and "\n" not in err
+    assert main(["--resume", ck, "--set", "device=cpu", "--set", "torch_threads=1", "--iterations", "1",
+                 "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    r = Runner.resume(tmp_path / "b" / "model_last.pt", tmp_path / "c", log=False)
+    assert r.iteration == 2 and r.cfg.torch_threads == 1 and r.cfg.ppo.steps_per_env == 4
+    r.close()
 
 
 @pytest.mark.parametrize("device, says", [
