@@ -32,8 +32,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from pimd.errors import PimdError
-from pimd.train.cli import with_overrides
-from pimd.train.config import EnvConfig, TrainConfig
+from pimd.train.config import EnvConfig, TrainConfig, with_overrides
 from pimd.train.runner import Runner
 
 

@@ -43,46 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-# where a run computes, not what: a resumed run may move (a GPU run continued on a CPU), and is then exact up to the
-# rounding of the other device or thread count
-PLACEMENT = ("device", "torch_threads", "env.nthread", "env.warp_device")
-
-
-def with_overrides(cfg, items: list[str]):
-    """The config with each 'a.b.c=value' applied; the typed loader names any bad field or value."""
-    import yaml
-
-    from pimd.train.config import TrainConfig
-    from pimd.typed_config import from_dict, to_dict
-
-    data = to_dict(cfg)
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise PimdError(f"--set {item!r}: expected SECTION.FIELD=VALUE")
-        *parents, leaf = key.split(".")
-        node = data
-        for name in parents:
-            if not isinstance(node.get(name), dict):
-                raise PimdError(f"--set {item!r}: '{name}' is not a section of the training config")
-            node = node[name]
-        if leaf not in node:
-            raise PimdError(f"--set {item!r}: the training config has no field '{key}'")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            raise PimdError(f"--set {item!r}: value {raw!r} is not a YAML scalar") from None
-        if isinstance(value, str):  # YAML 1.1 reads '1e-4' as a string
-            try:
-                value = float(value)
-            except ValueError:
-                pass
-        node[leaf] = value
-    return from_dict(TrainConfig, data, "--set")
-
-
 def run(args: argparse.Namespace) -> None:
-    from pimd.train.config import EnvConfig, EstimatorConfig, TrainConfig
+    from pimd.train.config import PLACEMENT, EnvConfig, EstimatorConfig, TrainConfig, with_overrides
     from pimd.train.runner import Runner
 
     if args.iterations < 1:

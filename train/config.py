@@ -4,7 +4,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+import yaml
+
+from pimd.errors import PimdError
 from pimd.train.rewards import REWARD_WEIGHTS
+from pimd.typed_config import from_dict, to_dict
 
 Range = tuple[float, float]
 
@@ -138,3 +142,36 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+
+# where a run computes, not what: a resumed run may move (a GPU run continued on a CPU), and is then exact up to the
+# rounding of the other device or thread count
+PLACEMENT = ("device", "torch_threads", "env.nthread", "env.warp_device")
+
+
+def with_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
+    """The config with each 'a.b.c=value' applied; the typed loader names any bad field or value."""
+    data = to_dict(cfg)
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise PimdError(f"--set {item!r}: expected SECTION.FIELD=VALUE")
+        *parents, leaf = key.split(".")
+        node = data
+        for name in parents:
+            if not isinstance(node.get(name), dict):
+                raise PimdError(f"--set {item!r}: '{name}' is not a section of the training config")
+            node = node[name]
+        if leaf not in node:
+            raise PimdError(f"--set {item!r}: the training config has no field '{key}'")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise PimdError(f"--set {item!r}: value {raw!r} is not a YAML scalar") from None
+        if isinstance(value, str):  # YAML 1.1 reads '1e-4' as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        node[leaf] = value
+    return from_dict(TrainConfig, data, "--set")

@@ -19,7 +19,7 @@ from pimd.errors import PimdError
 from pimd.export.checkpoint import make_checkpoint
 from pimd.export.networks import HimEstimator, PimActorCritic, PimDims
 from pimd.robot_config import load_robot_config
-from pimd.train.config import TrainConfig
+from pimd.train.config import TrainConfig, with_overrides
 from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
 from pimd.train.fast_elu import use_fast_elu
@@ -249,7 +249,6 @@ class Runner:
         st = ck[TRAIN_STATE_KEY]
         cfg = from_dict(TrainConfig, json.loads(st["config"]), f"{path}: training config")
         if overrides:
-            from pimd.train.cli import with_overrides
             cfg = with_overrides(cfg, list(overrides))
         r = cls(cfg, out_dir, log=log)
         r.model.load_state_dict(ck["model_state_dict"])

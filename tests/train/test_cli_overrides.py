@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from pimd.errors import PimdError
-from pimd.train.cli import main, with_overrides
-from pimd.train.config import TrainConfig
+from pimd.train.cli import main
+from pimd.train.config import TrainConfig, with_overrides
 from pimd.train.runner import Runner
 
 
