@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from pimd.errors import PimdError
+from pimd.train.config import EnvConfig
 from pimd.train.world import TrainWorld
 
 BATCHED = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
@@ -26,8 +27,8 @@ def _import_warp():
 
 
 class WarpBackend:
-    def __init__(self, world: TrainWorld, num_envs: int, substeps: int, device: str = "cuda:0",
-                 nconmax: int = 96, njmax: int = 512):
+    def __init__(self, world: TrainWorld, num_envs: int, substeps: int, device: str = EnvConfig.warp_device,
+                 nconmax: int = EnvConfig.warp_nconmax, njmax: int = EnvConfig.warp_njmax):
         """nconmax: contacts per world in the shared pool (a world may take more); njmax: constraint rows
         per world (a hard cap). A standing or walking humanoid has 8-16 foot contacts."""
         wp, mjw = self.wp, self.mjw = _import_warp()
