@@ -12,7 +12,11 @@
    times come from the same run; the baseline for sampling is the ground-truth height source
    (GroundTruthHeights) timed in the same ticks. Odometry drift: final base position error.
    --truth-poses: the same run with the true sensor poses in place of KISS-ICP, which splits
-   the map's own error from the odometry's.
+   the map's own error from the odometry's. --start-x X starts the robot X m along the course
+   (the first riser is at 2 m): closer than the LiDAR's blind zone (about 1.3 m), the start-up
+   footprint prior's flat ground covers the first step until the robot has walked onto it.
+   --stand-s S: stand S s (not compared) before walking: KISS-ICP drifts also while the sensor
+   is still, and the map must hold through it.
 2. Wire run (real time): the same robot and sensor in a separate process sending SDK2 packets
    to 127.0.0.1, the perception worker and the KISS-ICP process running, and a light 50 Hz
    loop on a RealtimeClock in this process calling sample() every tick: its period jitter
@@ -21,12 +25,13 @@
 The machine is shared: its load average and a fixed reference workload are printed first.
 
     python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--no-joints]
-        [--seeds N] [--skip-wire] [--json]
+        [--seeds N] [--start-x X] [--stand-s S] [--skip-wire] [--json]
 """
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import math
 import multiprocessing as mp
@@ -103,11 +108,13 @@ class TruthOdometry:
         pass
 
 
-def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: bool = True, seed: int = 1) -> dict:
+def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: bool = True, seed: int = 1,
+             start_x: float = 0.0, stand_s: float = PATH.stand_s) -> dict:
     robot = load_robot_config("h1")
     grid = PolicyContract.for_robot(robot, "pim").heights
     terrain = course(walls)
-    bot = ScriptedRobot(robot, terrain, PATH)
+    path = dataclasses.replace(PATH, start_x=start_x, stand_s=stand_s)
+    bot = ScriptedRobot(robot, terrain, path)
     cfg = PerceptionConfig(fill=FillConfig(rule=fill))
     map_s: list[float] = []
     fill_s: list[float] = []
@@ -117,9 +124,9 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
         pipe.core.odometry.sensor = pipe.sensor
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
     errs, sample_s, edge_errs, truth_s = [], [], [], []
-    jumps, valid, pose_errs = [], [], []
-    world_from_map = None
-    t_end = PATH.stand_s + PATH.goal_x / PATH.speed + 1.0
+    jumps, valid, assumed, pose_errs = [], [], [], []
+    world_from_map = stand_err = None
+    t_end = path.stand_s + (path.goal_x - path.start_x) / path.speed + 1.0
     ticks = int(t_end / DT)
     for k in range(1, ticks + 1):
         bot.set_time(k * DT)
@@ -142,8 +149,11 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
         g = truth.sample()
         truth_s.append(time.perf_counter() - t0)
         e = (h.z - h.base_z) - (g.z - g.base_z)
-        if bot.time > PATH.stand_s:
+        if bot.time > path.stand_s:
+            if stand_err is None:  # the base estimate's error after standing still
+                stand_err = snap.p_mb + world_from_map - bot.base_pos
             errs.append(e)
+            assumed.append(h.assumed_fraction)
             jumps.append(h.pose_jump_m)
             dt_s = min(max(bot.time - snap.pose_t, 0.0), cfg.sampler.max_extrapolation_s)  # as the sampler does
             pose_errs.append(snap.p_mb + snap.v_m * dt_s + world_from_map - bot.base_pos)
@@ -154,6 +164,8 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
             near_edge = np.abs(terrain.height(x + 0.03, 0 * x) - terrain.height(x - 0.03, 0 * x)) > 0.05
             edge_errs.append(e[near_edge])
     errs_a = np.abs(np.concatenate(errs))
+    on_prior = np.asarray(assumed) > 0  # ticks whose heights still include the start-up prior's cells
+    prior_errs = np.abs(np.concatenate([e for e, p in zip(errs, on_prior) if p])) if on_prior.any() else np.zeros(0)
     edge_a = np.abs(np.concatenate(edge_errs)) if edge_errs else np.zeros(0)
     st = pipe.stats()
     final_err = bot.base_pos - (pipe.snapshot().p_mb + world_from_map)
@@ -173,7 +185,13 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
         "fill_p99_ms": pct(fill_s, 99) * 1e3,
         "odometry_inline_p50_ms": st["odometry"].get("p50_ms"),
         "odometry_drift_m": [round(float(v), 4) for v in final_err],
-        "path_length_m": PATH.goal_x,
+        "odometry_drift_standing_m": [round(float(v), 4) for v in stand_err],
+        "path_length_m": path.goal_x - path.start_x,
+        "start_x_m": path.start_x,
+        "stand_s": path.stand_s,
+        "ticks_on_prior": float(np.mean(on_prior)),
+        "height_rmse_on_prior_m": float(np.sqrt(np.mean(prior_errs ** 2))) if len(prior_errs) else float("nan"),
+        "height_max_abs_err_on_prior_m": float(prior_errs.max()) if len(prior_errs) else float("nan"),
         "pose_jump_max_m": float(np.max(jumps)),
         # the base position the sampler used vs the truth, while moving (x, y, z)
         "sampled_pose_rms_err_m": [round(float(v), 4) for v in np.sqrt(np.mean(np.square(pose_errs), axis=0))],
@@ -290,6 +308,9 @@ def main() -> None:
                     "(no foot anchor: the sensor at the default pose)")
     ap.add_argument("--seeds", type=int, default=1, help="accuracy also with sensor seeds 2..N (range noise, scan "
                     "pattern): KISS-ICP's error varies with them; height_rmse_m stays seed 1's")
+    ap.add_argument("--start-x", type=float, default=0.0, help="accuracy: start this far along the course (m; the first "
+                    "riser is at 2)")
+    ap.add_argument("--stand-s", type=float, default=PATH.stand_s, help="accuracy: stand this long before walking (s)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.seeds < 1:
@@ -297,25 +318,30 @@ def main() -> None:
     load = os.getloadavg()[0]
     ref = reference_ms()
     print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")
-    out = accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses, joints=not args.no_joints)
+    opts = dict(walls=not args.bare, truth_poses=args.truth_poses, joints=not args.no_joints, start_x=args.start_x,
+                stand_s=args.stand_s)
+    out = accuracy(args.fill, **opts)
     out.update(load_average=load, reference_workload_ms=ref)
     print(f"accuracy ({out['samples_compared']} samples, {out['frames_mapped']} frames, fill={args.fill}, "
           f"poses: {'true' if args.truth_poses else 'KISS-ICP'}): "
           f"RMSE {out['height_rmse_m'] * 100:.2f} cm (target <= 2), p95 |err| {out['height_p95_abs_err_m'] * 100:.2f} cm "
           f"(target <= 5), max {out['height_max_abs_err_m'] * 100:.1f} cm; at stair edges ({out['edge_samples']} "
           f"samples) RMSE {out['edge_rmse_m'] * 100:.2f} cm")
-    print(f"odometry drift after {out['path_length_m']} m: {out['odometry_drift_m']} m (x, y, z); "
+    print(f"odometry drift after standing {out['stand_s']} s: {out['odometry_drift_standing_m']} m, after the "
+          f"{out['path_length_m']} m walk: {out['odometry_drift_m']} m (x, y, z); "
           f"map drift compensation applied {out['drift_compensation_total_m']} m; foot anchor offset "
           f"{out['foot_anchor_offset_m']} m ({out['foot_anchor_updates']} updates); largest pose jump "
           f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}; "
           f"sampled base position RMS error {out['sampled_pose_rms_err_m']} m (x, y, z)")
+    print(f"start-up footprint prior (flat ground assumed where the LiDAR cannot see) in the heights on "
+          f"{out['ticks_on_prior']:.1%} of the ticks from x = {out['start_x_m']} m: RMSE there "
+          f"{out['height_rmse_on_prior_m'] * 100:.2f} cm, max {out['height_max_abs_err_on_prior_m'] * 100:.1f} cm")
     print(f"map update p50 {out['map_update_p50_ms']:.3f} ms, p99 {out['map_update_p99_ms']:.3f} ms (target <= 5); "
           f"hole fill + edges p50 {out['fill_p50_ms']:.3f} ms, p99 {out['fill_p99_ms']:.3f} ms; sampling p50 {out['sample_p50_ms']:.4f} ms, "
           f"p99 {out['sample_p99_ms']:.4f} ms (target <= 0.1; ground-truth source p99 {out['ground_truth_sample_p99_ms']:.4f} ms); "
           f"KISS-ICP inline p50 {out['odometry_inline_p50_ms']} ms")
     if args.seeds > 1:
-        runs = [out] + [accuracy(args.fill, walls=not args.bare, truth_poses=args.truth_poses,
-                                 joints=not args.no_joints, seed=s) for s in range(2, args.seeds + 1)]
+        runs = [out] + [accuracy(args.fill, seed=s, **opts) for s in range(2, args.seeds + 1)]
         rmse = [r["height_rmse_m"] for r in runs]
         out.update(height_rmse_seeds_m=rmse, height_p95_abs_err_seeds_m=[r["height_p95_abs_err_m"] for r in runs])
         print(f"sensor seeds 1..{args.seeds}: RMSE " + " / ".join(f"{v * 100:.2f}" for v in rmse)

@@ -21,6 +21,9 @@ class HeightSample:
     age_s: float
     valid_fraction: float
     pose_jump_m: float = 0.0  # odometry correction larger than the motion explains, since the last sample
+    # share of the samples on ground the map assumes but its sensor has not seen: the start-up
+    # footprint under a standing robot (counted in valid_fraction too)
+    assumed_fraction: float = 0.0
 
 
 class HeightEncoder:

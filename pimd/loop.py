@@ -197,6 +197,10 @@ class ControlLoop:
         if finite and h.age_s <= cfg.perception_max_age_s and h.valid_fraction >= cfg.perception_min_valid:
             self.heights_ready = True
             log.info("terrain heights ready (age %.3f s, valid %.2f): walking allowed", h.age_s, h.valid_fraction)
+            if h.assumed_fraction > 0.0:  # the operator's part: nothing on the robot can check that ground
+                log.warning("%.0f %% of the terrain heights are the start-up footprint's assumed flat ground, not yet "
+                            "seen by the LiDAR (its blind zone around the feet): start the robot on flat ground, with "
+                            "no step within about 1.5 m", 100 * h.assumed_fraction)
         elif now - self._waiting_logged >= 5.0:
             self._waiting_logged = now
             log.warning("waiting for usable terrain heights (age %.3g s, valid %.2f): walk requests are refused",

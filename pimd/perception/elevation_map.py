@@ -6,9 +6,10 @@ the cells they hit are compiled kernels (pimd.perception.map_kernels): one loop 
 run of numpy reductions per cell was, with the same arithmetic; the medians stay numpy calls.
 
 Layers (n x n, row = x index, column = y index, cell (i, j) centred at
-origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time, and
-the extent of the fused points inside each cell (`bounds`: where in the cell the surface was
-seen; a cell on a stair's top edge seen from above holds points only up to the edge)."""
+origin + (i + 0.5, j + 0.5) * resolution): elevation, variance, valid, last update time, the
+extent of the fused points inside each cell (`bounds`: where in the cell the surface was
+seen; a cell on a stair's top edge seen from above holds points only up to the edge), and
+`prior`: the cells whose height is a seeded assumption no point has confirmed yet."""
 from __future__ import annotations
 
 from collections import deque
@@ -96,6 +97,7 @@ class ElevationMap:
         self.face_y = np.zeros((n, n))
         # fused points' extent in cell units (0..1): u0, u1 along x, v0, v1 along y; NaN: none
         self.bounds = np.full((4, n, n), np.nan)
+        self.prior = np.zeros((n, n))  # 1.0: seeded, not measured since (float: it shifts like the other layers)
         self.centre = np.zeros(2, dtype=np.int64)  # world cell index of the map centre
         self.t_last: float | None = None
         self._track: deque[tuple[float, np.ndarray]] = deque()  # (t, sensor) over the last still_window_s
@@ -113,6 +115,11 @@ class ElevationMap:
     def valid(self) -> np.ndarray:
         return self.variance <= self.cfg.max_variance
 
+    @property
+    def assumed(self) -> np.ndarray:
+        """Valid cells that hold only a seeded prior: no measurement has confirmed them."""
+        return (self.prior > 0.5) & self.valid
+
     def move_to(self, xy: np.ndarray) -> None:
         """Re-centre on xy by whole cells; cells that leave the map are forgotten."""
         c = np.floor(np.asarray(xy, dtype=float) / self.res).astype(np.int64)
@@ -127,8 +134,8 @@ class ElevationMap:
             return
         # each layer moved in place (slicing into a kept-clear copy costs three passes)
         n, a, b = self.n, int(d[0]), int(d[1])
-        for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf),
-                             (self.face_n, 0.0), (self.face_x, 0.0), (self.face_y, 0.0), (self.bounds, np.nan)):
+        for layer, empty in ((self.elevation, 0.0), (self.variance, np.inf), (self.time, -np.inf), (self.face_n, 0.0),
+                             (self.face_x, 0.0), (self.face_y, 0.0), (self.bounds, np.nan), (self.prior, 0.0)):
             shift_cells(layer.reshape(-1, n * n), n, a, b, empty)
 
     def seed(self, xy_min: np.ndarray, xy_max: np.ndarray, z: float, variance: float, t: float) -> None:
@@ -141,6 +148,7 @@ class ElevationMap:
         self.elevation[region][unseen] = z
         self.variance[region][unseen] = variance
         self.time[region][unseen] = t
+        self.prior[region][unseen] = 1.0
 
     # --- update --------------------------------------------------------------------
     def age(self, t: float, sensor: np.ndarray) -> None:
@@ -204,6 +212,7 @@ class ElevationMap:
                                                     c.max_variance, c.mahalanobis ** 2, c.outlier_variance,
                                                     c.min_variance)
         self._extend_bounds(cell, u, v, face, fused, fresh, has_points, sensor)
+        self.prior.ravel()[fused] = 0.0
         st.cells_updated = len(fused)
         self.frames += 1
         return st

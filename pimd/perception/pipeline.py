@@ -62,7 +62,8 @@ class PerceptionConfig:
     # mapped frames seed the cells around the base (unseen ones only) with the ground the feet
     # stand on: the soles' height (forward kinematics of the measured joints; before any arrive,
     # base z - standing height). Several frames, because the first pose estimates are
-    # the roughest. Measurements replace it; time variance retires it.
+    # the roughest. Measurements replace it; time variance retires it. Until then its cells are
+    # `assumed` (the sample's assumed_fraction): nothing has checked that the ground there is flat.
     standing_height_m: float | None = None  # None: no prior (set from the robot config by the faces)
     footprint_half_m: tuple[float, float] = (0.7, 0.5)
     footprint_variance: float = 0.002
@@ -200,6 +201,7 @@ class PerceptionCore:
         s = self.snapshot
         s.elevation = fill_holes(self.map.elevation, self.map.valid, centre, self.cfg.fill, self.map.res)
         s.measured = self.map.valid.copy()
+        s.assumed = self.map.assumed
         face, fx, fy = self.map.faces()
         s.edge_nx, s.edge_ny, s.edge_d, s.edge_hi, s.edge_lo = edge_split(s.elevation, face & s.measured, fx, fy)
         bounds = np.where(s.measured, self.map.bounds, np.nan).astype(np.float32)
@@ -405,6 +407,7 @@ class PerceptionPipeline:
         if self.last is not None:
             out["age_s"] = round(self.last.age_s, 4) if math.isfinite(self.last.age_s) else None
             out["valid_fraction"] = round(self.last.valid_fraction, 3)
+            out["assumed_fraction"] = round(self.last.assumed_fraction, 3)
         return out
 
     def close(self) -> None:

@@ -19,7 +19,8 @@ by a configurable rule: the nearest measured cell (exact Euclidean, within a rad
 minimum / maximum of the measured cells in a neighbourhood (falling back to the nearest).
 A sample that still finds nothing takes the median of the others, or the nominal ground
 (base z + offset) when none has a value; valid_fraction counts the samples whose own cell
-was measured."""
+was measured, and assumed_fraction those of them whose cell holds only the start-up prior (the
+ground under a standing robot, which its LiDAR cannot see)."""
 from __future__ import annotations
 
 import math
@@ -140,7 +141,10 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
     origin = s.origin + np.array([rows.start, cols.start]) * s.resolution
     elev = np.asarray(s.elevation, dtype=np.float64)
     z = np.repeat(np.repeat(elev[rows, cols], k, axis=0), k, axis=1)
-    meas = np.repeat(np.repeat(np.asarray(s.measured, dtype=bool)[rows, cols], k, axis=0), k, axis=1)
+    kind = np.asarray(s.measured, dtype=np.float64)  # the raster's second channel: 0 hole, 1 measured, 2 assumed
+    if s.assumed is not None:
+        kind = kind + s.assumed
+    src = np.repeat(np.repeat(kind[rows, cols], k, axis=0), k, axis=1)
     f = (np.arange(k) + 0.5) / k  # sub-cell centres in cell units
     sub = np.arange(k)
     if s.edge_nx is not None:  # cut cells: each sub-cell takes the level of its side
@@ -168,7 +172,7 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
             rj = np.broadcast_to(pj[:, None, None] * k + sub[None, None, :], shape)[ok]
             gi, gj = gi[ok], gj[ok]
             z[ri, rj] = elev[gi, gj]
-            meas[ri, rj] = np.asarray(s.measured, dtype=bool)[gi, gj]
+            src[ri, rj] = kind[gi, gj]
             if s.edge_nx is not None:
                 cut = np.isfinite(s.edge_nx[gi, gj])
                 if cut.any():
@@ -179,7 +183,7 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
         z = blur_nan(z, np.exp(-0.5 * (np.arange(-r, r + 1) / sig) ** 2))
     cells = np.empty((z.size, 2))
     cells[:, 0] = z.ravel()
-    cells[:, 1] = meas.ravel()
+    cells[:, 1] = src.ravel()
     return Raster(cells, z.shape, origin, res)
 
 
@@ -293,7 +297,8 @@ class HeightSampler:
         n0, n1 = ras.shape
         z = np.empty(self.n)
         ox, oy = ras.origin.tolist()
-        measured = sample_raster(cij, (px - ox) * inv, (py - oy) * inv, ras.cells, n0, n1, pz + self.grid.offset, z)
+        measured, assumed = sample_raster(cij, (px - ox) * inv, (py - oy) * inv, ras.cells, n0, n1,
+                                          pz + self.grid.offset, z)
         age = now - min(s.map_t, s.pose_t)
         valid = measured / self.n
         if now - s.pose_t > c.pose_timeout_s:
@@ -306,4 +311,5 @@ class HeightSampler:
             d = now - t0
             jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
         self._last = (now, px, py, pz)
-        return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump)
+        return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump,
+                            assumed_fraction=assumed / self.n)

@@ -24,7 +24,8 @@ class Raster:
     """The surface the sampler reads: the map window at sub-cell resolution, with stair edges
     and the cells' point extent already resolved (a sub-cell takes the level of its side), so
     a sample is one lookup. cells: (rows * cols, 2) float64, row-major, x = row: terrain z
-    (NaN: a hole nothing filled) and 1.0 where the source cell was measured."""
+    (NaN: a hole nothing filled) and the source cell's kind: 0.0 a hole, 1.0 measured, 2.0 valid
+    only by the start-up prior (assumed, not yet seen)."""
 
     cells: np.ndarray
     shape: tuple[int, int]
@@ -45,7 +46,7 @@ class MapSnapshot:
     (pimd.perception.sampler.rasterize); None: the sampler makes it from the layers."""
 
     elevation: np.ndarray
-    measured: np.ndarray  # bool: the cell holds fused measurements (before filling)
+    measured: np.ndarray  # bool: the cell holds fused measurements or the start-up prior (before filling)
     origin: np.ndarray  # (2,) map xy of cell (0, 0)'s corner
     resolution: float
     map_t: float  # s, time of the newest fused frame (-inf: none yet)
@@ -65,6 +66,7 @@ class MapSnapshot:
     bound_v0: np.ndarray | None = None
     bound_v1: np.ndarray | None = None
     raster: Raster | None = None
+    assumed: np.ndarray | None = None  # bool: of the measured cells, those holding only the prior (None: none)
 
     @classmethod
     def empty(cls, n: int, resolution: float) -> "MapSnapshot":

@@ -212,3 +212,24 @@ def test_range_noise_beyond_a_top_edge_does_not_extend_the_tread():
     assert compensated.bounds[1, i, j] < plain.bounds[1, i, j] - 0.2
     k, l = compensated.cell_of(np.array([-0.90, 0.0]))  # a fully covered cell spans nearly all of it
     assert compensated.bounds[0, k, l] < 0.1 and compensated.bounds[1, k, l] > 0.9
+
+
+def test_a_seeded_prior_is_assumed_until_points_confirm_it():
+    m = ElevationMap()
+    m.seed(np.array([-0.7, -0.5]), np.array([0.7, 0.5]), 0.0, 0.002, 0.0)
+    gx, gy = cell_centres(m)
+    inside = (np.abs(gx) < 0.7 + m.res / 2) & (np.abs(gy) < 0.5 + m.res / 2)  # the cells the rectangle touches
+    np.testing.assert_array_equal(m.assumed, inside)
+    for k in range(3):  # the blind zone: r < 0.45
+        m.update(cloud(lambda x, y: np.zeros_like(x), seed=k, r_min=0.45), SENSOR, 0.1 * k)
+    seen = m.valid & ~inside
+    assert seen.sum() > 2000 and not m.assumed[seen].any()
+    near = np.hypot(gx, gy) < 0.4
+    assert m.assumed[near].all()  # unseen: still the prior
+    confirmed = inside & (np.hypot(gx, gy) > 0.55)
+    assert confirmed.sum() > 200 and not m.assumed[confirmed].any()
+    m.move_to(np.array([0.2, 0.0]))  # the flag moves with its cells
+    gx2, gy2 = cell_centres(m)
+    assert m.assumed[np.hypot(gx2, gy2) < 0.4].all() and not m.assumed[np.hypot(gx2, gy2) > 0.75].any()
+    m.variance[:] = np.inf  # a cell no longer valid is not assumed either
+    assert not m.assumed.any()

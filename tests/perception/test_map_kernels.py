@@ -515,8 +515,15 @@ def test_a_raster_shorter_than_its_shape_gives_holes_not_a_fault():
     z = np.empty(3)
     cells = np.array([[0.1, 1.0], [0.2, 1.0]])
     cij = np.array([[0.5, 0.5], [0.5, 1.5], [1.5, 0.5]])
-    measured = mk.sample_raster(cij, 0.0, 0.0, cells, 2, 2, -9.0, z)
-    assert measured == 2 and list(z) == [0.1, 0.2, 0.2]  # the hole takes the upper median of the others
+    measured, assumed = mk.sample_raster(cij, 0.0, 0.0, cells, 2, 2, -9.0, z)
+    assert (measured, assumed) == (2, 0) and list(z) == [0.1, 0.2, 0.2]  # the hole: the upper median of the others
+
+
+def test_sample_raster_counts_assumed_cells_among_the_measured():
+    z = np.empty(4)
+    cells = np.array([[0.1, 1.0], [0.2, 2.0], [0.3, 0.0], [0.4, 2.0]])  # measured, assumed, hole (filled), assumed
+    cij = np.array([[0.5, 0.5], [0.5, 1.5], [1.5, 0.5], [1.5, 1.5]])
+    assert mk.sample_raster(cij, 0.0, 0.0, cells, 2, 2, -9.0, z) == (3, 2)
 
 
 def blur_reference(z: np.ndarray, taps: np.ndarray) -> np.ndarray:

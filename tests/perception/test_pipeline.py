@@ -40,12 +40,14 @@ def test_heights_on_stairs_match_ground_truth(h1):
     bot = ScriptedRobot(h1, terrain, WalkPath(speed=0.6, stand_s=0.8, start_x=-0.8, goal_x=1.9), model=emu.model)
     pipe = PerceptionPipeline.lockstep(h1, grid, bot, sensor_cfg=SimulatedMid360Config(seed=3))
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
-    errs = []
+    errs, assumed = [], []
     for k in range(1, int(5.6 / DT)):
         bot.set_time(k * DT)
         pipe.set_joints(bot.joint_positions())  # the legs stand on the steps: the foot anchor uses them
         pipe.step()
         h = pipe.sample()
+        if h.valid_fraction > 0:
+            assumed.append(h.assumed_fraction)
         if bot.base_pos[0] > 1.15:  # 1.95 m walked: the ground under the robot has been in view
             g = truth.sample()
             errs.append((h.z - h.base_z) - (g.z - g.base_z))
@@ -57,6 +59,8 @@ def test_heights_on_stairs_match_ground_truth(h1):
     # drift since the cells were seen (the blind zone: >= 1.3 m ahead) moved the edge
     assert np.sqrt(np.mean(e ** 2)) < 0.045 and np.percentile(e, 90) < 0.05 and np.median(e) < 0.02
     assert np.ptp(truth.sample().z) > 0.4  # the samples really span several steps
+    # standing, every height is the start-up footprint prior (the LiDAR cannot see there); walked off it, none
+    assert assumed[0] == 1.0 and assumed[-1] == 0.0 and pipe.stats()["assumed_fraction"] == 0.0
 
 
 def height_trip(robot, h) -> str | None:

@@ -214,3 +214,17 @@ def test_a_sample_beyond_its_cells_points_takes_the_next_cell():
         z = sampler.sample(s, 1.0).z
         assert z[8 * 8] == (np.float32(0.15) if dx < 0.04 else 0.0)  # column 8 is x = 0.25
         np.testing.assert_allclose(z, expected(down, 0.0, (dx, 0.0)), atol=1e-6)
+
+
+def test_assumed_fraction_counts_the_samples_on_the_start_up_prior():
+    s = snapshot(ramp)
+    c = s.origin[0] + (np.arange(N) + 0.5) * RES
+    gx, _ = np.meshgrid(c, c, indexing="ij")
+    s.assumed = gx < 0.0  # the half behind the base holds only the prior
+    s.raster = rasterize(s, FillConfig(), fill_window((N, N), (N // 2, N // 2), FillConfig(), RES))
+    h = HeightSampler(GRID).sample(s, 1.0)
+    assert h.valid_fraction == 1.0 and h.assumed_fraction == 0.5
+    np.testing.assert_allclose(h.z, expected(ramp, 0.0), atol=0.02)  # the heights themselves are unchanged
+    s.assumed = None
+    s.raster = rasterize(s, FillConfig(), fill_window((N, N), (N // 2, N // 2), FillConfig(), RES))
+    assert HeightSampler(GRID).sample(s, 1.0).assumed_fraction == 0.0
