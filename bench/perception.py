@@ -196,6 +196,7 @@ def accuracy(fill: str, walls: bool = True, truth_poses: bool = False, joints: b
         # the base position the sampler used vs the truth, while moving (x, y, z)
         "sampled_pose_rms_err_m": [round(float(v), 4) for v in np.sqrt(np.mean(np.square(pose_errs), axis=0))],
         "ticks_valid_below_half": float(np.mean(np.asarray(valid) < 0.5)),
+        "valid_fraction_min": float(np.min(valid)),
         "frames_mapped": st["frames_mapped"],
         "drift_compensation_total_m": st["drift_compensation_total_m"],
         "foot_anchor_offset_m": st["foot_anchor_offset_m"],
@@ -331,7 +332,8 @@ def main() -> None:
           f"{out['path_length_m']} m walk: {out['odometry_drift_m']} m (x, y, z); "
           f"map drift compensation applied {out['drift_compensation_total_m']} m; foot anchor offset "
           f"{out['foot_anchor_offset_m']} m ({out['foot_anchor_updates']} updates); largest pose jump "
-          f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%}; "
+          f"{out['pose_jump_max_m']:.3f} m; ticks with valid_fraction < 0.5: {out['ticks_valid_below_half']:.1%} (lowest "
+          f"{out['valid_fraction_min']:.2f}); "
           f"sampled base position RMS error {out['sampled_pose_rms_err_m']} m (x, y, z)")
     print(f"start-up footprint prior (flat ground assumed where the LiDAR cannot see) in the heights on "
           f"{out['ticks_on_prior']:.1%} of the ticks from x = {out['start_x_m']} m: RMSE there "

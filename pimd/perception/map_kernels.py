@@ -415,11 +415,12 @@ def blur_nan(z, taps):
 @_compile(_T.UniTuple(_I, 2)(_R8x2, _F, _F, _R8x2, _I, _I, _F, _F8))
 def sample_raster(cij, off0, off1, cells, n0, n1, fallback, z):
     """z[p]: the terrain z of the raster cell floor(cij[p] + off) (cells: rows * columns x (z,
-    kind: 0 hole, 1 measured, 2 assumed), row-major), NaN off the raster (or past the cells
-    given); then each NaN takes the upper median of the other values, or `fallback` when there
-    are none. Returns how many points fell on measured cells, and how many of those on assumed ones."""
+    kind: 0 unsupported hole, 1 measured or supported, 2 assumed), row-major), NaN off the
+    raster (or past the cells given); then each NaN takes the upper median of the other values,
+    or `fallback` when there are none. Returns how many points fell on supported cells (kind 1
+    or 2), and how many of those on assumed ones."""
     m = cij.shape[0]
-    measured = assumed = holes = 0
+    supported = assumed = holes = 0
     for p in range(m):
         fi = np.floor(cij[p, 0] + off0)
         fj = np.floor(cij[p, 1] + off1)
@@ -428,7 +429,7 @@ def sample_raster(cij, off0, off1, cells, n0, n1, fallback, z):
             k = int(fi) * n1 + int(fj)
             if k < cells.shape[0]:
                 zp = cells[k, 0]
-                measured += cells[k, 1] > 0.5
+                supported += cells[k, 1] > 0.5
                 assumed += cells[k, 1] > 1.5
         z[p] = zp
         holes += zp != zp
@@ -446,4 +447,4 @@ def sample_raster(cij, off0, off1, cells, n0, n1, fallback, z):
         for p in range(m):
             if z[p] != z[p]:
                 z[p] = fill
-    return measured, assumed
+    return supported, assumed

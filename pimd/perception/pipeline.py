@@ -199,7 +199,7 @@ class PerceptionCore:
         self.counts["face_points"] += st.face_points
         centre = tuple(int(v) for v in self.map.cell_of(est.p_mb[:2]))
         s = self.snapshot
-        s.elevation = fill_holes(self.map.elevation, self.map.valid, centre, self.cfg.fill, self.map.res)
+        s.elevation, s.supported = fill_holes(self.map.elevation, self.map.valid, centre, self.cfg.fill, self.map.res)
         s.measured = self.map.valid.copy()
         s.assumed = self.map.assumed
         face, fx, fy = self.map.faces()

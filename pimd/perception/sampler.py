@@ -18,8 +18,10 @@ Holes are filled on the producer side (`fill_holes`, once per map update, never 
 by a configurable rule: the nearest measured cell (exact Euclidean, within a radius), or the
 minimum / maximum of the measured cells in a neighbourhood (falling back to the nearest).
 A sample that still finds nothing takes the median of the others, or the nominal ground
-(base z + offset) when none has a value; valid_fraction counts the samples whose own cell
-was measured, and assumed_fraction those of them whose cell holds only the start-up prior (the
+(base z + offset) when none has a value. valid_fraction counts the samples whose own cell is
+supported: measured, or a hole with a measured cell within the fill neighbourhood (the shadow a
+stair edge casts going down: half the heights on 15 cm stairs down, which the min rule fills
+right); assumed_fraction counts those of them whose cell holds only the start-up prior (the
 ground under a standing robot, which its LiDAR cannot see)."""
 from __future__ import annotations
 
@@ -63,10 +65,11 @@ class SamplerConfig:
 
 
 def nearest_fill(elev: np.ndarray, measured: np.ndarray, radius_cells: int,
-                 rows: slice, cols: slice) -> np.ndarray:
+                 rows: slice, cols: slice) -> tuple[np.ndarray, np.ndarray]:
     """Each cell of elev[rows, cols] set to its nearest measured cell's value (exact
-    Euclidean distance, seeds anywhere in the map), NaN beyond radius_cells. Separable: the
-    nearest measured column per row first, then a minimum over row offsets."""
+    Euclidean distance, seeds anywhere in the map), NaN beyond radius_cells; and that distance
+    squared, in cells. Separable: the nearest measured column per row first, then a minimum
+    over row offsets."""
     n0, n1 = elev.shape
     j = np.arange(n1)
     last = np.maximum.accumulate(np.where(measured, j, -_BIG), axis=1)
@@ -92,7 +95,7 @@ def nearest_fill(elev: np.ndarray, measured: np.ndarray, radius_cells: int,
     ok = best <= radius_cells * radius_cells
     out = np.full(best.shape, np.nan, dtype=np.float32)
     out[ok] = elev[src_i[ok], src_j[ok]]
-    return out
+    return out, best
 
 
 def _box_reduce(a: np.ndarray, w: int, op) -> np.ndarray:
@@ -141,7 +144,8 @@ def rasterize(s: MapSnapshot, cfg: FillConfig, window: tuple[slice, slice] | Non
     origin = s.origin + np.array([rows.start, cols.start]) * s.resolution
     elev = np.asarray(s.elevation, dtype=np.float64)
     z = np.repeat(np.repeat(elev[rows, cols], k, axis=0), k, axis=1)
-    kind = np.asarray(s.measured, dtype=np.float64)  # the raster's second channel: 0 hole, 1 measured, 2 assumed
+    # the raster's second channel: 0 an unsupported hole, 1 measured or supported, 2 assumed
+    kind = np.asarray(s.measured if s.supported is None else s.supported, dtype=np.float64)
     if s.assumed is not None:
         kind = kind + s.assumed
     src = np.repeat(np.repeat(kind[rows, cols], k, axis=0), k, axis=1)
@@ -197,31 +201,36 @@ def _edge_side(s: MapSnapshot, z: np.ndarray, ri: np.ndarray, rj: np.ndarray, si
 
 
 def fill_holes(elevation: np.ndarray, measured: np.ndarray, centre_cell: tuple[int, int], cfg: FillConfig,
-               resolution: float) -> np.ndarray:
+               resolution: float) -> tuple[np.ndarray, np.ndarray]:
     """The map as float32 with measured cells as they are and holes filled in the window
-    around centre_cell; cells outside the window and holes nothing fills are NaN."""
+    around centre_cell (cells outside the window and holes nothing fills are NaN); and which
+    cells are `supported`: measured, or a hole with a measured cell within neighbourhood_m (the
+    shadow behind a stair edge), as opposed to one filled from farther or not at all."""
     n0, n1 = elevation.shape
     rows, cols = fill_window(elevation.shape, centre_cell, cfg, resolution)
     out = np.full((n0, n1), np.nan, dtype=np.float32)
+    supported = measured.copy()
     if rows.stop <= rows.start or cols.stop <= cols.start or not measured.any():
-        return out
+        return out, supported
     win_e = elevation[rows, cols]
     win_m = measured[rows, cols]
     filled = np.where(win_m, win_e, np.nan).astype(np.float32)
     holes = ~win_m
+    w = max(1, int(round(cfg.neighbourhood_m / resolution)))
     if holes.any() and cfg.rule in ("min", "max"):
         op = np.minimum if cfg.rule == "min" else np.maximum
         fill = np.inf if cfg.rule == "min" else -np.inf
-        w = max(1, int(round(cfg.neighbourhood_m / resolution)))
         red = _box_reduce(np.where(win_m, win_e, fill), w, op)
         use = holes & np.isfinite(red)
         filled[use] = red[use]
+        supported[rows, cols] |= use
         holes &= ~use
     if holes.any():
-        near = nearest_fill(elevation, measured, max(1, int(cfg.radius_m / resolution)), rows, cols)
+        near, d2 = nearest_fill(elevation, measured, max(1, int(cfg.radius_m / resolution)), rows, cols)
         filled[holes] = near[holes]
+        supported[rows, cols] |= holes & (d2 <= w * w)
     out[rows, cols] = filled
-    return out
+    return out, supported
 
 
 def edge_split(elevation: np.ndarray, face: np.ndarray, fx: np.ndarray, fy: np.ndarray,
@@ -297,10 +306,10 @@ class HeightSampler:
         n0, n1 = ras.shape
         z = np.empty(self.n)
         ox, oy = ras.origin.tolist()
-        measured, assumed = sample_raster(cij, (px - ox) * inv, (py - oy) * inv, ras.cells, n0, n1,
-                                          pz + self.grid.offset, z)
+        supported, assumed = sample_raster(cij, (px - ox) * inv, (py - oy) * inv, ras.cells, n0, n1,
+                                           pz + self.grid.offset, z)
         age = now - min(s.map_t, s.pose_t)
-        valid = measured / self.n
+        valid = supported / self.n
         if now - s.pose_t > c.pose_timeout_s:
             valid = 0.0
         # a jump: the pose moved more than its velocity explains since the previous sample

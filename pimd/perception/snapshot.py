@@ -24,8 +24,9 @@ class Raster:
     """The surface the sampler reads: the map window at sub-cell resolution, with stair edges
     and the cells' point extent already resolved (a sub-cell takes the level of its side), so
     a sample is one lookup. cells: (rows * cols, 2) float64, row-major, x = row: terrain z
-    (NaN: a hole nothing filled) and the source cell's kind: 0.0 a hole, 1.0 measured, 2.0 valid
-    only by the start-up prior (assumed, not yet seen)."""
+    (NaN: a hole nothing filled) and the source cell's kind: 0.0 an unsupported hole, 1.0
+    measured or supported (MapSnapshot.supported), 2.0 valid only by the start-up prior (assumed,
+    not yet seen)."""
 
     cells: np.ndarray
     shape: tuple[int, int]
@@ -66,6 +67,8 @@ class MapSnapshot:
     bound_v0: np.ndarray | None = None
     bound_v1: np.ndarray | None = None
     raster: Raster | None = None
+    # bool: measured, or a hole filled from a measured cell within the fill neighbourhood (None: as measured)
+    supported: np.ndarray | None = None
     assumed: np.ndarray | None = None  # bool: of the measured cells, those holding only the prior (None: none)
 
     @classmethod

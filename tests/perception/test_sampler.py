@@ -98,12 +98,16 @@ def test_nearest_fill_is_the_nearest_measured_cell():
     elev = rng.normal(size=(40, 40))
     measured = rng.random((40, 40)) < 0.1
     measured[10:30, 10:30] = False
-    got = nearest_fill(elev, measured, 40, slice(0, 40), slice(0, 40))
+    got, d2 = nearest_fill(elev, measured, 40, slice(0, 40), slice(0, 40))
     want = brute_nearest(elev, measured)
     unique = np.isfinite(want)
     np.testing.assert_allclose(got[unique], want[unique].astype(np.float32))
     assert np.isfinite(got).all()
-    limited = nearest_fill(elev, measured, 2, slice(0, 40), slice(0, 40))
+    mi, mj = np.nonzero(measured)
+    gi, gj = np.mgrid[0:40, 0:40]
+    brute_d2 = ((gi[..., None] - mi) ** 2 + (gj[..., None] - mj) ** 2).min(axis=-1)
+    np.testing.assert_array_equal(d2, brute_d2)
+    limited, _ = nearest_fill(elev, measured, 2, slice(0, 40), slice(0, 40))
     assert np.isnan(limited[20, 20]) and limited[measured].tolist() == elev[measured].astype(np.float32).tolist()
 
 
@@ -113,9 +117,10 @@ def test_fill_rules_nearest_min_max():
     measured = np.ones((50, 50), dtype=bool)
     measured[22:28, 24:26] = False  # a hole across it
     res = 0.04
-    near = fill_holes(elev, measured, (25, 25), FillConfig("nearest", window_m=1.0), res)
-    lo = fill_holes(elev, measured, (25, 25), FillConfig("min", neighbourhood_m=0.12, window_m=1.0), res)
-    hi = fill_holes(elev, measured, (25, 25), FillConfig("max", neighbourhood_m=0.12, window_m=1.0), res)
+    near, sup = fill_holes(elev, measured, (25, 25), FillConfig("nearest", window_m=1.0), res)
+    lo, _ = fill_holes(elev, measured, (25, 25), FillConfig("min", neighbourhood_m=0.12, window_m=1.0), res)
+    hi, _ = fill_holes(elev, measured, (25, 25), FillConfig("max", neighbourhood_m=0.12, window_m=1.0), res)
+    assert sup.all()  # every hole cell is within 0.2 m of a measured one
     assert near[25, 24] == 0.0 and near[25, 25] == np.float32(0.3)
     assert (lo[22:28, 24:26] == 0.0).all() and (hi[22:28, 24:26] == np.float32(0.3)).all()
     assert np.isnan(near[0, 0])  # outside the window around the base: not filled, not used
@@ -228,3 +233,25 @@ def test_assumed_fraction_counts_the_samples_on_the_start_up_prior():
     s.assumed = None
     s.raster = rasterize(s, FillConfig(), fill_window((N, N), (N // 2, N // 2), FillConfig(), RES))
     assert HeightSampler(GRID).sample(s, 1.0).assumed_fraction == 0.0
+
+
+@pytest.mark.parametrize("rule", ["nearest", "min", "max"])
+def test_holes_far_from_any_measurement_are_filled_but_not_valid(rule):
+    """A stair edge's shadow (a hole a few cells wide) is filled from the cells beside it and
+    counts as valid; the middle of a wide hole is filled from afar and does not."""
+    res, cfg = 0.04, FillConfig(rule, neighbourhood_m=0.2, window_m=2.4)
+    elev = np.zeros((100, 100))
+    measured = np.ones((100, 100), dtype=bool)
+    measured[40:44, :] = False  # a 16 cm shadow across the map
+    measured[52:72, 10:90] = False  # 80 cm of unseen ground ahead of the base (row 50)
+    filled, sup = fill_holes(elev, measured, (50, 50), cfg, res)
+    assert np.isfinite(filled[20:80, 20:80]).all()
+    assert sup[40:44, 20:80].all() and sup[52:57, 20:80].all() and sup[67:72, 20:80].all()
+    assert not sup[57:67, 20:80].any()  # more than 5 cells (0.2 m) from every measured cell
+    s = snapshot(lambda x, y: 0 * x)
+    s.measured, s.supported = measured, sup
+    s.raster = rasterize(s, cfg, fill_window((N, N), (N // 2, N // 2), cfg, RES))
+    h = HeightSampler(GRID).sample(s, 1.0)
+    pts = GRID.points()
+    far = (pts[:, 0] + 2.0 > 57 * RES) & (pts[:, 0] + 2.0 < 67 * RES)  # the grid's rows in the unseen middle
+    assert far.sum() > 0 and h.valid_fraction == 1.0 - far.mean()
