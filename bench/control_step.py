@@ -10,7 +10,6 @@ paced by the real-time clock for --seconds and the tick period jitter is measure
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import tempfile
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.emulated_run import Operator, build_emulated_loop
 from pimd.export.quiet_policy import quiet_pim_artifacts
 from pimd.modes import Mode
@@ -98,7 +98,7 @@ def measure_realtime(robot, policy, seconds: float) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", choices=("h1", "gr1"), help="one robot (default: both)")
     p.add_argument("--ticks", type=int, default=1500, help="walk ticks timed per robot")
     p.add_argument("--realtime", action="store_true", help="also run in real time and measure tick jitter")

@@ -14,7 +14,6 @@ simulator's next-step velocity, overall and per terrain kind.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import tempfile
@@ -22,6 +21,7 @@ import tempfile
 import numpy as np
 import torch
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.train.config import EnvConfig, EstimatorConfig, TrainConfig
 from pimd.train.env import TrainEnv
 from pimd.train.runner import Runner
@@ -56,7 +56,7 @@ def evaluate(r: Runner, num_envs: int, steps: int, seed: int) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="h1", choices=("h1", "gr1"))
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--num-envs", type=int, default=64)

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.drivers.gr1.ankle import AnkleGeometry, AnklePair
 
 DT = 0.02  # 50 Hz
@@ -212,7 +213,7 @@ def measure_driver(variant: str, ticks: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", default="T2", choices=["T1", "T2", "T3"])
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--driver-ticks", type=int, default=500, help="paced at 50 Hz: 500 ticks take 10 s")

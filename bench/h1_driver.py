@@ -14,7 +14,6 @@ With --json the last stdout line is one JSON object (``encode_p99_us``, ``decode
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import socket
@@ -24,6 +23,7 @@ import time
 import numpy as np
 import zenoh
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.drivers.base import JointCommand
 from pimd.drivers.h1.cdr import LowCmd, LowCmdEncoder, LowState, decode_lowstate, encode_lowstate
 from pimd.drivers.h1.driver import H1_MOTOR_SLOTS, H1Driver, H1ZenohConfig
@@ -176,7 +176,7 @@ def measure(ticks: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()

@@ -8,7 +8,6 @@ three alike. Times include numpy -> tensor -> numpy. With --json the last line i
 its top-level *_p99_us are the worst over the robots, per-robot figures are under "robots"."""
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.contract import PolicyContract
 from pimd.export.artifact import write_artifacts
 from pimd.export.networks import PimActorCritic, PimDims, deployable
@@ -70,7 +70,7 @@ def measure(calls: dict, iterations: int, warmup: int) -> dict[str, dict[str, fl
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2000, help="timed calls per backend and robot (default 2000)")
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")

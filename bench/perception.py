@@ -29,7 +29,6 @@ The machine is shared: its load average and a fixed reference workload are print
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import dataclasses
 import json
@@ -40,6 +39,7 @@ import time
 
 import numpy as np
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.clock import RealtimeClock
 from pimd.contract import PolicyContract
 from pimd.heights import GroundTruthHeights
@@ -296,7 +296,7 @@ def reference_ms() -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = OneLineParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds-wire", type=float, default=12.0)
     ap.add_argument("--fill", default="min", choices=("nearest", "min", "max"))
     ap.add_argument("--skip-wire", action="store_true")
@@ -316,6 +316,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error(f"--seeds: must be at least 1, got {args.seeds}")
+    if not -4.0 <= args.start_x <= PATH.goal_x - 1.0:  # inside the hall (its end wall is at x = -5), 1 m to walk
+        ap.error(f"--start-x: must be within -4 and {PATH.goal_x - 1.0:g} m, got {args.start_x:g}")
+    if not 0.0 <= args.stand_s <= 600.0:
+        ap.error(f"--stand-s: must be within 0 and 600 s, got {args.stand_s:g}")
     load = os.getloadavg()[0]
     ref = reference_ms()
     print(f"machine: load average {load:.2f} on {os.cpu_count()} cores; reference workload {ref:.3f} ms")

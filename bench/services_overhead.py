@@ -9,7 +9,6 @@ on 127.0.0.1 sends velocity and heartbeats at 20 Hz in real time meanwhile.
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import socket
@@ -20,6 +19,7 @@ import time
 import numpy as np
 import zenoh
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.cli import default_policy
 from pimd.daemon_services import DaemonServices, ServicesConfig
 from pimd.emulated_run import build_emulated_loop
@@ -103,7 +103,7 @@ def measure(ticks: int) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--ticks", type=int, default=1000)
     p.add_argument("--json", action="store_true")
     args = p.parse_args()

@@ -9,7 +9,6 @@ memory growth of the same number of bare emulator ticks (physics and state reads
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import gc
 import json
@@ -20,6 +19,7 @@ import time
 
 import numpy as np
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.cli import default_policy
 from pimd.daemon_services import DaemonServices
 from pimd.drivers.base import JointCommand
@@ -181,7 +181,7 @@ def in_fresh_process(fn, *args) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=30.0, help="robot-time minutes (lockstep)")
     p.add_argument("--robot", choices=("h1", "gr1"), default="h1")
     p.add_argument("--policy", help="exported policy (default: the bundled stand policy)")

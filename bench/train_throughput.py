@@ -21,7 +21,6 @@ the CPU, where the ratio says only that the physics is slow); `--set device=cuda
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -31,6 +30,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 from pimd.train.config import EnvConfig, TrainConfig, with_overrides
 from pimd.train.runner import Runner
@@ -86,7 +86,7 @@ def sgemm_gflops(rows: int, k: int, n: int, device: torch.device, seconds: float
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="gr1", choices=("h1", "gr1"))
     p.add_argument("--num-envs", type=int, default=128)
     p.add_argument("--iterations", type=int, default=3, help="timed iterations (after one warm-up)")

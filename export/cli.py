@@ -9,14 +9,15 @@ from __future__ import annotations
 import argparse
 import sys
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pimd-export", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def _parser() -> OneLineParser:
+    p = OneLineParser(prog="pimd-export", description=__doc__.splitlines()[0],
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", nargs="?", help="pimd or HIMLoco checkpoint (.pt), or a TorchScript policy")
     p.add_argument("-o", "--out", help="output stem: writes OUT.onnx, OUT.pt, OUT.parity.json "
                                        "(default: CHECKPOINT_policy beside the input)")

@@ -13,14 +13,15 @@ import argparse
 import dataclasses
 import sys
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pimd-train", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def _parser() -> OneLineParser:
+    p = OneLineParser(prog="pimd-train", description=__doc__.splitlines()[0],
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robot", choices=("h1", "gr1"), help="robot to train (not needed with --resume)")
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--iterations", type=int, default=1500, help="PPO iterations to run (default 1500; with --resume: more)")

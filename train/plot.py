@@ -4,12 +4,12 @@ several logs are drawn over each other, against iterations, wall time, CPU time 
     python -m pimd.train.plot RUN/log.csv [RUN2/log.csv ...] [--x iteration|wall_s|cpu_s|samples] [-o RUN/curves.png]"""
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import sys
 from pathlib import Path
 
+from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 
 X_AXES = {"iteration": "iteration", "wall_s": "wall time (s)", "cpu_s": "CPU time (s, all threads)", "samples": "samples"}
@@ -54,7 +54,7 @@ def plot(logs: list[Path], out: Path, x: str = "iteration") -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pimd.train.plot", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m pimd.train.plot", description=__doc__.splitlines()[0])
     p.add_argument("logs", nargs="+", metavar="log")
     p.add_argument("--x", choices=tuple(X_AXES), default="iteration", help="horizontal axis (default iteration)")
     p.add_argument("-o", "--out", help="PNG to write (default: curves.png beside the first log)")

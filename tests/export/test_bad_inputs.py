@@ -161,3 +161,14 @@ def test_recorded_observations_of_the_wrong_shape(kit, capsys):
     np.savez(rec, obs_history=np.zeros((4, 396), np.float32))
     refuse(capsys, [ckpt, "--recorded", rec, "-o", kit.tmp / "o"], "rec.npz: missing array 'heights'")
     assert not (kit.tmp / "o.onnx").exists()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--check", "abc"], "argument --check: invalid int value: 'abc'"),
+    (["x.pt", "--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_a_bad_flag_is_one_line_and_exit_2(argv, says, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and err.startswith("pimd-export: ") and says in err and "\n" not in err

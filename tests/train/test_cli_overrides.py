@@ -57,3 +57,15 @@ def test_bad_training_device_is_a_one_line_error(device, says, capsys, tmp_path)
     err = capsys.readouterr().err.strip()
     assert err.startswith("pimd-train:") and says in err and "\n" not in err
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--num-envs", "abc"], "argument --num-envs: invalid int value: 'abc'"),
+    (["--robot", "atlas"], "argument --robot: invalid choice: 'atlas'"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_a_bad_flag_is_one_line_and_exit_2(argv, says, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and err.startswith("pimd-train: ") and says in err and "\n" not in err
