@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 
 from pimd.argparse_oneline import OneLineParser
@@ -75,16 +76,28 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def start_services(robot: str, path: str | None, record_dir: str | None):
-    """Operator bus, recorder, systemd notifications; bad settings raise before anything moves."""
+def services_config(path: str | None, record_dir: str | None):
+    """Operator bus, recorder and systemd settings; bad ones raise before anything moves."""
     import dataclasses
 
-    from pimd.daemon_services import DaemonServices, ServicesConfig, load_services_config
+    from pimd.daemon_services import ServicesConfig, load_services_config
 
     cfg = load_services_config(path) if path else ServicesConfig()
     if record_dir:
         cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True, directory=record_dir))
-    return DaemonServices(robot, cfg).start()
+    return cfg
+
+
+def check_velocity(args, limits) -> tuple[float, float, float]:
+    """The command flags within the operator bus's limits: the bus clamps a live command, but a
+    flag is the user's typo or a wrong unit, refused before the robot moves."""
+    v = []
+    for name in ("vx", "vy", "wz"):
+        x, (lo, hi) = getattr(args, name), getattr(limits, name)
+        if not lo <= x <= hi:  # NaN fails too
+            raise PimdError(f"--{name}: {x:g} is outside [{lo:g}, {hi:g}] (the services config's operator.limits.{name})")
+        v.append(x)
+    return tuple(v)
 
 
 def run(args) -> int:
@@ -93,9 +106,13 @@ def run(args) -> int:
     from pimd.sequence import Sequence
     from pimd.terrain import make_terrain
 
+    from pimd.daemon_services import DaemonServices
+
     robot = load_robot_config(args.robot, args.variant)
-    if args.duration is not None and args.duration <= 0:
-        raise PimdError(f"--duration must be positive, got {args.duration}")
+    if args.duration is not None and not 0 < args.duration < math.inf:  # NaN fails too
+        raise PimdError(f"--duration must be positive and finite, got {args.duration}")
+    services_cfg = services_config(args.services, args.record)
+    velocity = check_velocity(args, services_cfg.operator.limits)
     if args.emulate and args.endpoints:
         raise PimdError("--emulate and --endpoints exclude each other")
     if args.heights == "ground-truth" and not args.emulate:
@@ -107,20 +124,20 @@ def run(args) -> int:
     terrain = make_terrain(args.terrain) if args.emulate else None
     policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
     policy.contract.check_against(robot, str(policy.path))
-    services = start_services(robot.robot, args.services, args.record)
+    services = DaemonServices(robot.robot, services_cfg).start()
     status = StatusLine()
     try:
         if args.emulate:
             from pimd.emulated_run import run_emulated
 
-            result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=(args.vx, args.vy, args.wz),
+            result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=velocity,
                                   realtime=args.realtime, status=status, sequence=sequence, services=services,
                                   heights=heights)
         else:
             from pimd.hardware_run import run_hardware
 
             result = run_hardware(robot, policy, args.duration, endpoints=args.endpoints, transport=args.transport,
-                                  velocity=(args.vx, args.vy, args.wz), sequence=sequence, status=status,
+                                  velocity=velocity, sequence=sequence, status=status,
                                   services=services)
     finally:
         services.close()

@@ -1,6 +1,7 @@
 """A scripted operator: `--sequence stand@0.5,walk@6,damp@20` sends each request at its time."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pimd.errors import PimdError
@@ -21,7 +22,9 @@ class Sequence:
             try:
                 t = float(at)
             except ValueError:
-                raise PimdError(f"--sequence: bad time '{at}' in step '{item}'") from None
+                t = math.nan
+            if not 0.0 <= t < math.inf:  # a step at NaN or infinity would never come
+                raise PimdError(f"--sequence: bad time '{at}' in step '{item}' (want seconds from the start, >= 0)")
             steps.append((t, name))
         return cls(sorted(steps))
 

@@ -70,3 +70,28 @@ def test_main_job_runs_as_a_process():
         assert key in summary
     assert summary["robot"] == "gr1" and summary["ticks"] == 300 and not summary["fell"]
     assert summary["final_mode"] == "walk"
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--vx", "nan"], "--vx: nan is outside [-0.5, 1]"),
+    (["--vx", "5"], "--vx: 5 is outside [-0.5, 1] (the services config's operator.limits.vx)"),
+    (["--vy", "-0.31"], "--vy: -0.31 is outside [-0.3, 0.3]"),
+    (["--wz", "inf"], "--wz: inf is outside [-1, 1]"),
+    (["--duration", "nan"], "--duration must be positive and finite, got nan"),
+    (["--duration", "inf"], "--duration must be positive and finite, got inf"),
+    (["--sequence", "stand@nan"], "--sequence: bad time 'nan' in step 'stand@nan'"),
+    (["--sequence", "walk@-1"], "--sequence: bad time '-1' in step 'walk@-1'"),
+])
+def test_bad_commands_are_refused_before_the_robot_moves(flags, says, capsys):
+    """A NaN command walked the emulated GR-1 into a nan_observation trip and a collapse in damping;
+    5 m/s is far outside what a policy was trained on. The operator bus clamps its live commands, a
+    flag is refused."""
+    code, err = _run(["--robot", "gr1", "--emulate", *flags], capsys)
+    assert code == 2 and len(err) == 1 and says in err[0], err
+
+
+def test_command_limits_come_from_the_services_config(tmp_path, capsys):
+    cfg = tmp_path / "services.yaml"
+    cfg.write_text(yaml.safe_dump({"operator": {"limits": {"vx": [-0.5, 0.3]}}}))
+    code, err = _run(["--robot", "gr1", "--emulate", "--services", str(cfg), "--vx", "0.4"], capsys)
+    assert code == 2 and len(err) == 1 and "--vx: 0.4 is outside [-0.5, 0.3]" in err[0], err
