@@ -96,6 +96,9 @@ def main() -> None:
                    help="override a training-config field (repeatable), as pimd-train --set")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
+    for flag, value, least in (("--num-envs", a.num_envs, 4), ("--iterations", a.iterations, 1), ("--threads", a.threads, 1)):
+        if value < least:
+            p.error(f"{flag} {value}: needs at least {least}")
     with tempfile.TemporaryDirectory() as tmp:
         try:
             cfg = with_overrides(TrainConfig(robot=a.robot, save_interval=0, torch_threads=a.threads,

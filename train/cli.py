@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 
 from pimd.argparse_oneline import OneLineParser
@@ -35,7 +36,8 @@ def _parser() -> OneLineParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="physics threads and torch threads (default 2)")
     p.add_argument("--time-limit", type=float, metavar="MIN", help="stop (and save) after this many minutes")
-    p.add_argument("--save-interval", type=int, default=100, help="iterations between checkpoints (default 100)")
+    p.add_argument("--save-interval", type=int, default=100,
+                   help="iterations between checkpoints (default 100; 0: model_last.pt only)")
     p.add_argument("--shadow-him", action="store_true",
                    help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
@@ -50,6 +52,8 @@ def run(args: argparse.Namespace) -> None:
 
     if args.iterations < 1:
         raise PimdError(f"--iterations {args.iterations}: needs at least 1")
+    if args.time_limit is not None and not 0 < args.time_limit < math.inf:  # NaN fails too
+        raise PimdError(f"--time-limit {args.time_limit}: needs a finite number of minutes > 0")
     if args.resume:
         for item in args.set:
             if item.partition("=")[0] not in PLACEMENT:
@@ -61,6 +65,10 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")
         if args.num_envs < 4:
             raise PimdError(f"--num-envs {args.num_envs}: needs at least 4 (PPO splits the batch into 4 minibatches)")
+        if args.threads < 1:
+            raise PimdError(f"--threads {args.threads}: needs at least 1")
+        if args.save_interval < 0:
+            raise PimdError(f"--save-interval {args.save_interval}: needs 0 (a checkpoint at the end only) or more")
         cfg = TrainConfig(robot=args.robot, variant=args.variant, gains=args.gains, iterations=args.iterations, seed=args.seed,
                           save_interval=args.save_interval, torch_threads=args.threads,
                           estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),

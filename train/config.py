@@ -1,16 +1,39 @@
 """Every knob of a training run, with the seed's (or HIMLoco's) value as the default."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 import yaml
 
-from pimd.errors import PimdError
+from pimd.errors import ConfigError, PimdError
 from pimd.train.rewards import REWARD_WEIGHTS
 from pimd.typed_config import from_dict, to_dict
 
 Range = tuple[float, float]
+
+_WANT = {
+    "positive": ("a finite number > 0", lambda x: 0 < x < math.inf),
+    "nonneg": ("a finite number >= 0", lambda x: 0 <= x < math.inf),
+    "unit": ("a number in [0, 1]", lambda x: 0 <= x <= 1),
+    "share": ("a number in (0, 1]", lambda x: 0 < x <= 1),
+    "count": ("an integer >= 1", lambda x: x >= 1),
+    "counts0": ("an integer >= 0", lambda x: x >= 0),
+    "range": ("[low, high], finite, low <= high", lambda r: -math.inf < r[0] <= r[1] < math.inf),
+    "nonneg_range": ("[low, high], finite, 0 <= low <= high", lambda r: 0 <= r[0] <= r[1] < math.inf),
+    "positive_range": ("[low, high], finite, 0 < low <= high", lambda r: 0 < r[0] <= r[1] < math.inf),
+}
+
+
+def _check(obj, where: str, path: str, **kinds: tuple[str, ...]) -> None:
+    """Each named field of obj is of its kind (_WANT: positive, unit, count, range, ...); NaN is none of them."""
+    for kind, names in kinds.items():
+        want, ok = _WANT[kind]
+        for name in names:
+            value = getattr(obj, name)
+            if not ok(value):
+                raise ConfigError(f"{where}: field '{f'{path}.{name}' if path else name}': {value!r} is not {want}")
 
 
 @dataclass(frozen=True)
@@ -21,6 +44,10 @@ class CommandConfig:
     yaw: Range = (-1.0, 1.0)  # rad/s
     standing_fraction: float = 0.1  # share of commands that are exactly zero
     min_speed: float = 0.1  # smaller planar commands become zero (legged_gym)
+
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, positive=("resample_s",), nonneg=("min_speed",), unit=("standing_fraction",),
+               range=("lin_x", "lin_y", "yaw"))
 
 
 @dataclass(frozen=True)
@@ -35,6 +62,11 @@ class RandomizationConfig:
     joint_noise: float = 0.02  # rad, initial pose spread
     init_velocity: float = 0.0  # m/s, initial planar base velocity spread
 
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, nonneg=("push_force", "joint_noise", "init_velocity"), range=("added_mass",),
+               nonneg_range=("friction", "push_duration_s", "delay_substeps"),
+               positive_range=("motor_strength", "push_interval_s"))
+
 
 @dataclass(frozen=True)
 class ObsNoiseConfig:
@@ -44,6 +76,9 @@ class ObsNoiseConfig:
     gravity: float = 0.05
     joint_pos: float = 0.01
     joint_vel: float = 1.5
+
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, nonneg=("ang_vel", "gravity", "joint_pos", "joint_vel"))
 
 
 @dataclass(frozen=True)
@@ -59,11 +94,15 @@ class HeightNoiseConfig:
     dilation_fraction: float = 0.5  # share of episodes with dilation
     hole_probability: float = 0.03  # per cell and step
 
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, nonneg=("z_offset", "xy_offset", "jitter", "dilation_radius"),
+               unit=("dilation_fraction", "hole_probability"))
+
 
 @dataclass(frozen=True)
 class EnvConfig:
     num_envs: int = 64
-    terrain: str = "flat"  # "flat" | "curriculum"
+    terrain: Literal["flat", "curriculum"] = "flat"
     terrain_levels: int = 10
     init_level_max: int = 2
     episode_s: float = 20.0
@@ -81,6 +120,17 @@ class EnvConfig:
     height_noise: HeightNoiseConfig = field(default_factory=HeightNoiseConfig)
     reward_weights: dict[str, float] = field(default_factory=lambda: dict(REWARD_WEIGHTS))
     soft_pos_limit: float = 0.9  # share of the joint range outside which the limit term counts
+
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, count=("num_envs", "terrain_levels", "nthread", "warp_nconmax", "warp_njmax"),
+               counts0=("init_level_max",), positive=("episode_s", "physics_dt"), nonneg=("feet_contact_threshold",),
+               share=("soft_pos_limit",))
+        p = f"{path}.reward_weights" if path else "reward_weights"
+        for name, w in self.reward_weights.items():
+            if name not in REWARD_WEIGHTS:
+                raise ConfigError(f"{where}: field '{p}.{name}': not a reward term (known: {', '.join(REWARD_WEIGHTS)})")
+            if not math.isfinite(w):
+                raise ConfigError(f"{where}: field '{p}.{name}': {w!r} is not a finite number")
 
 
 @dataclass(frozen=True)
@@ -108,6 +158,11 @@ class PpoConfig:
     sym_policy_coef: float = 1.0
     sym_value_coef: float = 1.0
 
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, count=("steps_per_env", "epochs", "minibatches"), unit=("lam",), share=("gamma",),
+               positive=("learning_rate", "desired_kl", "clip", "max_grad_norm", "init_std"),
+               nonneg=("entropy_coef", "value_coef", "min_std", "sym_policy_coef", "sym_value_coef"))
+
 
 @dataclass(frozen=True)
 class EstimatorConfig:
@@ -123,10 +178,14 @@ class EstimatorConfig:
     mirror: bool = True
     shadow_him: bool = False  # also train a blind HIM estimator on the same data (comparison)
 
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, count=("epochs", "minibatches", "sinkhorn_iters"),
+               positive=("learning_rate", "max_grad_norm", "temperature", "sinkhorn_eps"))
+
 
 @dataclass(frozen=True)
 class TrainConfig:
-    robot: str = "gr1"
+    robot: Literal["h1", "gr1"] = "gr1"
     variant: str | None = None
     # PD gains the policy is trained with and its contract carries: the config's policy gains, or
     # its (stiffer) stand gains, with which the robot can stand before it has learnt to balance
@@ -142,6 +201,14 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def validate(self, where: str, path: str) -> None:
+        _check(self, where, path, count=("iterations", "torch_threads"), counts0=("action_curriculum_iters", "save_interval"))
+        batch = self.env.num_envs * self.ppo.steps_per_env
+        for name, mb in (("ppo.minibatches", self.ppo.minibatches), ("estimator.minibatches", self.estimator.minibatches)):
+            if batch < mb:
+                raise ConfigError(f"{where}: field '{name}': {mb} minibatches of a {batch}-sample batch "
+                                  f"(env.num_envs x ppo.steps_per_env) leave some empty")
 
 
 # where a run computes, not what: a resumed run may move (a GPU run continued on a CPU), and is then exact up to the

@@ -22,10 +22,20 @@ def test_overrides_reach_nested_fields_with_their_types():
     ("ppo.init_std=abc", "ppo.init_std"),
     ("ppo.schedule=sometimes", "ppo.schedule"),
     ("init_std", "init_std"),
+    # values of the right type but no meaning: each failed deep in the first iteration with a traceback
+    ("ppo.epochs=0", "'ppo.epochs': 0 is not an integer >= 1"),
+    ("ppo.learning_rate=nan", "'ppo.learning_rate': nan is not a finite number > 0"),
+    ("env.num_envs=-4", "'env.num_envs': -4 is not an integer >= 1"),
+    ("env.randomization.friction=[1.0, 0.5]", "'env.randomization.friction': (1.0, 0.5) is not [low, high]"),
+    ("env.reward_weights.feet_slip=.nan", "'env.reward_weights.feet_slip': nan is not a finite number"),
+    ("ppo.gamma=1.5", "'ppo.gamma': 1.5 is not a number in (0, 1]"),
+    ("ppo.minibatches=100000", "'ppo.minibatches': 100000 minibatches of a 1536-sample batch"),
+    ("env.terrain=lava", "'env.terrain': value 'lava' is not one of ['flat', 'curriculum']"),
 ])
 def test_bad_overrides_are_one_line_errors_naming_the_field(item, names, capsys, tmp_path):
-    with pytest.raises(PimdError, match=names.replace(".", r"\.")):
+    with pytest.raises(PimdError) as e:
         with_overrides(TrainConfig(), [item])
+    assert names in str(e.value)
     assert main(["--robot", "gr1", "--out", str(tmp_path), "--set", item]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pimd-train:") and names in err and "\n" not in err
@@ -69,3 +79,15 @@ def test_a_bad_flag_is_one_line_and_exit_2(argv, says, capsys):
         main(argv)
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and err.startswith("pimd-train: ") and says in err and "\n" not in err
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--threads", "0"], "--threads 0: needs at least 1"),  # was torch's RuntimeError
+    (["--time-limit", "nan"], "--time-limit nan: needs a finite number of minutes > 0"),  # was: no limit at all
+    (["--save-interval", "-3"], "--save-interval -3: needs 0"),
+])
+def test_flags_out_of_range_are_refused_before_anything_starts(argv, says, capsys, tmp_path):
+    assert main(["--robot", "gr1", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pimd-train: ") and says in err and "\n" not in err
+    assert not any(tmp_path.iterdir())
