@@ -11,7 +11,7 @@ from typing import Any, Literal
 import yaml
 
 from pimd.errors import ConfigError
-from pimd.typed_config import from_dict
+from pimd.typed_config import check_fields, from_dict
 
 ROBOTS = ("h1", "gr1")
 Vec3 = tuple[float, float, float]
@@ -25,11 +25,9 @@ class JointLimits:
     effort: float
 
     def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, finite=("lower", "upper"), positive=("velocity", "effort"))
         if not self.lower < self.upper:
             raise ConfigError(f"{where}: field '{path}': lower {self.lower} is not below upper {self.upper}")
-        for name in ("velocity", "effort"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{where}: field '{path}.{name}': must be positive, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -46,6 +44,10 @@ class HeightGridConfig:
     scale: float = 1.0
     clip: float = 1.0
 
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, count=("nx", "ny"), positive=("length_x", "length_y", "scale", "clip"),
+                     finite=("offset",))
+
 
 @dataclass(frozen=True)
 class PolicyConfig:
@@ -60,6 +62,10 @@ class PolicyConfig:
     history_order: Literal["newest_first", "newest_last"] = "newest_first"
     heights: HeightGridConfig = field(default_factory=HeightGridConfig)
 
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, positive=("kp", "action_scale", "action_clip"), nonneg=("kd",),
+                     count=("history_length",))
+
 
 @dataclass(frozen=True)
 class StandConfig:
@@ -69,6 +75,10 @@ class StandConfig:
     kd: dict[str, float]
     standup_s: float = 2.0
     damping_kd: float = 8.0
+
+    def validate(self, where: str, path: str) -> None:
+        # damping is kp 0 and kd > 0: a zero or negative kd there is a limp or an unstable robot
+        check_fields(self, where, path, positive=("kp", "standup_s", "damping_kd"), nonneg=("kd",))
 
 
 @dataclass(frozen=True)
@@ -83,6 +93,9 @@ class SensorMount:
     body: str
     pos: Vec3
     rpy: Vec3 = (0.0, 0.0, 0.0)
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, finite3=("pos", "rpy"))
 
 
 MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
@@ -113,6 +126,11 @@ class SafetyConfig:
     reactions: dict[str, Literal["warn", "stop", "damp"]] = field(default_factory=dict)
 
     def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, positive=("state_timeout_s", "max_tilt_rad", "joint_velocity_factor",
+                                                  "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s"),
+                     nonneg=("base_height_min", "soft_limit_margin", "joint_limit_margin"),
+                     share=("torque_saturation_fraction",), unit=("perception_min_valid",),
+                     count=("torque_saturation_ticks", "overrun_streak_ticks"))
         for name in self.reactions:
             if name not in MONITORS:
                 raise ConfigError(f"{where}: field '{path}.reactions.{name}': unknown monitor (known: {', '.join(MONITORS)})")
@@ -125,6 +143,9 @@ class SafetyConfig:
 class VariantConfig:
     model_file: str
     effort: dict[str, float] = field(default_factory=dict)
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, positive=("effort",))
 
 
 @dataclass(frozen=True)
@@ -156,6 +177,7 @@ class RobotConfig:
         return p if p.is_absolute() else models_dir() / p
 
     def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, positive=("nominal_base_height",), finite=("default_pose",))
         names = self.joint_names
         if len(set(names)) != len(names):
             dup = next(n for n in names if names.count(n) > 1)

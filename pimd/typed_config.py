@@ -3,6 +3,7 @@ and wrong types with a message that names the file, the field path and the value
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from typing import Any, TypeVar
@@ -14,6 +15,35 @@ T = TypeVar("T")
 
 def _fail(where: str, path: str, msg: str) -> ConfigError:
     return ConfigError(f"{where}: field '{path}': {msg}")
+
+
+# what a field's value must be, beyond its type (NaN is none of them); a mapping's values are checked one by one
+KINDS = {
+    "finite": ("a finite number", lambda x: -math.inf < x < math.inf),
+    "positive": ("a finite number > 0", lambda x: 0 < x < math.inf),
+    "nonneg": ("a finite number >= 0", lambda x: 0 <= x < math.inf),
+    "unit": ("a number in [0, 1]", lambda x: 0 <= x <= 1),
+    "share": ("a number in (0, 1]", lambda x: 0 < x <= 1),
+    "count": ("an integer >= 1", lambda x: x >= 1),
+    "counts0": ("an integer >= 0", lambda x: x >= 0),
+    "range": ("[low, high], finite, low <= high", lambda r: -math.inf < r[0] <= r[1] < math.inf),
+    "nonneg_range": ("[low, high], finite, 0 <= low <= high", lambda r: 0 <= r[0] <= r[1] < math.inf),
+    "positive_range": ("[low, high], finite, 0 < low <= high", lambda r: 0 < r[0] <= r[1] < math.inf),
+    "finite3": ("three finite numbers", lambda v: all(-math.inf < x < math.inf for x in v)),
+}
+
+
+def check_fields(obj: Any, where: str, path: str, **kinds: tuple[str, ...]) -> None:
+    """Each named field of obj is of its kind (KINDS: positive=("kp", ...), range=(...), ...): for a
+    dataclass's `validate(where, path)`, so from_dict refuses a value of the right type but no meaning."""
+    for kind, names in kinds.items():
+        want, ok = KINDS[kind]
+        for name in names:
+            value = getattr(obj, name)
+            p = f"{path}.{name}" if path else name
+            for key, v in (value.items() if isinstance(value, dict) else ((None, value),)):
+                if not ok(v):
+                    raise _fail(where, p if key is None else f"{p}.{key}", f"{v!r} is not {want}")
 
 
 def _convert(tp: Any, value: Any, where: str, path: str) -> Any:

@@ -1,7 +1,6 @@
 """Every knob of a training run, with the seed's (or HIMLoco's) value as the default."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -9,31 +8,9 @@ import yaml
 
 from pimd.errors import ConfigError, PimdError
 from pimd.train.rewards import REWARD_WEIGHTS
-from pimd.typed_config import from_dict, to_dict
+from pimd.typed_config import check_fields, from_dict, to_dict
 
 Range = tuple[float, float]
-
-_WANT = {
-    "positive": ("a finite number > 0", lambda x: 0 < x < math.inf),
-    "nonneg": ("a finite number >= 0", lambda x: 0 <= x < math.inf),
-    "unit": ("a number in [0, 1]", lambda x: 0 <= x <= 1),
-    "share": ("a number in (0, 1]", lambda x: 0 < x <= 1),
-    "count": ("an integer >= 1", lambda x: x >= 1),
-    "counts0": ("an integer >= 0", lambda x: x >= 0),
-    "range": ("[low, high], finite, low <= high", lambda r: -math.inf < r[0] <= r[1] < math.inf),
-    "nonneg_range": ("[low, high], finite, 0 <= low <= high", lambda r: 0 <= r[0] <= r[1] < math.inf),
-    "positive_range": ("[low, high], finite, 0 < low <= high", lambda r: 0 < r[0] <= r[1] < math.inf),
-}
-
-
-def _check(obj, where: str, path: str, **kinds: tuple[str, ...]) -> None:
-    """Each named field of obj is of its kind (_WANT: positive, unit, count, range, ...); NaN is none of them."""
-    for kind, names in kinds.items():
-        want, ok = _WANT[kind]
-        for name in names:
-            value = getattr(obj, name)
-            if not ok(value):
-                raise ConfigError(f"{where}: field '{f'{path}.{name}' if path else name}': {value!r} is not {want}")
 
 
 @dataclass(frozen=True)
@@ -46,7 +23,7 @@ class CommandConfig:
     min_speed: float = 0.1  # smaller planar commands become zero (legged_gym)
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, positive=("resample_s",), nonneg=("min_speed",), unit=("standing_fraction",),
+        check_fields(self, where, path, positive=("resample_s",), nonneg=("min_speed",), unit=("standing_fraction",),
                range=("lin_x", "lin_y", "yaw"))
 
 
@@ -63,7 +40,7 @@ class RandomizationConfig:
     init_velocity: float = 0.0  # m/s, initial planar base velocity spread
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, nonneg=("push_force", "joint_noise", "init_velocity"), range=("added_mass",),
+        check_fields(self, where, path, nonneg=("push_force", "joint_noise", "init_velocity"), range=("added_mass",),
                nonneg_range=("friction", "push_duration_s", "delay_substeps"),
                positive_range=("motor_strength", "push_interval_s"))
 
@@ -78,7 +55,7 @@ class ObsNoiseConfig:
     joint_vel: float = 1.5
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, nonneg=("ang_vel", "gravity", "joint_pos", "joint_vel"))
+        check_fields(self, where, path, nonneg=("ang_vel", "gravity", "joint_pos", "joint_vel"))
 
 
 @dataclass(frozen=True)
@@ -95,7 +72,7 @@ class HeightNoiseConfig:
     hole_probability: float = 0.03  # per cell and step
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, nonneg=("z_offset", "xy_offset", "jitter", "dilation_radius"),
+        check_fields(self, where, path, nonneg=("z_offset", "xy_offset", "jitter", "dilation_radius"),
                unit=("dilation_fraction", "hole_probability"))
 
 
@@ -122,15 +99,13 @@ class EnvConfig:
     soft_pos_limit: float = 0.9  # share of the joint range outside which the limit term counts
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, count=("num_envs", "terrain_levels", "nthread", "warp_nconmax", "warp_njmax"),
+        check_fields(self, where, path, count=("num_envs", "terrain_levels", "nthread", "warp_nconmax", "warp_njmax"),
                counts0=("init_level_max",), positive=("episode_s", "physics_dt"), nonneg=("feet_contact_threshold",),
-               share=("soft_pos_limit",))
-        p = f"{path}.reward_weights" if path else "reward_weights"
-        for name, w in self.reward_weights.items():
+               share=("soft_pos_limit",), finite=("reward_weights",))
+        for name in self.reward_weights:
             if name not in REWARD_WEIGHTS:
-                raise ConfigError(f"{where}: field '{p}.{name}': not a reward term (known: {', '.join(REWARD_WEIGHTS)})")
-            if not math.isfinite(w):
-                raise ConfigError(f"{where}: field '{p}.{name}': {w!r} is not a finite number")
+                raise ConfigError(f"{where}: field '{f'{path}.' if path else ''}reward_weights.{name}': not a reward term "
+                                  f"(known: {', '.join(REWARD_WEIGHTS)})")
 
 
 @dataclass(frozen=True)
@@ -159,7 +134,7 @@ class PpoConfig:
     sym_value_coef: float = 1.0
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, count=("steps_per_env", "epochs", "minibatches"), unit=("lam",), share=("gamma",),
+        check_fields(self, where, path, count=("steps_per_env", "epochs", "minibatches"), unit=("lam",), share=("gamma",),
                positive=("learning_rate", "desired_kl", "clip", "max_grad_norm", "init_std"),
                nonneg=("entropy_coef", "value_coef", "min_std", "sym_policy_coef", "sym_value_coef"))
 
@@ -179,7 +154,7 @@ class EstimatorConfig:
     shadow_him: bool = False  # also train a blind HIM estimator on the same data (comparison)
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, count=("epochs", "minibatches", "sinkhorn_iters"),
+        check_fields(self, where, path, count=("epochs", "minibatches", "sinkhorn_iters"),
                positive=("learning_rate", "max_grad_norm", "temperature", "sinkhorn_eps"))
 
 
@@ -203,7 +178,7 @@ class TrainConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self, where: str, path: str) -> None:
-        _check(self, where, path, count=("iterations", "torch_threads"), counts0=("action_curriculum_iters", "save_interval"))
+        check_fields(self, where, path, count=("iterations", "torch_threads"), counts0=("action_curriculum_iters", "save_interval"))
         batch = self.env.num_envs * self.ppo.steps_per_env
         for name, mb in (("ppo.minibatches", self.ppo.minibatches), ("estimator.minibatches", self.estimator.minibatches)):
             if batch < mb:

@@ -76,3 +76,34 @@ def test_malformed_yaml_and_missing_file(tmp_path):
         load_robot_config(_write(tmp_path, "robot: h1\n  model: [\n"))
     with pytest.raises(ConfigError, match="robot config not found"):
         load_robot_config(tmp_path / "nope.yaml")
+
+
+def _set(data, dotted, value):
+    *parents, leaf = dotted.split(".")
+    for k in parents:
+        data = data[k]
+    data[leaf] = value
+
+
+@pytest.mark.parametrize("field, value, says", [
+    # each of these loaded before and ran: negative gains, NaN damping, a never-tripping monitor
+    ("policy.kp.left_knee_joint", -200.0, "'policy.kp.left_knee_joint': -200.0 is not a finite number > 0"),
+    ("policy.kd.left_knee_joint", float("nan"), "'policy.kd.left_knee_joint': nan is not a finite number >= 0"),
+    ("policy.action_scale", -0.25, "'policy.action_scale': -0.25 is not a finite number > 0"),
+    ("policy.history_length", 0, "'policy.history_length': 0 is not an integer >= 1"),
+    ("policy.heights.nx", 0, "'policy.heights.nx': 0 is not an integer >= 1"),
+    ("stand.damping_kd", 0.0, "'stand.damping_kd': 0.0 is not a finite number > 0"),
+    ("stand.standup_s", -1.0, "'stand.standup_s': -1.0 is not a finite number > 0"),
+    ("safety.max_tilt_rad", -1.0, "'safety.max_tilt_rad': -1.0 is not a finite number > 0"),
+    ("safety.state_timeout_s", float("nan"), "'safety.state_timeout_s': nan is not a finite number > 0"),
+    ("safety.perception_min_valid", 2.0, "'safety.perception_min_valid': 2.0 is not a number in [0, 1]"),
+    ("safety.torque_saturation_ticks", 0, "'safety.torque_saturation_ticks': 0 is not an integer >= 1"),
+    ("limits.left_knee_joint.velocity", float("nan"), "'limits.left_knee_joint.velocity': nan is not a finite number > 0"),
+    ("imu.pos", [0.0, float("inf"), 0.0], "'imu.pos': (0.0, inf, 0.0) is not three finite numbers"),
+    ("nominal_base_height", 0.0, "'nominal_base_height': 0.0 is not a finite number > 0"),
+])
+def test_values_without_meaning_name_the_field_and_value(tmp_path, h1_data, field, value, says):
+    _set(h1_data, field, value)
+    with pytest.raises(ConfigError) as e:
+        load_robot_config(_write(tmp_path, h1_data))
+    assert str(e.value).startswith(str(tmp_path / "robot.yaml")) and says in str(e.value), str(e.value)
