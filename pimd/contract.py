@@ -5,6 +5,7 @@ daemon refuses an artifact whose contract does not fit the robot config."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -12,7 +13,7 @@ import numpy as np
 
 from pimd.errors import ContractError
 from pimd.robot_config import HeightGridConfig, RobotConfig
-from pimd.typed_config import from_dict, to_dict
+from pimd.typed_config import KINDS, check_fields, from_dict, to_dict
 
 CONTRACT_VERSION = 1
 # One-step observation terms the observer knows, with their size (n = number of policy joints).
@@ -53,6 +54,10 @@ class HeightGrid:
     offset: float
     scale: float
     clip: float
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, count=("nx", "ny"), positive=("length_x", "length_y", "scale", "clip"),
+                     finite=("offset",))
 
     @property
     def size(self) -> int:
@@ -132,8 +137,21 @@ class PolicyContract:
         want_inputs = ("obs_history", "heights") if self.heights is not None else ("obs_history",)
         if tuple(self.input_names) != want_inputs:
             raise ContractError(f"{where}: contract input_names {list(self.input_names)} should be {list(want_inputs)}")
-        if self.history_length < 1 or self.decimation < 1 or self.dt <= 0:
+        if self.history_length < 1 or self.decimation < 1 or not 0 < self.dt < math.inf:
             raise ContractError(f"{where}: contract history_length/decimation/dt must be positive")
+        # the gains and scales go to the motors: a NaN or negative one is no policy to run
+        for name, kind in (("kp", "positive"), ("kd", "nonneg"), ("action_scale", "positive"),
+                           ("default_joint_pos", "finite")):
+            want, ok = KINDS[kind]
+            for j, v in zip(self.joint_names, getattr(self, name)):
+                if not ok(v):
+                    raise ContractError(f"{where}: contract field '{name}' of joint '{j}': {v!r} is not {want}")
+        for name in ("action_clip", "obs_clip"):
+            if not 0 < getattr(self, name) <= math.inf:  # inf: no clip
+                raise ContractError(f"{where}: contract field '{name}': {getattr(self, name)!r} is not a number > 0")
+        for t in self.obs_terms:
+            if not all(math.isfinite(x) for x in t.scale):
+                raise ContractError(f"{where}: contract obs term '{t.name}' has a scale that is not finite: {list(t.scale)}")
         if self.version != CONTRACT_VERSION:
             raise ContractError(f"{where}: contract version {self.version} is not supported (this pimd reads {CONTRACT_VERSION})")
 

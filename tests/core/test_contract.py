@@ -1,5 +1,6 @@
 """The contract refuses policies that do not fit the robot, naming the mismatch."""
 import dataclasses
+import json
 
 import pytest
 
@@ -77,3 +78,22 @@ def test_malformed_contract_json(robots):
     bad = PolicyContract.for_robot(robots[0]).to_json().replace('"joint_pos","dim":19', '"joint_pos","dim":18')
     with pytest.raises(ContractError, match="obs term 'joint_pos' has dim 18, expected 19"):
         PolicyContract.from_json(bad, "p.onnx")
+
+
+@pytest.mark.parametrize("edit, says", [
+    (lambda d: d["kp"].__setitem__(3, -40.0), "contract field 'kp' of joint 'left_knee_joint': -40.0 is not a finite number > 0"),
+    (lambda d: d["kd"].__setitem__(0, float("nan")), "contract field 'kd' of joint 'left_hip_yaw_joint': nan is not"),
+    (lambda d: d["action_scale"].__setitem__(1, 0.0), "contract field 'action_scale' of joint 'left_hip_roll_joint'"),
+    (lambda d: d["default_joint_pos"].__setitem__(2, float("inf")), "'default_joint_pos' of joint 'left_hip_pitch_joint'"),
+    (lambda d: d.__setitem__("action_clip", -1.0), "contract field 'action_clip': -1.0 is not a number > 0"),
+    (lambda d: d["obs_terms"][0].__setitem__("scale", [float("nan")]), "has a scale that is not finite"),
+    (lambda d: d.__setitem__("dt", float("nan")), "history_length/decimation/dt must be positive"),
+    (lambda d: d["heights"].__setitem__("nx", 0), "field 'heights.nx': 0 is not an integer >= 1"),
+])
+def test_gains_and_scales_without_meaning_are_refused(robots, edit, says):
+    """These go to the motors and the observation: a policy carrying them must not load."""
+    d = json.loads(PolicyContract.for_robot(robots[0], "pim").to_json())
+    edit(d)
+    with pytest.raises(PimdError) as e:
+        PolicyContract.from_json(json.dumps(d), "p.onnx")
+    assert str(e.value).startswith("p.onnx") and says in str(e.value), str(e.value)
