@@ -7,14 +7,17 @@ Sensor timestamps are mapped to this host's monotonic clock with an offset track
 minimum of (arrival - stamp), which holds for unsynced, PTP and GPS time alike."""
 from __future__ import annotations
 
+import ipaddress
 import logging
 import socket
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+from pimd.errors import ConfigError
 from pimd.perception import livox
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
+from pimd.typed_config import check_fields
 
 log = logging.getLogger("pimd.perception.mid360")
 RESYNC_NS = 1_000_000_000  # an offset this much above the tracked one means the sensor clock jumped
@@ -36,6 +39,26 @@ class Mid360Config:
     control_timeout_s: float = 0.5
     control_retries: int = 3
     rcvbuf_bytes: int = 4 << 20
+
+    def validate(self, where: str, path: str) -> None:
+        def fail(name: str, msg: str) -> ConfigError:
+            return ConfigError(f"{where}: field '{f'{path}.' if path else ''}{name}': {msg}")
+
+        for name, ip in (("host_ip", self.host_ip), ("lidar_ip", self.lidar_ip), ("discovery_addr", self.discovery_addr[0])):
+            if ip is not None:
+                try:
+                    ipaddress.ip_address(ip)
+                except ValueError:
+                    raise fail(name, f"{ip!r} is not an IP address") from None
+        ports = {"discovery_addr": self.discovery_addr[1]} | {
+            n: getattr(self, n) for n in ("host_cmd_port", "host_point_port", "host_imu_port", "host_push_port")}
+        for name, port in ports.items():
+            if not 1 <= port <= 65535:
+                raise fail(name, f"port {port} is not in 1..65535")
+        if self.data_type not in (livox.TYPE_CART_HIGH, livox.TYPE_CART_LOW, livox.TYPE_SPHERICAL):
+            raise fail("data_type", f"{self.data_type} is not a point data type (1, 2 or 3)")
+        check_fields(self, where, path, positive=("frame_period_s", "stale_after_s", "control_timeout_s"),
+                     count=("control_retries", "rcvbuf_bytes"))
 
 
 @dataclass

@@ -47,3 +47,11 @@ def test_lidar_network_settings_come_from_the_endpoints_file():
         lidar_endpoints({"lidar": {"hostip": "192.168.1.50"}})
     with pytest.raises(PimdError, match="'lidar' must be an object"):
         lidar_endpoints({"lidar": "192.168.1.50"})
+    for bad, says in (({"host_ip": "192.168.1"}, "field 'host_ip': '192.168.1' is not an IP address"),
+                      ({"host_point_port": 70000}, "field 'host_point_port': port 70000 is not in 1..65535"),
+                      ({"discovery_addr": ["192.168.1.255", 0]}, "field 'discovery_addr': port 0 is not in 1..65535"),
+                      ({"data_type": 7}, "field 'data_type': 7 is not a point data type (1, 2 or 3)"),
+                      ({"stale_after_s": -1}, "field 'stale_after_s': -1.0 is not a finite number > 0")):
+        with pytest.raises(ConfigError) as e:
+            lidar_endpoints({"lidar": bad})
+        assert str(e.value).startswith("endpoints file: lidar: ") and says in str(e.value), str(e.value)
