@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -47,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         from pimd.perception.scripted_motion import hall
         from pimd.terrain import make_terrain
 
+        if not 0 < args.duration < math.inf:  # NaN fails too
+            raise PimdError(f"--duration must be positive and finite, got {args.duration}")
         robot = load_robot_config(args.robot, args.variant)
         faces = FACES[robot.robot]
         transport = args.transport or next(iter(faces))

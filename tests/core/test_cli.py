@@ -95,3 +95,16 @@ def test_command_limits_come_from_the_services_config(tmp_path, capsys):
     cfg.write_text(yaml.safe_dump({"operator": {"limits": {"vx": [-0.5, 0.3]}}}))
     code, err = _run(["--robot", "gr1", "--emulate", "--services", str(cfg), "--vx", "0.4"], capsys)
     assert code == 2 and len(err) == 1 and "--vx: 0.4 is outside [-0.5, 0.3]" in err[0], err
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--duration", "nan"], "pimd-emulate: --duration must be positive and finite, got nan"),
+    (["--duration", "-1"], "pimd-emulate: --duration must be positive and finite, got -1.0"),
+    (["--transport", "warp"], "pimd-emulate: unknown transport 'warp' for gr1 (known: fsa-udp, can)"),
+])
+def test_pimd_emulate_refuses_bad_flags_before_serving(flags, says, capsys):
+    from pimd.drivers.emulate_cli import main as emulate
+
+    assert emulate(["--robot", "gr1", *flags]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert err == [says]
