@@ -96,7 +96,8 @@ def main() -> None:
                    help="override a training-config field (repeatable), as pimd-train --set")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    for flag, value, least in (("--num-envs", a.num_envs, 4), ("--iterations", a.iterations, 1), ("--threads", a.threads, 1)):
+    for flag, value, least in (("--num-envs", a.num_envs, 4), ("--iterations", a.iterations, 1),
+                               ("--threads", a.threads, 1)):
         if value < least:
             p.error(f"{flag} {value}: needs at least {least}")
     with tempfile.TemporaryDirectory() as tmp:

@@ -95,7 +95,8 @@ def check_velocity(args, limits) -> tuple[float, float, float]:
     for name in ("vx", "vy", "wz"):
         x, (lo, hi) = getattr(args, name), getattr(limits, name)
         if not lo <= x <= hi:  # NaN fails too
-            raise PimdError(f"--{name}: {x:g} is outside [{lo:g}, {hi:g}] (the services config's operator.limits.{name})")
+            raise PimdError(f"--{name}: {x:g} is outside [{lo:g}, {hi:g}] "
+                            f"(the services config's operator.limits.{name})")
         v.append(x)
     return tuple(v)
 

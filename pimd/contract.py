@@ -151,7 +151,8 @@ class PolicyContract:
                 raise ContractError(f"{where}: contract field '{name}': {getattr(self, name)!r} is not a number > 0")
         for t in self.obs_terms:
             if not all(math.isfinite(x) for x in t.scale):
-                raise ContractError(f"{where}: contract obs term '{t.name}' has a scale that is not finite: {list(t.scale)}")
+                raise ContractError(f"{where}: contract obs term '{t.name}' has a scale that is not finite: "
+                                    f"{list(t.scale)}")
         if self.version != CONTRACT_VERSION:
             raise ContractError(f"{where}: contract version {self.version} is not supported (this pimd reads {CONTRACT_VERSION})")
 

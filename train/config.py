@@ -24,7 +24,7 @@ class CommandConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, positive=("resample_s",), nonneg=("min_speed",), unit=("standing_fraction",),
-               range=("lin_x", "lin_y", "yaw"))
+                     range=("lin_x", "lin_y", "yaw"))
 
 
 @dataclass(frozen=True)
@@ -41,8 +41,8 @@ class RandomizationConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, nonneg=("push_force", "joint_noise", "init_velocity"), range=("added_mass",),
-               nonneg_range=("friction", "push_duration_s", "delay_substeps"),
-               positive_range=("motor_strength", "push_interval_s"))
+                     nonneg_range=("friction", "push_duration_s", "delay_substeps"),
+                     positive_range=("motor_strength", "push_interval_s"))
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class HeightNoiseConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, nonneg=("z_offset", "xy_offset", "jitter", "dilation_radius"),
-               unit=("dilation_fraction", "hole_probability"))
+                     unit=("dilation_fraction", "hole_probability"))
 
 
 @dataclass(frozen=True)
@@ -100,12 +100,12 @@ class EnvConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, count=("num_envs", "terrain_levels", "nthread", "warp_nconmax", "warp_njmax"),
-               counts0=("init_level_max",), positive=("episode_s", "physics_dt"), nonneg=("feet_contact_threshold",),
-               share=("soft_pos_limit",), finite=("reward_weights",))
+                     counts0=("init_level_max",), positive=("episode_s", "physics_dt"),
+                     nonneg=("feet_contact_threshold",), share=("soft_pos_limit",), finite=("reward_weights",))
         for name in self.reward_weights:
             if name not in REWARD_WEIGHTS:
-                raise ConfigError(f"{where}: field '{f'{path}.' if path else ''}reward_weights.{name}': not a reward term "
-                                  f"(known: {', '.join(REWARD_WEIGHTS)})")
+                p = f"{path}.reward_weights" if path else "reward_weights"
+                raise ConfigError(f"{where}: field '{p}.{name}': not a reward term (known: {', '.join(REWARD_WEIGHTS)})")
 
 
 @dataclass(frozen=True)
@@ -134,9 +134,9 @@ class PpoConfig:
     sym_value_coef: float = 1.0
 
     def validate(self, where: str, path: str) -> None:
-        check_fields(self, where, path, count=("steps_per_env", "epochs", "minibatches"), unit=("lam",), share=("gamma",),
-               positive=("learning_rate", "desired_kl", "clip", "max_grad_norm", "init_std"),
-               nonneg=("entropy_coef", "value_coef", "min_std", "sym_policy_coef", "sym_value_coef"))
+        check_fields(self, where, path, count=("steps_per_env", "epochs", "minibatches"), unit=("lam",),
+                     share=("gamma",), positive=("learning_rate", "desired_kl", "clip", "max_grad_norm", "init_std"),
+                     nonneg=("entropy_coef", "value_coef", "min_std", "sym_policy_coef", "sym_value_coef"))
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ class EstimatorConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, count=("epochs", "minibatches", "sinkhorn_iters"),
-               positive=("learning_rate", "max_grad_norm", "temperature", "sinkhorn_eps"))
+                     positive=("learning_rate", "max_grad_norm", "temperature", "sinkhorn_eps"))
 
 
 @dataclass(frozen=True)
@@ -178,9 +178,11 @@ class TrainConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self, where: str, path: str) -> None:
-        check_fields(self, where, path, count=("iterations", "torch_threads"), counts0=("action_curriculum_iters", "save_interval"))
+        check_fields(self, where, path, count=("iterations", "torch_threads"),
+                     counts0=("action_curriculum_iters", "save_interval"))
         batch = self.env.num_envs * self.ppo.steps_per_env
-        for name, mb in (("ppo.minibatches", self.ppo.minibatches), ("estimator.minibatches", self.estimator.minibatches)):
+        for name, mb in (("ppo.minibatches", self.ppo.minibatches),
+                         ("estimator.minibatches", self.estimator.minibatches)):
             if batch < mb:
                 raise ConfigError(f"{where}: field '{name}': {mb} minibatches of a {batch}-sample batch "
                                   f"(env.num_envs x ppo.steps_per_env) leave some empty")

@@ -44,7 +44,8 @@ class Mid360Config:
         def fail(name: str, msg: str) -> ConfigError:
             return ConfigError(f"{where}: field '{f'{path}.' if path else ''}{name}': {msg}")
 
-        for name, ip in (("host_ip", self.host_ip), ("lidar_ip", self.lidar_ip), ("discovery_addr", self.discovery_addr[0])):
+        ips = {"host_ip": self.host_ip, "lidar_ip": self.lidar_ip, "discovery_addr": self.discovery_addr[0]}
+        for name, ip in ips.items():
             if ip is not None:
                 try:
                     ipaddress.ip_address(ip)

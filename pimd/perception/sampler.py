@@ -20,8 +20,8 @@ minimum / maximum of the measured cells in a neighbourhood (falling back to the 
 A sample that still finds nothing takes the median of the others, or the nominal ground
 (base z + offset) when none has a value. valid_fraction counts the samples whose own cell is
 supported: measured, or a hole with a measured cell within the fill neighbourhood (the shadow a
-stair edge casts going down: half the heights on 15 cm stairs down, which the min rule fills
-right); assumed_fraction counts those of them whose cell holds only the start-up prior (the
+stair edge casts going down: up to half the heights on 15 cm stairs down, which the min rule
+gives the lower tread); assumed_fraction counts those of them whose cell holds only the start-up prior (the
 ground under a standing robot, which its LiDAR cannot see)."""
 from __future__ import annotations
 
