@@ -103,11 +103,10 @@ def check_velocity(args, limits) -> tuple[float, float, float]:
 
 def run(args) -> int:
     # everything is validated before anything starts
+    from pimd.daemon_services import DaemonServices
     from pimd.runtime import load_policy
     from pimd.sequence import Sequence
     from pimd.terrain import make_terrain
-
-    from pimd.daemon_services import DaemonServices
 
     robot = load_robot_config(args.robot, args.variant)
     if args.duration is not None and not 0 < args.duration < math.inf:  # NaN fails too
