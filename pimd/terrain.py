@@ -1,7 +1,7 @@
 """Terrains built from boxes: exact collision shapes for MuJoCo and analytic heights.
 
 Every course starts at the origin with the robot facing +x; the first obstacle is
-`start` metres ahead (1.2 by default) and everything spans `width` metres in y. All
+`start` metres ahead (START, 2 m, by default) and everything spans `width` metres in y. All
 boxes stand on the floor plane (z = 0), so a gap's bottom is the floor. Courses that
 begin raised (stairs_down, gap) put the robot on a slab: `Terrain.height(0, 0)` is the
 ground under the spawn point.
@@ -19,6 +19,10 @@ from pimd.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 BACK = 1.5  # m of raised ground behind the spawn point on courses that begin raised
+# m from the spawn point to the first obstacle: a perceptive robot's LiDAR first sees the floor about 1.3 m out, and
+# started closer to a riser its first heights rest on the flat start-up prior (bench/perception.py --start-x:
+# 0.5 cm RMSE on those ticks from 2 m, 2.7 cm from 1.2 m)
+START = 2.0
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,7 @@ def flat() -> list[Box]:
     return []
 
 
-def stairs_up(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: float = 1.2,
+def stairs_up(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: float = START,
               landing: float = 2.0, width: float = 3.0) -> list[Box]:
     """`steps` rises; the last one is the landing."""
     _check("stairs_up", rise=rise, tread=tread, steps=steps, start=start, landing=landing, width=width)
@@ -139,7 +143,7 @@ def stairs_up(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: fl
     return boxes + [_slab(x, x + landing, n * rise, width)]
 
 
-def stairs_down(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: float = 1.2,
+def stairs_down(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: float = START,
                 width: float = 3.0) -> list[Box]:
     """The robot starts on the top landing; `steps` drops down to the floor."""
     _check("stairs_down", rise=rise, tread=tread, steps=steps, start=start, width=width)
@@ -147,12 +151,12 @@ def stairs_down(rise: float = 0.15, tread: float = 0.30, steps: int = 8, start: 
     return [_slab(-BACK, start, n * rise, width)] + _flight(start, n * rise, rise, tread, n - 1, False, width)
 
 
-def platform(height: float = 0.4, start: float = 1.2, length: float = 2.0, width: float = 3.0) -> list[Box]:
+def platform(height: float = 0.4, start: float = START, length: float = 2.0, width: float = 3.0) -> list[Box]:
     _check("platform", height=height, start=start, length=length, width=width)
     return [_slab(start, start + length, height, width)]
 
 
-def gap(gap: float = 0.3, depth: float = 0.4, start: float = 1.2, length: float = 2.0,
+def gap(gap: float = 0.3, depth: float = 0.4, start: float = START, length: float = 2.0,
         width: float = 3.0) -> list[Box]:
     """The robot starts on a slab `depth` high; a `gap` wide trench down to the floor, then
     a second slab `length` long."""
@@ -160,7 +164,7 @@ def gap(gap: float = 0.3, depth: float = 0.4, start: float = 1.2, length: float 
     return [_slab(-BACK, start, depth, width), _slab(start + gap, start + gap + length, depth, width)]
 
 
-def slope(angle_deg: float = 15.0, height: float = 0.5, start: float = 1.2, top: float = 2.0,
+def slope(angle_deg: float = 15.0, height: float = 0.5, start: float = START, top: float = 2.0,
           width: float = 3.0) -> list[Box]:
     _check("slope", angle_deg=angle_deg, height=height, start=start, top=top, width=width)
     if angle_deg >= 60:
@@ -172,7 +176,7 @@ def mixed(rise: float = 0.15, gap: float = 0.3, width: float = 3.0) -> list[Box]
     """Six steps up to a landing with a gap across it, six steps down, a 0.4 m platform,
     then a 15 degree slope to a 0.5 m top."""
     _check("mixed", rise=rise, gap=gap, width=width)
-    n, tread, x = 6, 0.30, 1.2
+    n, tread, x = 6, 0.30, START
     boxes = _flight(x, 0.0, rise, tread, n - 1, True, width)
     x += (n - 1) * tread
     top = n * rise

@@ -9,7 +9,7 @@ import pytest
 
 from pimd.drivers.mujoco_world import TERRAIN_GROUP, build_world, bundled_model
 from pimd.errors import ConfigError
-from pimd.terrain import TERRAIN_NAMES, Box, Terrain, make_terrain
+from pimd.terrain import START, TERRAIN_NAMES, Box, Terrain, make_terrain
 
 TOP = 20.0
 
@@ -70,29 +70,29 @@ def test_height_broadcasts_and_keeps_shape() -> None:
 
 def test_course_shapes() -> None:
     up = make_terrain("stairs_up")
-    x = 1.2 + 0.15 + 0.3 * np.arange(7)  # middle of each tread
+    x = START + 0.15 + 0.3 * np.arange(7)  # middle of each tread
     assert np.allclose(up.height(x, 0.0), 0.15 * np.arange(1, 8))
-    assert up.height(1.19, 0.0) == 0.0 and np.isclose(up.height(4.0, 0.0), 1.2)  # 8 steps: landing 1.2 m
-    assert np.isclose(make_terrain("stairs_up", rise=0.1, steps=6).height(4.0, 0.0), 0.6)
+    assert up.height(START - 0.01, 0.0) == 0.0 and np.isclose(up.height(START + 2.8, 0.0), 1.2)  # 8 steps: 1.2 m
+    assert np.isclose(make_terrain("stairs_up", rise=0.1, steps=6).height(START + 2.8, 0.0), 0.6)
     down = make_terrain("stairs_down")
-    assert np.isclose(down.height(0.0, 0.0), 1.2) and down.height(4.0, 0.0) == 0.0
-    assert np.isclose(make_terrain("platform").height(2.0, 0.0), 0.4)
+    assert np.isclose(down.height(0.0, 0.0), 1.2) and down.height(START + 2.8, 0.0) == 0.0
+    assert np.isclose(make_terrain("platform").height(START + 0.8, 0.0), 0.4)
     gap = make_terrain("gap")
-    assert np.isclose(gap.height(0.0, 0.0), 0.4) and gap.height(1.35, 0.0) == 0.0
-    assert np.isclose(gap.height(1.6, 0.0), 0.4)
+    assert np.isclose(gap.height(0.0, 0.0), 0.4) and gap.height(START + 0.15, 0.0) == 0.0
+    assert np.isclose(gap.height(START + 0.4, 0.0), 0.4)
     slope = make_terrain("slope")
-    assert np.isclose(slope.height(1.2 + 1.0, 0.0), math.tan(math.radians(15)))
-    assert np.isclose(slope.height(4.0, 0.0), 0.5)
+    assert np.isclose(slope.height(START + 1.0, 0.0), math.tan(math.radians(15)))
+    assert np.isclose(slope.height(START + 2.8, 0.0), 0.5)
     for name in TERRAIN_NAMES:
         t = make_terrain(name)
         assert all(b.half_size[1] >= 1.0 for b in t.boxes)  # >= 2 m wide
-        first = min((b.xz_corners()[:, 0].min() for b in t.boxes if b.center[0] > 0.5), default=1.2)
-        assert 1.0 <= first <= 1.5, (name, first)
+        first = min((b.xz_corners()[:, 0].min() for b in t.boxes if b.center[0] > 0.5), default=START)
+        assert 1.8 <= first <= 2.4, (name, first)  # beyond the perceptive robot's blind start (a gap: its far side)
 
 
 def test_gap_is_deep_enough_for_a_foot() -> None:
     gap = make_terrain("gap")
-    assert gap.height(1.35, 0.0) == 0.0  # floor at the bottom, 0.4 m below the slabs
+    assert gap.height(START + 0.15, 0.0) == 0.0  # floor at the bottom, 0.4 m below the slabs
     mixed = make_terrain("mixed")
     xs = np.linspace(0, 16, 3201)
     h = mixed.height(xs, 0.0)

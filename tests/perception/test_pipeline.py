@@ -16,7 +16,7 @@ from pimd.perception.pipeline import PerceptionPipeline, base_from_sensor
 from pimd.perception.scripted_motion import ScriptedRobot, WalkPath, hall
 from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
 from pimd.robot_config import load_robot_config
-from pimd.terrain import make_terrain
+from pimd.terrain import START, make_terrain
 
 DT = 0.02
 
@@ -34,10 +34,11 @@ def test_sensor_extrinsic_looks_down_from_the_torso(h1):
 
 def test_heights_on_stairs_match_ground_truth(h1):
     grid = PolicyContract.for_robot(h1, "pim").heights
-    terrain = hall(make_terrain("stairs_up"))  # 15 cm risers from x = 1.2
+    terrain = hall(make_terrain("stairs_up"))  # 15 cm risers from x = START
     emu = Emulator(h1, terrain)  # the emulator's world; the robot is moved along the path kinematically
     # from 2 m before the stairs: the ground under the robot is seen >= 1.3 m ahead (blind zone)
-    bot = ScriptedRobot(h1, terrain, WalkPath(speed=0.6, stand_s=0.8, start_x=-0.8, goal_x=1.9), model=emu.model)
+    bot = ScriptedRobot(h1, terrain, WalkPath(speed=0.6, stand_s=0.8, start_x=START - 2.0, goal_x=START + 0.7),
+                        model=emu.model)
     pipe = PerceptionPipeline.lockstep(h1, grid, bot, sensor_cfg=SimulatedMid360Config(seed=3))
     truth = GroundTruthHeights(terrain, grid, lambda: (bot.base_pos, bot.base_quat))
     errs, assumed = [], []
@@ -48,7 +49,7 @@ def test_heights_on_stairs_match_ground_truth(h1):
         h = pipe.sample()
         if h.valid_fraction > 0:
             assumed.append(h.assumed_fraction)
-        if bot.base_pos[0] > 1.15:  # 1.95 m walked: the ground under the robot has been in view
+        if bot.base_pos[0] > START - 0.05:  # 1.95 m walked: the ground under the robot has been in view
             g = truth.sample()
             errs.append((h.z - h.base_z) - (g.z - g.base_z))
             assert h.valid_fraction > 0.9 and h.age_s <= 0.12
