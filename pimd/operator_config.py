@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +14,7 @@ import zenoh
 from pimd.errors import ConfigError
 from pimd.operator_commands import VelocityLimits
 from pimd.robot_config import configs_dir
+from pimd.typed_config import check_fields
 
 KEY_ROOT = "pimd"  # the shipped access rules match pimd/*/...
 OPERATOR_SUBJECT = "operator"  # the rules' subject whose identities come from `operators`
@@ -98,13 +98,8 @@ class OperatorBusConfig:
             for ep in self.listen + self.connect:
                 if not _loopback(ep):
                     raise fail("access_rules", f"an open bus (no access rules) may only use loopback, got {ep!r}")
-        for name in ("state_rate_hz", "velocity_timeout_s", "rate_limit_hz"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise fail(name, f"{v!r} must be a finite number > 0")
-        for name in ("rate_burst", "queue_size"):
-            if getattr(self, name) < 1:
-                raise fail(name, f"{getattr(self, name)!r} must be at least 1")
+        check_fields(self, where, path, positive=("state_rate_hz", "velocity_timeout_s", "rate_limit_hz"),
+                     count=("rate_burst", "queue_size"))
 
 
 def _loopback(endpoint: str) -> bool:
