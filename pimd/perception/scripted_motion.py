@@ -150,8 +150,12 @@ class ScriptedRobot:
 
 def hall(terrain: Terrain, half_width: float = 2.6, x0: float = -5.0, x1: float = 15.0, height: float = 3.0) -> Terrain:
     """The terrain inside a hall of walls: LiDAR odometry needs structure that a bare floor
-    plane and a few boxes do not give (KISS-ICP cannot see motion along them)."""
+    plane and a few boxes do not give (KISS-ICP cannot see motion along them). The far wall
+    stands at `x1` or 1 m past the terrain's last box, whichever is farther: a wall through the
+    course (the mixed one ends at 16.2 m) would be an obstacle the course does not have."""
     t = 0.1
+    if terrain.boxes:
+        x1 = max(x1, max(float(b.xz_corners()[:, 0].max()) for b in terrain.boxes) + 1.0)
     xc, hx = (x0 + x1) / 2, (x1 - x0) / 2
     walls = (Box((xc, half_width, height / 2), (hx, t, height / 2)), Box((xc, -half_width, height / 2), (hx, t, height / 2)),
              Box((x1 + t, 0.0, height / 2), (t, half_width + t, height / 2)),

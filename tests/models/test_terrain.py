@@ -9,6 +9,7 @@ import pytest
 
 from pimd.drivers.mujoco_world import TERRAIN_GROUP, build_world, bundled_model
 from pimd.errors import ConfigError
+from pimd.perception.scripted_motion import hall
 from pimd.terrain import START, TERRAIN_NAMES, Box, Terrain, make_terrain
 
 TOP = 20.0
@@ -98,6 +99,17 @@ def test_gap_is_deep_enough_for_a_foot() -> None:
     h = mixed.height(xs, 0.0)
     pits = xs[(h == 0.0) & (xs > 3) & (xs < 6)]
     assert pits.size and np.isclose(pits.max() - pits.min(), 0.3, atol=0.01)
+
+
+@pytest.mark.parametrize("name", TERRAIN_NAMES)
+def test_hall_walls_stand_clear_of_the_course(name: str) -> None:
+    """Perceptive emulation puts each course in a hall; along its centre line the hall must add
+    nothing but its end walls, outside the course (the mixed course runs to 16.2 m)."""
+    course = make_terrain(name)
+    far = max([float(b.xz_corners()[:, 0].max()) for b in course.boxes], default=0.0)
+    xs = np.linspace(-4.9, max(far, 14.0) + 0.9, 4001)
+    np.testing.assert_array_equal(hall(course).height(xs, 0.0), course.height(xs, 0.0))
+    assert hall(course).height(max(far, 14.0) + 1.05, 0.0) == 3.0  # the far wall is still there
 
 
 def test_unknown_name_and_parameter() -> None:
