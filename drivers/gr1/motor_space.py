@@ -56,25 +56,25 @@ class MotorSpace:
         tau[s] = ankle_torque(j, tau_m[s])
         return Mapped(q, dq, tau, sol.clamped, np.abs(sol.motors - q_m[s]).max(axis=1))
 
-    def command_to_motors(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray,
-                          tau: np.ndarray) -> MappedCommand:
+    def _joints_to_motors(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray):
+        """Positions, rates and torques from ankle joints to motors (inverse solve), and the solve."""
         s = self.slots
         sol = self.pair.inverse(q[s])
         q_m, dq_m, tau_m = q.copy(), dq.copy(), tau.copy()
         q_m[s] = sol.motors
         dq_m[s] = motor_rates(sol.jacobian, dq[s])
         tau_m[s] = motor_torque(sol.jacobian, tau[s])
+        return q_m, dq_m, tau_m, sol
+
+    def command_to_motors(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray,
+                          tau: np.ndarray) -> MappedCommand:
+        q_m, dq_m, tau_m, sol = self._joints_to_motors(q, dq, tau)
         return MappedCommand(q_m, dq_m, kp, kd, tau_m, sol.clamped)
 
     # -- emulator face over a serial-ankle model: the robot's side ------------------------------
     def state_to_motors(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> Mapped:
-        s = self.slots
-        sol = self.pair.inverse(q[s])
-        q_m, dq_m, tau_m = q.copy(), dq.copy(), tau.copy()
-        q_m[s] = sol.motors
-        dq_m[s] = motor_rates(sol.jacobian, dq[s])
-        tau_m[s] = motor_torque(sol.jacobian, tau[s])
-        return Mapped(q_m, dq_m, tau_m, sol.clamped, np.abs(sol.pose - q[s]).max(axis=1))
+        q_m, dq_m, tau_m, sol = self._joints_to_motors(q, dq, tau)
+        return Mapped(q_m, dq_m, tau_m, sol.clamped, np.abs(sol.pose - q[self.slots]).max(axis=1))
 
     def command_from_motors(self, q_m: np.ndarray, dq_m: np.ndarray, kp_m: np.ndarray, kd_m: np.ndarray,
                             tau_m: np.ndarray) -> MappedCommand:
