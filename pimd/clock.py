@@ -13,7 +13,7 @@ class RealtimeClock:
         self.period = period
         self.advance = advance  # in-process emulator: physics for this period, then wait
         self.overruns = 0
-        self.late_streak = 0  # consecutive ticks that missed their deadline
+        self.late_streak = 0  # consecutive ticks that missed their deadline, skipped slots included
         self._deadline = time.monotonic() + period
 
     def now(self) -> float:
@@ -25,8 +25,9 @@ class RealtimeClock:
         now = time.monotonic()
         if now > self._deadline:
             self.overruns += 1
-            self.late_streak += 1
             missed = int((now - self._deadline) / self.period)
+            # a stall of several periods is as many ticks without a command: the streak counts them
+            self.late_streak += 1 + missed
             self._deadline += (missed + 1) * self.period  # skip missed slots; never burst to catch up
             await asyncio.sleep(0)
             return

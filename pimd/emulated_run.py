@@ -118,6 +118,8 @@ def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_
         operator(lp)
         if sequence is not None:
             sequence(lp)
+        if services is not None:  # operator bus, recording, systemd notify: as on the robot
+            services.on_tick(lp)
         truth(lp)
         if status is not None:
             status(lp, emu)

@@ -18,8 +18,8 @@ from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
-from pimd.safety import Reaction, Safety
-from pimd.tick_kernels import scan_state
+from pimd.safety import FAULT_WARN_EVERY_TICKS, Reaction, Safety
+from pimd.tick_kernels import QUAT_NORM_TOL, scan_state
 
 log = logging.getLogger("pimd.loop")
 
@@ -74,6 +74,11 @@ class ControlLoop:
         self.state_time: float | None = None
         self.gravity = np.array([0.0, 0.0, -1.0])  # the state's projected gravity (scan_state writes it)
         self._scan = [0.0, -1, -1]  # the state's tilt and joints past their limits (scan_state)
+        # the sizes the compiled tick kernels take on trust (they check no bounds)
+        self._hw_shape = (len(hw),)
+        self._action_shape = (len(c.joint_names),)
+        self._heights_shape = (c.heights.size,) if c.heights is not None else None
+        self._failures: dict[str, int] = {}  # unexpected tick errors by type, since the start
         self.ticks = 0
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
@@ -98,6 +103,9 @@ class ControlLoop:
             return self.modes.request(name, self.clock.now()) or cleared
         if name in ("stand", "walk") and self.safety.latched is not None:
             log.warning("request '%s' refused: %s is latched until an operator reset", name, self.safety.latched.monitor)
+            return False
+        if name == "stand" and self.state is None:  # the ramp starts from the measured pose
+            log.warning("request 'stand' refused: no state from the robot yet")
             return False
         if name == "walk" and not self.heights_ready:
             log.warning("request 'walk' refused: no usable terrain heights yet (the perception map is still building)")
@@ -149,16 +157,22 @@ class ControlLoop:
 
     def _take(self, s: RobotState, now: float) -> None:
         """Scan a new state (one compiled pass: finiteness, gravity, tilt, joint limits) and keep it
-        if it is all finite; else the named checks say which part is not, and the last one stays."""
-        sf = self.safety
-        ok, *scan = scan_state(s.q, s.dq, s.imu.quat, s.imu.gyro, sf.q_low, sf.q_high, sf.dq_max, self.gravity)
+        if it is usable; else the named checks say which part is not, and the last one stays."""
+        sf, imu = self.safety, s.imu
+        if not (s.q.shape == s.dq.shape == self._hw_shape and imu.quat.shape == (4,) and imu.gyro.shape == (3,)):
+            for name, values, shape in (("state_q", s.q, self._hw_shape), ("state_dq", s.dq, self._hw_shape),
+                                        ("imu_quat", imu.quat, (4,)), ("imu_gyro", imu.gyro, (3,))):
+                sf.check_shape(name, values, shape, self.ticks)
+            return
+        ok, *scan = scan_state(s.q, s.dq, imu.quat, imu.gyro, sf.q_low, sf.q_high, sf.dq_max, self.gravity)
         if ok:
             self.state, self.state_time, self._scan = s, now, scan
             return
         ticks = self.ticks
-        for name, values in (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", s.imu.quat), ("imu_gyro", s.imu.gyro)):
+        for name, values in (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", imu.quat), ("imu_gyro", imu.gyro)):
             if not sf.check_finite(name, values, ticks):
                 return
+        sf.check_unit_quaternion(imu.quat, QUAT_NORM_TOL, ticks)
 
     def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
         """Observe in hold and walk (so the history is warm and checked before walking starts);
@@ -173,6 +187,9 @@ class ControlLoop:
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
+            if h.z.shape != self._heights_shape:  # a broken height source: no step on it
+                safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
+                return None, 0.0
             heights = self._encode_heights(h.z, h.base_z)
             self.last_heights = heights
             finite = self._encode_heights.finite
@@ -187,6 +204,9 @@ class ControlLoop:
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)
         t_inf = time.perf_counter() - t0
+        if raw.shape != self._action_shape:
+            safety.check_shape("action", raw, self._action_shape, ticks)
+            return None, t_inf
         targets = self.actions.targets(raw, record_into=self.observer.last_action)
         if targets is None:
             safety.check_finite("action", raw, ticks)
@@ -218,22 +238,45 @@ class ControlLoop:
             for _ in itertools.repeat(None) if ticks is None else range(ticks):
                 if self.stop_requested:
                     log.warning("stop requested by signal: damping and exiting")
+                    self.modes.enter(Mode.DAMP, self.clock.now(), "stop signal")
                     break
+                ticked = self.ticks
                 try:
                     self.tick()
                 except Exception as e:  # last line of defence: the robot must not go limp
-                    log.exception("control tick failed")
-                    self.safety.trip(f"tick_exception:{type(e).__name__}", 1, 0, self.safety.reaction_of("tick_exception"),
-                                     self.ticks)
-                    self.modes.enter(Mode.DAMP, self.clock.now(), str(e))
-                    self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
-                    self.ticks += 1
-                if on_tick is not None:
-                    on_tick(self)
-                await self.clock.wait()
+                    self._failed("control tick", e)
+                    if self.ticks == ticked:
+                        self.ticks += 1
+                if on_tick is not None:  # also after a failed tick: the operator's bus, status and reset
+                    try:
+                        on_tick(self)
+                    except Exception as e:
+                        self._failed("after-tick work", e)
+                try:
+                    await self.clock.wait()
+                except Exception as e:  # time no longer advances (the emulator's physics failed): end the run
+                    self._failed("clock", e)
+                    break
         finally:
             stop_signals()
             self.driver.stop()  # damping kept up by the driver, whatever ended the run
+
+    def _failed(self, what: str, e: Exception) -> None:
+        """An unexpected error: damp, trip once, and log the traceback once per error type (then one
+        line every FAULT_WARN_EVERY_TICKS repeats), so that a fault that persists does not flood the log."""
+        name = type(e).__name__
+        n = self._failures[name] = self._failures.get(name, 0) + 1
+        if n == 1:
+            log.exception("%s failed", what)
+        elif n % FAULT_WARN_EVERY_TICKS == 0:
+            log.error("%s failed again (%d times): %s: %s", what, n, name, e)
+        self.safety.trip(f"tick_exception:{name}", 1, 0, self.safety.reaction_of("tick_exception"), self.ticks)
+        self.modes.enter(Mode.DAMP, self.clock.now(), f"{what} failed: {name}: {e}")
+        try:
+            self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
+        except Exception as w:  # the driver's own stop() damps again at the end of the run
+            if n == 1:
+                log.error("damping command not sent: %s: %s", type(w).__name__, w)
 
 
 def _stop_on_signals(loop: ControlLoop):

@@ -100,7 +100,7 @@ class SensorMount:
 
 MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
             "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "driver_fault",
-            "heartbeat_lost", "estop", "tick_exception")
+            "heartbeat_lost", "estop", "tick_exception", "malformed")
 DEFAULT_REACTIONS = {m: "damp" for m in MONITORS} | {
     "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "heartbeat_lost": "stop"}
 

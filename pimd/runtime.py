@@ -86,14 +86,35 @@ def _check_io(contract: PolicyContract, path: Path, inputs: dict[str, list], out
         raise ContractError(f"{path}: network output is {outputs[:1]}, expected ['actions']")
 
 
+def probe(policy: Policy) -> None:
+    """One step on zeros before the policy is used: its output must be the contract's actions, one
+    float per policy joint (the tick's compiled loops write one target per action). A network
+    exported for another joint set fails here, not on the robot's first walk tick."""
+    c = policy.contract
+    obs = np.zeros(c.obs_history_dim, dtype=np.float32)
+    heights = np.zeros(c.n_heights, dtype=np.float32) if c.heights is not None else None
+    try:
+        out = np.asarray(policy.act(obs, heights))
+    except Exception as e:
+        raise ContractError(f"{policy.path}: the network does not run on the contract's inputs: "
+                            f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+    if out.shape != (c.n_actions,) or out.dtype.kind != "f":
+        raise ContractError(f"{policy.path}: output 'actions' is {out.dtype} of shape {out.shape} per step, "
+                            f"the contract has {c.n_actions} actions (float)")
+
+
 def load_policy(path: str | Path, backend: str | None = None, threads: int = 1) -> Policy:
-    """`backend`: 'onnx' or 'torchscript'; by default from the file suffix (.onnx / .pt)."""
+    """`backend`: 'onnx' or 'torchscript'; by default from the file suffix (.onnx / .pt). The
+    policy is probed once (`probe`) before it is handed out."""
     path = Path(path)
     if not path.is_file():
         raise ContractError(f"{path}: policy file not found")
     backend = backend or ("torchscript" if path.suffix == ".pt" else "onnx")
     if backend == "onnx":
-        return OnnxPolicy(path, threads)
-    if backend == "torchscript":
-        return TorchScriptPolicy(path, threads)
-    raise ContractError(f"unknown policy backend '{backend}' (known: onnx, torchscript)")
+        policy: Policy = OnnxPolicy(path, threads)
+    elif backend == "torchscript":
+        policy = TorchScriptPolicy(path, threads)
+    else:
+        raise ContractError(f"unknown policy backend '{backend}' (known: onnx, torchscript)")
+    probe(policy)
+    return policy

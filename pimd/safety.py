@@ -78,6 +78,22 @@ class Safety:
         self.trip(f"nan_{name}", int(finite.size - np.count_nonzero(finite)), 0, self.reaction_of(monitor), tick)
         return False
 
+    def check_shape(self, name: str, values, shape: tuple[int, ...], tick: int, monitor: str = "malformed") -> bool:
+        """A trip 'malformed_<name>' (the values' size against the expected one) with `monitor`'s
+        reaction when `values` is not an array of `shape`: the compiled tick steps would read or
+        write past its end."""
+        got = getattr(values, "shape", None)
+        if got == shape:
+            return True
+        self.trip(f"malformed_{name}", float(np.size(values)), float(np.prod(shape)), self.reaction_of(monitor), tick)
+        return False
+
+    def check_unit_quaternion(self, quat: np.ndarray, tol: float, tick: int) -> None:
+        """The base orientation's norm within `tol` of 1: a zero quaternion reads as upright."""
+        norm = float(np.linalg.norm(quat))
+        if not abs(norm - 1.0) <= tol:
+            self.trip("malformed_imu_quat_norm", norm, 1.0, self.reaction_of("malformed"), tick)
+
     def check_tilt(self, tilt_rad: float, tick: int) -> None:
         """`tilt_rad`: angle between the base's z axis and up (tick_kernels.scan_state gives it)."""
         if tilt_rad > self.cfg.max_tilt_rad:
@@ -105,12 +121,14 @@ class Safety:
             self.trip("base_height", height, self.cfg.base_height_min, self.reaction_of("base_height"), tick)
 
     def check_heights(self, age_s: float, valid_fraction: float, pose_jump_m: float, tick: int) -> None:
-        if age_s > self.cfg.perception_max_age_s:
+        """Written so that a NaN trips too, and an age more negative than the limit (a source whose
+        clock is not the loop's; a frame stamped a little after the tick's time is not that)."""
+        if not -self.cfg.perception_max_age_s <= age_s <= self.cfg.perception_max_age_s:
             self.trip("perception_stale", age_s, self.cfg.perception_max_age_s, self.reaction_of("perception_stale"), tick)
-        if valid_fraction < self.cfg.perception_min_valid:
+        if not valid_fraction >= self.cfg.perception_min_valid:
             self.trip("perception_invalid", valid_fraction, self.cfg.perception_min_valid,
                       self.reaction_of("perception_invalid"), tick)
-        if pose_jump_m > self.cfg.odometry_jump_m:
+        if not pose_jump_m <= self.cfg.odometry_jump_m:
             self.trip("odometry_jump", pose_jump_m, self.cfg.odometry_jump_m, self.reaction_of("odometry_jump"), tick)
 
     def check_overruns(self, streak: int, tick: int) -> None:

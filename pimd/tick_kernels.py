@@ -54,15 +54,25 @@ def _joint_excess(q, dq, q_low, q_high, dq_max):
     return i_lim, i_vel
 
 
+# A base orientation's quaternion norm may be off 1 by this much (float32 sensors: 1e-7). A zero
+# quaternion reads as upright (gravity straight down) and a scaled one as a wrong gravity: a
+# broken IMU or driver, and the tilt check would never fire on it.
+QUAT_NORM_TOL = 0.05
+
+
 @_compile(_T.Tuple((_T.boolean, _T.float64, _T.intp, _T.intp))(_R8, _R8, _R8, _R8, _R8, _R8, _R8, _F8))
 def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
-    """A state's checks in one pass: (all finite, tilt, joint furthest past its position limits,
+    """A state's checks in one pass: (usable, tilt, joint furthest past its position limits,
     joint furthest past its velocity limit), with the projected gravity R^T (0, 0, -1) written
     into `gravity`. Excess: max(q_low - q, q - q_high) and |dq| - dq_max; -1 when no joint is
-    past, the first on ties. When a value is not finite: nothing written, (False, nan, -1, -1)."""
+    past, the first on ties. Not usable (a value not finite, or the quaternion's norm more than
+    QUAT_NORM_TOL from 1): nothing written, (False, nan, -1, -1). Arrays of the robot's sizes
+    (the loop checks them): nothing here checks bounds."""
     if not (_finite(q) and _finite(dq) and _finite(quat_wxyz) and _finite(gyro)):
         return False, np.nan, -1, -1
     w, x, y, z = quat_wxyz[0], quat_wxyz[1], quat_wxyz[2], quat_wxyz[3]
+    if abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) > QUAT_NORM_TOL:
+        return False, np.nan, -1, -1
     gravity[0] = -2.0 * (x * z - w * y)
     gravity[1] = -2.0 * (y * z + w * x)
     gravity[2] = -(1.0 - 2.0 * (x * x + y * y))

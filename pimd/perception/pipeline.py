@@ -45,6 +45,7 @@ from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText, Sh
 from pimd.robot_config import RobotConfig
 
 log = logging.getLogger("pimd.perception")
+WORKER_CHECK_SAMPLES = 25  # the wire face looks at its worker process every this many samples (0.5 s)
 
 
 @dataclass(frozen=True)
@@ -306,6 +307,7 @@ class PerceptionPipeline:
         self._joints: SharedVector | None = None
         self._proc = None
         self._stop = None
+        self._worker_gone = False  # its exit logged once
 
     # --- faces ----------------------------------------------------------------------
     @classmethod
@@ -389,6 +391,10 @@ class PerceptionPipeline:
                     break
             if h is None:  # the worker kept writing: the previous heights, a tick older
                 h = self.last if self.last is not None else self.sampler.sample(None, now)
+            if self.samples % WORKER_CHECK_SAMPLES == 0 and not self._worker_gone and not self._proc.is_alive():
+                self._worker_gone = True  # the heights age from here: perception_stale says what that does
+                log.error("perception worker (pid %s) exited with code %s: no new terrain heights",
+                          self._proc.pid, self._proc.exitcode)
         else:
             h = self.sampler.sample(None, now)
         self.last = h

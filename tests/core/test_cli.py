@@ -1,6 +1,7 @@
 """`pimd` bad input: exit code 2 and one line naming the problem, before anything starts."""
 import subprocess
 import sys
+import warnings
 
 import pytest
 import yaml
@@ -49,6 +50,56 @@ def test_not_a_policy_file(tmp_path, capsys):
     junk.write_bytes(b"not a model")
     code, err = _run(["--robot", "h1", "--emulate", "--policy", str(junk)], capsys)
     assert code == 2 and len(err) == 1 and "junk.onnx: not a loadable ONNX model" in err[0]
+
+
+def _widened_onnx(src, dst, extra: int) -> None:
+    """The stand policy's graph with `extra` constants appended to 'actions' (the contract unchanged):
+    an exporter bug, or a network trained for another joint set under this contract."""
+    import numpy as np
+    import onnx
+    from onnx import helper, numpy_helper
+
+    m = onnx.load(str(src))
+    for node in m.graph.node:
+        node.output[:] = ["core" if o == "actions" else o for o in node.output]
+    m.graph.initializer.append(numpy_helper.from_array(np.zeros((1, extra), np.float32), "tail"))
+    m.graph.node.append(helper.make_node("Concat", ["core", "tail"], ["actions"], axis=1))
+    del m.graph.output[0].type.tensor_type.shape.dim[:]  # the shape no longer says it
+    onnx.save(m, str(dst))
+
+
+def _sliced_torchscript(src, dst, keep: int) -> None:
+    import torch
+
+    from pimd.contract import TORCHSCRIPT_CONTRACT_FILE
+
+    files = {TORCHSCRIPT_CONTRACT_FILE: ""}
+    inner = torch.jit.load(str(src), _extra_files=files)
+
+    class Sliced(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+            self.keep = keep
+
+        def forward(self, obs_history):
+            return self.net(obs_history)[:, :self.keep]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit announces its own deprecation
+        torch.jit.save(torch.jit.script(Sliced(inner)), str(dst), _extra_files=files)
+
+
+def test_a_policy_whose_output_is_not_its_contracts_actions(tmp_path, capsys):
+    """Refused at load, on one probe step: the tick's compiled loops write one target per action."""
+    stand = configs_dir() / "policies" / "h1_stand"
+    wide, short = tmp_path / "wide.onnx", tmp_path / "short.pt"
+    _widened_onnx(stand.with_suffix(".onnx"), wide, 4)
+    _sliced_torchscript(stand.with_suffix(".pt"), short, 15)
+    for path, says in ((wide, "output 'actions' is float32 of shape (23,) per step, the contract has 19 actions"),
+                       (short, "output 'actions' is float32 of shape (15,) per step, the contract has 19 actions")):
+        code, err = _run(["--robot", "h1", "--emulate", "--policy", str(path)], capsys)
+        assert code == 2 and len(err) == 1 and f"{path}: {says}" in err[0], err
 
 
 def test_bad_flags_are_one_line_exit_2(capsys):

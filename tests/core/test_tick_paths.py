@@ -218,7 +218,7 @@ def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
     n = len(h1.joint_names)
     for k in range(300):
         quat = rng.normal(size=4)
-        quat /= np.linalg.norm(quat) if k % 2 else 1.0  # unnormalised too: the formula is applied as is
+        quat /= np.linalg.norm(quat) * (1.0 + rng.uniform(-0.04, 0.04))  # off unit within QUAT_NORM_TOL: applied as is
         q = rng.uniform(safety.q_low - 0.05, safety.q_high + 0.05)
         dq = rng.normal(size=n) * safety.dq_max
         for a in (quat, q, dq):
@@ -237,6 +237,12 @@ def test_state_scan_is_gravity_tilt_and_joint_checks(h1):
         gravity = np.full(3, 7.0)
         assert not scan_state(*arrays, safety.q_low, safety.q_high, safety.dq_max, gravity)[0]
         assert np.all(gravity == 7.0)  # nothing written for a state that is not kept
+    for scale in (0.0, 1e-6, 0.94, 1.06, 50.0):  # a quaternion that is no orientation: not kept either
+        gravity = np.full(3, 7.0)
+        quat = np.array([1.0, 0, 0, 0]) * scale
+        assert not scan_state(np.zeros(n), np.zeros(n), quat, np.zeros(3), safety.q_low, safety.q_high, safety.dq_max,
+                              gravity)[0]
+        assert np.all(gravity == 7.0)
 
 
 @pytest.mark.parametrize("robot_name", ["h1", "gr1"])

@@ -106,24 +106,25 @@ class FaultyPolicy(Policy):
 
 
 class FaultyHeights:
-    """`age_s` / `valid_fraction` / `pose_jump_m` replace those of each sample while set
-    (a stalled lidar, a mostly empty map, an odometry correction)."""
+    """`age_s` / `valid_fraction` / `pose_jump_m` / `z` replace those of each sample while set
+    (a stalled lidar, a mostly empty map, an odometry correction, a source of the wrong grid)."""
 
     def __init__(self, inner):
         self.inner = inner
         self.age_s: float | None = None
         self.valid_fraction: float | None = None
         self.pose_jump_m: float | None = None
+        self.z: np.ndarray | None = None
 
     def clear(self) -> None:
-        self.age_s = self.valid_fraction = self.pose_jump_m = None
+        self.age_s = self.valid_fraction = self.pose_jump_m = self.z = None
 
     def stats(self) -> dict:
         return self.inner.stats()
 
     def sample(self) -> HeightSample:
         h = self.inner.sample()
-        return HeightSample(z=h.z, base_z=h.base_z,
+        return HeightSample(z=h.z if self.z is None else self.z, base_z=h.base_z,
                             age_s=h.age_s if self.age_s is None else self.age_s,
                             valid_fraction=h.valid_fraction if self.valid_fraction is None else self.valid_fraction,
                             pose_jump_m=h.pose_jump_m if self.pose_jump_m is None else self.pose_jump_m)

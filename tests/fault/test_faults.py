@@ -140,6 +140,38 @@ def crouch_in_state(h: Harness, rng: np.random.Generator) -> None:
     h.driver.state_fault = set_joint("q", idx, np.array([0.8, 2.0, 0.8, 2.0]))
 
 
+def resized_state(field: str, extra: int) -> Callable[[Harness, np.random.Generator], None]:
+    """A driver that hands over `field` ('q', 'dq' or the IMU's 'quat') `extra` values longer
+    (negative: shorter) than the robot has: the tick's compiled loops must never see it."""
+    def fault(s):
+        arr = s.imu.quat if field == "quat" else getattr(s, field)
+        arr = np.resize(arr, len(arr) + extra)
+        if field == "quat":
+            return dataclasses.replace(s, imu=dataclasses.replace(s.imu, quat=arr))
+        return dataclasses.replace(s, **{field: arr})
+
+    def inject(h: Harness, rng: np.random.Generator) -> None:
+        h.driver.state_fault = fault
+
+    return inject
+
+
+def scaled_quat(scale: float) -> Callable[[Harness, np.random.Generator], None]:
+    """An IMU quaternion that is no rotation (zero: reads as upright, so no tilt check would fire)."""
+    def inject(h: Harness, rng: np.random.Generator) -> None:
+        h.driver.state_fault = lambda s: dataclasses.replace(s, imu=dataclasses.replace(s.imu, quat=s.imu.quat * scale))
+
+    return inject
+
+
+def resized_action(extra: int) -> Callable[[Harness, np.random.Generator], None]:
+    """A network whose output is `extra` values longer (negative: shorter) than its contract's actions."""
+    def inject(h: Harness, rng: np.random.Generator) -> None:
+        h.policy.action_fault = lambda raw: np.resize(raw, len(raw) + extra)
+
+    return inject
+
+
 def heights_fault(**values: float) -> Callable[[Harness, np.random.Generator], None]:
     def inject(h: Harness, rng: np.random.Generator) -> None:
         for k, v in values.items():
@@ -272,6 +304,26 @@ CASES = [
     Case("estop_bus", "estop:operator", Reaction.DAMP, lambda h, r: h.notes["bus"].receive("estop", b'{"reason": "fault test"}'),
          nothing, zero, setup=operator_link),
     Case("tick_exception", "tick_exception:RuntimeError", Reaction.DAMP, raising_driver, clear_state, zero),
+    # malformed input: the value is its size (the quaternion: its norm), the threshold the expected one
+    Case("short_state_q", "malformed_state_q", Reaction.DAMP, resized_state("q", -3), clear_state,
+         lambda h: len(h.driver.joint_names)),
+    Case("long_state_dq", "malformed_state_dq", Reaction.DAMP, resized_state("dq", 3), clear_state,
+         lambda h: len(h.driver.joint_names)),
+    Case("short_imu_quat", "malformed_imu_quat", Reaction.DAMP, resized_state("quat", -1), clear_state, lambda h: 4),
+    Case("zero_imu_quat", "malformed_imu_quat_norm", Reaction.DAMP, scaled_quat(0.0), clear_state, lambda h: 1.0),
+    Case("scaled_imu_quat", "malformed_imu_quat_norm", Reaction.DAMP, scaled_quat(50.0), clear_state, lambda h: 1.0),
+    Case("wide_action", "malformed_action", Reaction.DAMP, resized_action(4),
+         lambda h: setattr(h.policy, "action_fault", None), lambda h: h.policy.contract.n_actions, policy_path=True),
+    Case("empty_action", "malformed_action", Reaction.DAMP, lambda h, r: resized_action(-h.policy.contract.n_actions)(h, r),
+         lambda h: setattr(h.policy, "action_fault", None), lambda h: h.policy.contract.n_actions, policy_path=True),
+    Case("nan_heights_age", "perception_stale", Reaction.STOP, heights_fault(age_s=NAN),
+         lambda h: h.heights.clear(), configured("perception_max_age_s"), perceptive=True),
+    Case("nan_heights_valid", "perception_invalid", Reaction.STOP, heights_fault(valid_fraction=NAN),
+         lambda h: h.heights.clear(), configured("perception_min_valid"), perceptive=True),
+    Case("nan_odometry_jump", "odometry_jump", Reaction.STOP, heights_fault(pose_jump_m=NAN),
+         lambda h: h.heights.clear(), configured("odometry_jump_m"), perceptive=True),
+    Case("short_heights", "malformed_heights", Reaction.STOP, heights_fault(z=np.zeros(90)),
+         lambda h: h.heights.clear(), lambda h: h.policy.contract.n_heights, perceptive=True),
 ]
 CASE_IDS = [c.name for c in CASES]
 

@@ -1,5 +1,6 @@
 """End to end: simulated Mid-360 on the MuJoCo robot, KISS-ICP, the map and the 96 heights
 against ground truth on stairs (lockstep); and the wire face (worker processes, UDP)."""
+import logging
 import math
 import time
 
@@ -160,3 +161,31 @@ def test_empty_and_nan_frames_are_counted_not_fatal(h1):
     c = core.counts
     assert c["frames"] == 3 and c["frames_before_gravity"] == 1 and c["frames_empty"] == 2
     assert c["nonfinite_points"] == 3000 and c["frames_mapped"] == 0
+
+
+def test_a_dead_perception_worker_is_named_once(h1, caplog):
+    """Killed (OOM, a crash in KISS-ICP's process tree): the heights go stale, which safety acts on;
+    the log says why, once."""
+    import os
+    import signal
+
+    from pimd.perception.pipeline import WORKER_CHECK_SAMPLES
+
+    grid = PolicyContract.for_robot(h1, "pim").heights
+    sensor = Mid360Emulator(EmulatorPorts("127.0.0.1", 0, 0, 0, 0))
+    driver_cfg = Mid360Config(discovery_addr=("127.0.0.1", sensor.bound_ports.discovery), host_cmd_port=0,
+                              host_point_port=0, host_imu_port=0)
+    pipe = PerceptionPipeline.wire(h1, grid, driver_cfg=driver_cfg)
+    try:
+        pid = pipe._proc.pid
+        os.kill(pid, signal.SIGKILL)
+        pipe._proc.join(timeout=10.0)
+        with caplog.at_level(logging.ERROR, logger="pimd.perception"):
+            for _ in range(3 * WORKER_CHECK_SAMPLES):
+                h = pipe.sample()
+        named = [r.getMessage() for r in caplog.records if "perception worker" in r.getMessage()]
+        assert named == [f"perception worker (pid {pid}) exited with code -9: no new terrain heights"]
+        assert height_trip(h1, h) is not None  # no map ever came: not usable
+    finally:
+        pipe.close()
+        sensor.close()

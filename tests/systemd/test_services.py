@@ -94,3 +94,24 @@ def test_services_file(tmp_path):
         load_services_config(p)
     with pytest.raises(ConfigError, match="not readable"):
         load_services_config(tmp_path / "missing.yaml")
+
+
+def test_the_emulated_daemon_runs_its_services_as_on_the_robot(tmp_path):
+    """`pimd --emulate --services/--record`: the operator's e-stop reaches the emulated robot
+    and the run is recorded (run_emulated once took the services and never ran them)."""
+    from mcap.reader import make_reader
+
+    from pimd.emulated_run import run_emulated
+
+    cfg = ServicesConfig(operator=OperatorBusConfig(enabled=True, access_rules="", listen=(f"tcp/127.0.0.1:{_free_port()}",)),
+                         recording=RecorderConfig(enabled=True, directory=str(tmp_path / "rec")))
+    with DaemonServices("h1", cfg, Notifier({})) as services:
+        services.bus.receive("estop", b'{"reason": "drill"}')  # queued as the bus's subscriber queues it
+        result = run_emulated(load_robot_config("h1"), make_terrain("flat"), load_policy(default_policy("h1")), 1.0,
+                              services=services)
+    assert result["final_mode"] == "damp" and result["ticks"] == 50
+    assert [t.split("'")[1] for t in result["trips"]] == ["estop:operator"]
+    (path,) = services.recorder.files
+    with open(path, "rb") as f:
+        states = sum(ch.topic == "/state" for _, ch, _ in make_reader(f).iter_messages())
+    assert states == 50

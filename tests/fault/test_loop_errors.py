@@ -1,0 +1,109 @@
+"""Errors around the tick rather than in one monitor: a fault that persists, a driver that cannot
+even damp, a clock that fails, a stop signal, and requests that come too early. Each ends with
+the robot damped (or refused) and a log that says why once, not once per tick."""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+
+import numpy as np
+
+from fault_harness import Harness
+from fault_injectors import FaultyDriver, stale
+from pimd.clock import LockstepClock
+from pimd.drivers.emulated import EmulatedDriver
+from pimd.loop import ControlLoop
+from pimd.modes import Mode
+from pimd.safety import FAULT_WARN_EVERY_TICKS
+
+
+def raise_on_read(h: Harness) -> None:
+    def fault(s):
+        raise RuntimeError("injected driver bug")
+
+    h.driver.state_fault = fault
+
+
+def test_a_persistent_tick_error_logs_its_traceback_once(robot, standing, stand_policy, caplog):
+    h = Harness(robot, standing, stand_policy, Mode.WALK, seed=1)
+    h.at(5, raise_on_read)
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        h.run(5 + 2 * FAULT_WARN_EVERY_TICKS + 10)
+    loop = h.loop
+    tracebacks = [r for r in caplog.records if r.exc_info is not None]
+    assert len(tracebacks) == 1 and tracebacks[0].getMessage() == "control tick failed"
+    again = [r.getMessage() for r in caplog.records if "failed again" in r.getMessage()]
+    assert again == [f"control tick failed again ({n} times): RuntimeError: injected driver bug"
+                     for n in (FAULT_WARN_EVERY_TICKS, 2 * FAULT_WARN_EVERY_TICKS)]
+    assert [t.monitor for t in loop.safety.trips] == ["tick_exception:RuntimeError"]
+    assert all(r.mode == Mode.DAMP and not r.kp.any() and (r.kd > 0).all() for r in h.records[5:])
+    assert len(h.records) == h.ticks_run  # the after-tick work ran after every failed tick too
+
+
+def test_a_driver_that_cannot_write_does_not_end_the_loop(robot, standing, stand_policy, caplog):
+    h = Harness(robot, standing, stand_policy, Mode.HOLD, seed=2)
+    inner = h.driver.inner
+
+    def broken(h: Harness) -> None:
+        def write(cmd):
+            raise OSError(101, "Network is unreachable")
+
+        inner.write = write  # the driver's own write: the damping command fails as well
+
+    h.at(8, broken)
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        h.run(40)  # returns: nothing escapes loop.run
+    assert len(h.records) == 40
+    assert h.loop.modes.mode == Mode.DAMP
+    assert [t.monitor for t in h.loop.safety.trips] == ["tick_exception:OSError"]
+    assert sum("damping command not sent: OSError" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_failing_clock_ends_the_run_damped(robot, standing, stand_policy, caplog):
+    h = Harness(robot, standing, stand_policy, Mode.WALK, seed=3)
+    clock = h.clock.inner
+
+    def physics_failed() -> None:
+        raise RuntimeError("mj_step: simulation unstable")
+
+    h.at(6, lambda h: setattr(clock, "advance", physics_failed))
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        h.run(50)
+    assert len(h.records) == 6  # the wait after tick 5 failed: time could not advance, no tick 6
+    assert h.loop.modes.mode == Mode.DAMP
+    assert [t.monitor for t in h.loop.safety.trips] == ["tick_exception:RuntimeError"]
+    assert any(r.getMessage() == "clock failed" and r.exc_info for r in caplog.records)
+    # the driver's stop() (the run's exit path) keeps the robot damped
+    assert not h.emu.cmd.kp.any() and (h.emu.cmd.kd > 0).all()
+
+
+def test_a_stop_signal_ends_the_run_in_damp(robot, standing, stand_policy, caplog):
+    h = Harness(robot, standing, stand_policy, Mode.WALK, seed=4)
+    h.at(10, lambda h: os.kill(os.getpid(), signal.SIGTERM))
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        h.run(200)
+    assert h.loop.stop_requested and len(h.records) < 20
+    assert h.loop.modes.mode == Mode.DAMP and h.loop.modes.history[-1][1:] == ("damp", "stop signal")
+    assert any("stop requested by signal" in r.getMessage() for r in caplog.records)
+    assert not h.emu.cmd.kp.any() and (h.emu.cmd.kd > 0).all()
+
+
+def test_stand_is_refused_until_the_robot_has_sent_a_state(robot, standing, stand_policy, caplog):
+    import copy
+
+    emu = copy.deepcopy(standing)
+    driver = FaultyDriver(EmulatedDriver(emu))
+    driver.state_fault = stale  # nothing from the robot yet
+    loop = ControlLoop(robot, driver, stand_policy, LockstepClock(stand_policy.contract.dt, emu.step_tick))
+    loop.tick()
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        assert not loop.request("stand")
+    assert loop.modes.mode == Mode.PASSIVE
+    assert any(r.getMessage() == "request 'stand' refused: no state from the robot yet" for r in caplog.records)
+    driver.state_fault = None
+    emu.step_tick()
+    loop.tick()
+    assert loop.request("stand") and loop.modes.mode == Mode.STANDUP
+    loop.tick()  # the ramp starts from the measured pose, not the default one
+    np.testing.assert_allclose(driver.written.q, loop.state.q, atol=0.05)
