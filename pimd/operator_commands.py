@@ -92,7 +92,7 @@ _FIELDS: dict[str, dict[str, tuple[Callable[[Any], bool], bool]]] = {
     "vel": {"vx": (_number, True), "vy": (_number, True), "wz": (_number, True),
             "seq": (lambda v: isinstance(v, int) and not isinstance(v, bool), False)},
     "mode": {"mode": (lambda v: v in MODE_NAMES, True)},
-    "estop": {"reason": (lambda v: isinstance(v, str) and len(v) <= 200, False)},
+    "estop": {"reason": (lambda v: isinstance(v, str), False)},
     "reset": {},
     "heartbeat": {"seq": (lambda v: isinstance(v, int) and not isinstance(v, bool), False),
                   "end": (lambda v: isinstance(v, bool), False)},
@@ -132,8 +132,19 @@ def _fields(topic: str, payload: bytes) -> dict[str, Any]:
     return data
 
 
+ESTOP_REASON_CHARS = 200  # kept of an e-stop's reason (the log line and the trip)
+
+
 def parse_command(topic: str, payload: bytes, limits: VelocityLimits) -> OperatorCommand | Heartbeat:
-    """`topic` is the key after `<prefix>/cmd/`. Raises Rejected; never anything else."""
+    """`topic` is the key after `<prefix>/cmd/`. Raises Rejected; never anything else. An e-stop is
+    never refused: whatever its payload, a message on cmd/estop (that the access rules let through)
+    means stop, and only its reason is lost when the payload cannot be read."""
+    if topic == "estop":
+        try:
+            reason = _fields(topic, payload).get("reason", "")
+        except Rejected as e:
+            return EStop(f"(payload not read: {e.reason})")
+        return EStop(reason if len(reason) <= ESTOP_REASON_CHARS else reason[:ESTOP_REASON_CHARS] + "...")
     d = _fields(topic, payload)
     if topic == "vel":
         raw = (float(d["vx"]), float(d["vy"]), float(d["wz"]))
@@ -142,8 +153,6 @@ def parse_command(topic: str, payload: bytes, limits: VelocityLimits) -> Operato
         return Velocity(*v, clamped=v != raw)
     if topic == "mode":
         return ModeRequest(d["mode"])
-    if topic == "estop":
-        return EStop(d.get("reason", ""))
     if topic == "reset":
         return Reset()
     if topic == "record":

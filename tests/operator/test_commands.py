@@ -44,6 +44,19 @@ def test_bad_payloads_are_refused_with_a_reason(topic, payload, reason):
     assert _reason(topic, payload) == reason
 
 
+@pytest.mark.parametrize("payload,reason", [
+    (json.dumps({"reason": "r" * 270}).encode(), "r" * 200 + "..."),
+    (b"not json", "(payload not read: not_json)"),
+    (b'{"reason": 7}', "(payload not read: bad_value)"),
+    (b'{"why": "x"}', "(payload not read: unknown_field)"),
+    (b"[1]", "(payload not read: not_object)"),
+    (b" " * 5000, "(payload not read: oversize)"),
+])
+def test_an_estop_is_never_refused(payload, reason):
+    """An operator who pressed the button with a long note (or a console that mangled it) still stops the robot."""
+    assert parse_command("estop", payload, LIM) == EStop(reason)
+
+
 def test_empty_payloads_mean_no_fields():
     assert parse_command("estop", b"", LIM) == EStop()
     assert parse_command("reset", b"", LIM) == Reset()
