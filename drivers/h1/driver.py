@@ -9,6 +9,7 @@ publish failures and silence become :class:`Fault`s from ``poll_faults``.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import threading
@@ -30,6 +31,8 @@ from pimd.typed_config import from_dict
 
 if TYPE_CHECKING:
     from pimd.robot_config import RobotConfig
+
+log = logging.getLogger("pimd.drivers.h1")
 
 # Hardware slot of each joint (LowCmd/LowState motor index); slot 9 is not fitted.
 H1_MOTOR_SLOTS: tuple[str | None, ...] = (
@@ -197,11 +200,17 @@ class H1Driver(Driver):
         self._sub = session.declare_subscriber(cfg.lowstate_key, self._on_sample)
 
     def stop(self) -> None:
-        """Damping for ``stop_damping_s`` (sent every ``stop_period_s``), then close."""
+        """Damping for ``stop_damping_s`` (sent every ``stop_period_s``), then close. Nothing is sent
+        if no valid rt/lowstate ever arrived: the take-over rule (another controller may hold the
+        robot; pimd commands only a robot it has heard)."""
         if self._session is None:
             return
         cfg = self.config
-        sends = int(cfg.stop_damping_s / cfg.stop_period_s + 1e-9) + 1  # at t = 0, period, ..., stop_damping_s
+        if not self._counts["accepted"]:
+            log.warning("H1 never sent a valid rt/lowstate: no exit damping sent")
+            sends = 0
+        else:
+            sends = int(cfg.stop_damping_s / cfg.stop_period_s + 1e-9) + 1  # at t = 0, period, ..., stop_damping_s
         t0 = time.monotonic()
         for k in range(sends):
             if k:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import socket
 import struct
@@ -409,9 +410,22 @@ def test_loopback_bad_command_becomes_damping(robot, driver_for):
     assert d.stats()["bad_commands"] >= 3
 
 
+def test_stop_sends_nothing_to_a_robot_never_heard(robot, caplog):
+    """The take-over rule holds to the end: another controller may hold the robot."""
+    d = H1Driver(H1_MOTOR_SLOTS, robot.config(stop_damping_s=0.1, stop_period_s=0.02))
+    d.start()
+    with caplog.at_level(logging.WARNING, logger="pimd.drivers.h1"):
+        d.stop()
+    assert d.stats()["sent"] == 0
+    assert "H1 never sent a valid rt/lowstate: no exit damping sent" in caplog.text
+    time.sleep(0.1)
+    assert robot.commands() == []
+
+
 def test_stop_keeps_damping_up_then_closes(robot):
     d = H1Driver(H1_MOTOR_SLOTS, robot.config(stop_damping_s=0.1, stop_period_s=0.02))
     d.start()
+    assert first_state(robot, d) is not None
     n = len(d.joint_names)
     walk = JointCommand(q=np.zeros(n), dq=np.zeros(n), kp=np.full(n, 100.0), kd=np.full(n, 2.0), tau_ff=np.zeros(n))
     assert wait_for(robot.commands, step=lambda: d.write(walk))
