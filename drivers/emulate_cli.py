@@ -10,6 +10,7 @@ import threading
 
 from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
+from pimd.output_paths import output_file
 from pimd.robot_config import ROBOTS, load_robot_config
 
 # robot -> transport -> "module:factory"; factory(robot_cfg, args) -> WireFace
@@ -50,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
 
         if not 0 < args.duration < math.inf:  # NaN fails too
             raise PimdError(f"--duration must be positive and finite, got {args.duration}")
+        for flag, path in (("--write-endpoints", args.write_endpoints), ("--summary", args.summary)):
+            if path:  # checked before the faces' servers start: a failure later would leave them running
+                output_file(path, flag)
         robot = load_robot_config(args.robot, args.variant)
         faces = FACES[robot.robot]
         transport = args.transport or next(iter(faces))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
@@ -20,7 +21,8 @@ def _parser() -> OneLineParser:
                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", nargs="?", help="pimd or HIMLoco checkpoint (.pt), or a TorchScript policy")
     p.add_argument("-o", "--out", help="output stem: writes OUT.onnx, OUT.pt, OUT.parity.json "
-                                       "(default: CHECKPOINT_policy beside the input)")
+                                       "(default: CHECKPOINT_policy beside the input; an existing folder: "
+                                       "that name inside it)")
     p.add_argument("--robot", help="robot config (h1, gr1 or a YAML path): contract defaults and checks")
     p.add_argument("--contract", help="contract YAML (all fields, or with --robot the ones that differ)")
     p.add_argument("--check", type=int, default=8, metavar="N", help="random observation batches for parity (default 8)")
@@ -31,9 +33,21 @@ def _parser() -> OneLineParser:
     return p
 
 
+def out_stem(out: str | None, default: Path) -> Path:
+    """-o OUT as the artifacts' stem, checked writable before any work; a folder takes `default`'s name."""
+    from pimd.export.artifact import artifact_paths
+    from pimd.output_paths import output_file
+
+    stem = Path(out) if out is not None else default
+    if stem.is_dir():
+        stem = stem / default.name
+    output_file(artifact_paths(stem)[0], "-o")
+    return stem
+
+
 def run(args: argparse.Namespace) -> None:
     from pimd.export.describe import describe
-    from pimd.export.pipeline import export_policy, export_stand
+    from pimd.export.pipeline import default_out, export_policy, export_stand
 
     if args.check < 1:
         raise PimdError(f"--check {args.check}: needs at least 1 batch")
@@ -42,10 +56,11 @@ def run(args: argparse.Namespace) -> None:
     elif args.stand:
         if args.robot is None:
             raise PimdError("--stand needs --robot h1|gr1")
-        r = export_stand(args.robot, args.out or f"{args.robot}_stand", checks=args.check, seed=args.seed)
+        r = export_stand(args.robot, out_stem(args.out, Path(f"{args.robot}_stand")), checks=args.check, seed=args.seed)
         print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
     else:
-        r = export_policy(args.checkpoint, args.out, robot=args.robot, contract_file=args.contract,
+        r = export_policy(args.checkpoint, out_stem(args.out, default_out(Path(args.checkpoint))), robot=args.robot,
+                          contract_file=args.contract,
                           checks=args.check, seed=args.seed, recorded=args.recorded)
         print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
 

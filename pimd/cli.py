@@ -23,7 +23,8 @@ def parser() -> OneLineParser:
     p.add_argument("--endpoints", metavar="FILE", help="connection settings written by pimd-emulate --write-endpoints")
     p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
     p.add_argument("--sequence", help="scripted requests, e.g. stand@0.5,walk@6,damp@20 (seconds from start)")
-    p.add_argument("--terrain", default="flat", help="emulated terrain (flat, stairs_up, stairs_down, platform, gap, slope, mixed)")
+    p.add_argument("--terrain", help="emulated terrain (flat, the default; stairs_up, stairs_down, platform, gap, slope, "
+                                     "mixed)")
     p.add_argument("--duration", type=float,
                    help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
@@ -81,10 +82,14 @@ def services_config(path: str | None, record_dir: str | None):
     import dataclasses
 
     from pimd.daemon_services import ServicesConfig, load_services_config
+    from pimd.output_paths import output_folder
 
     cfg = load_services_config(path) if path else ServicesConfig()
     if record_dir:
-        cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True, directory=record_dir))
+        cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True,
+                                                                     directory=str(output_folder(record_dir, "--record"))))
+    elif cfg.recording.enabled:
+        output_folder(cfg.recording.directory, f"{path}: field 'recording.directory':")
     return cfg
 
 
@@ -117,11 +122,20 @@ def run(args) -> int:
         raise PimdError("--emulate and --endpoints exclude each other")
     if args.heights == "ground-truth" and not args.emulate:
         raise PimdError("--heights ground-truth is an emulation option (needs --emulate)")
+    if args.terrain is not None and not args.emulate:  # the real robot's terrain is the real one
+        raise PimdError(f"--terrain {args.terrain} is an emulation option (needs --emulate)")
+    if args.transport is not None and args.emulate:
+        raise PimdError(f"--transport {args.transport} is for a robot (or pimd-emulate's wire face); --emulate runs "
+                        "the robot in this process")
     if args.heights == "perception" and robot.lidar is None:
         raise PimdError(f"{robot.source}: --heights perception needs a 'lidar' mount in the robot config")
     heights = args.heights or ("perception" if robot.lidar is not None else "ground-truth")
     sequence = Sequence.parse(args.sequence) if args.sequence else None
-    terrain = make_terrain(args.terrain) if args.emulate else None
+    duration = args.duration if args.duration is not None else (20.0 if args.emulate else None)
+    if sequence is not None and duration is not None and sequence.steps and sequence.steps[-1][0] >= duration:
+        t, name = sequence.steps[-1]
+        raise PimdError(f"--sequence: step '{name}@{t:g}' comes at or after the run's end (--duration {duration:g})")
+    terrain = make_terrain(args.terrain or "flat") if args.emulate else None
     policy = load_policy(args.policy or default_policy(robot.robot), args.backend)
     policy.contract.check_against(robot, str(policy.path))
     services = DaemonServices(robot.robot, services_cfg).start()
@@ -130,7 +144,7 @@ def run(args) -> int:
         if args.emulate:
             from pimd.emulated_run import run_emulated
 
-            result = run_emulated(robot, terrain, policy, args.duration or 20.0, velocity=velocity,
+            result = run_emulated(robot, terrain, policy, duration, velocity=velocity,
                                   realtime=args.realtime, status=status, sequence=sequence, services=services,
                                   heights=heights)
         else:

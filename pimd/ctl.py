@@ -130,11 +130,11 @@ def open_console(args) -> Console:
     if bool(args.user) != bool(args.password_file):
         raise PimdError("--user and --password-file go together")
     connect = tuple(args.connect or os.environ.get("PIMD_CONNECT", DEFAULT_CONNECT).split(","))
-    conf = console_zenoh_config(connect, user=args.user, password_file=args.password_file, tls=tls)
-    try:
-        session = zenoh.open(conf)
+    try:  # a malformed --connect endpoint fails in the settings already, not only at open
+        session = zenoh.open(console_zenoh_config(connect, user=args.user, password_file=args.password_file, tls=tls))
     except zenoh.ZError as e:
-        raise PimdError(f"zenoh session refused its settings: {' '.join(str(e).split())[:200]}") from None
+        raise PimdError(f"zenoh session refused its settings (--connect {','.join(connect)}): "
+                        f"{' '.join(str(e).split())[:200]}") from None
     return Console(session, Keys(args.robot), args.timeout)
 
 

@@ -137,4 +137,5 @@ def summary(loop: ControlLoop, emu: Emulator, terrain: Terrain, truth: GroundTru
     return summarize(loop, terrain.name, fell=truth.fell,
                      base_height_min=None if np.isinf(truth.height_min) else round(truth.height_min, 4),
                      distance_x=round(float(emu.base_pos[0]) - truth.start_x, 4),
-                     hoist_released_s=operator.released_at, transport=None)
+                     hoist_released_s=None if operator.released_at is None else round(operator.released_at, 3),
+                     transport=None)

@@ -27,13 +27,19 @@ DRIVERS = {
 
 def read_endpoints(path: str | Path, robot: RobotConfig) -> dict:
     path = Path(path)
+    if path.is_dir():
+        raise PimdError(f"{path}: is a folder, not an endpoints file (pimd-emulate --write-endpoints FILE writes one)")
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise PimdError(f"{path}: endpoints file not found") from None
-    except (OSError, json.JSONDecodeError) as e:
+    except OSError as e:
+        raise PimdError(f"{path}: endpoints file not readable: {e.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise PimdError(f"{path}: endpoints file is not valid JSON: {e}") from None
-    if not isinstance(data, dict) or "transport" not in data:
+    if not isinstance(data, dict):
+        raise PimdError(f"{path}: endpoints file holds a JSON {type(data).__name__}, expected an object")
+    if "transport" not in data:
         raise PimdError(f"{path}: endpoints file has no field 'transport'")
     if data.get("robot") != robot.robot:
         raise PimdError(f"{path}: field 'robot': endpoints are for '{data.get('robot')}', not '{robot.robot}'")
@@ -53,7 +59,10 @@ def lidar_endpoints(endpoints: dict | None) -> Mid360Config:
 
 def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | None) -> Driver:
     known = DRIVERS[robot.robot]
-    transport = (endpoints or {}).get("transport") or transport or next(iter(known))
+    served = (endpoints or {}).get("transport")
+    if served and transport and served != transport:
+        raise PimdError(f"--transport {transport}: the endpoints file serves '{served}'")
+    transport = served or transport or next(iter(known))
     if transport not in known:
         raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(known)})")
     module, factory = known[transport].split(":")

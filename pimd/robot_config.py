@@ -157,7 +157,6 @@ class RobotConfig:
     default_pose: dict[str, float]
     policy: PolicyConfig
     stand: StandConfig
-    imu: SensorMount
     safety: SafetyConfig
     nominal_base_height: float
     lidar: SensorMount | None = None

@@ -1,6 +1,7 @@
 """Load an exported policy (ONNX Runtime by default, TorchScript on request) with its contract."""
 from __future__ import annotations
 
+import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
 
@@ -58,7 +59,7 @@ class TorchScriptPolicy(Policy):
         try:
             self.module = torch.jit.load(str(path), map_location="cpu", _extra_files=files)
         except Exception as e:
-            raise ContractError(f"{path}: not a loadable TorchScript module: {str(e).splitlines()[0]}") from None
+            raise ContractError(f"{path}: {_not_torchscript(path, e)}") from None
         if not files[TORCHSCRIPT_CONTRACT_FILE]:
             raise ContractError(f"{path}: TorchScript has no extra file '{TORCHSCRIPT_CONTRACT_FILE}': export it with pimd-export")
         text = files[TORCHSCRIPT_CONTRACT_FILE]
@@ -73,6 +74,19 @@ class TorchScriptPolicy(Policy):
             if heights is not None:
                 args.append(torch.from_numpy(heights.reshape(1, -1)))
             return self.module(*args)[0].numpy()
+
+
+def _not_torchscript(path: Path, e: Exception) -> str:
+    """Why torch.jit.load refused `path`, in the user's terms: torch's own message for a training
+    checkpoint says the file is corrupted."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return "not a TorchScript module (not even a zip archive)"
+    if not any("/code/" in n for n in names):
+        return "a torch checkpoint (torch.save), not an exported policy: turn it into one with pimd-export"
+    return f"not a loadable TorchScript module: {str(e).splitlines()[0]}"
 
 
 def _check_io(contract: PolicyContract, path: Path, inputs: dict[str, list], outputs: list[str]) -> None:
@@ -107,6 +121,8 @@ def load_policy(path: str | Path, backend: str | None = None, threads: int = 1) 
     """`backend`: 'onnx' or 'torchscript'; by default from the file suffix (.onnx / .pt). The
     policy is probed once (`probe`) before it is handed out."""
     path = Path(path)
+    if path.is_dir():
+        raise ContractError(f"{path}: is a folder, not a policy file (.onnx or .pt)")
     if not path.is_file():
         raise ContractError(f"{path}: policy file not found")
     backend = backend or ("torchscript" if path.suffix == ".pt" else "onnx")

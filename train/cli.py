@@ -48,6 +48,7 @@ def _parser() -> OneLineParser:
 
 def run(args: argparse.Namespace) -> None:
     from pimd.train.config import PLACEMENT, EnvConfig, EstimatorConfig, TrainConfig, with_overrides
+    from pimd.output_paths import output_folder
     from pimd.train.runner import Runner
 
     if args.iterations < 1:
@@ -59,7 +60,8 @@ def run(args: argparse.Namespace) -> None:
             if item.partition("=")[0] not in PLACEMENT:
                 raise PimdError(f"--set {item!r} with --resume: a resumed run keeps its checkpoint's config; only "
                                 f"where it runs may change ({', '.join(PLACEMENT)})")
-        runner = Runner.resume(args.resume, args.out, log=not args.quiet, overrides=args.set)
+        runner = Runner.resume(args.resume, output_folder(args.out, "--out"), log=not args.quiet, overrides=args.set,
+                               robot=args.robot)
     else:
         if args.robot is None:
             raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> None:
                           estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),
                           env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
                                                   nthread=args.threads))
-        runner = Runner(with_overrides(cfg, args.set), args.out, log=not args.quiet)
+        runner = Runner(with_overrides(cfg, args.set), output_folder(args.out, "--out"), log=not args.quiet)
     try:
         path = runner.learn(args.iterations, None if args.time_limit is None else args.time_limit * 60)
     finally:

@@ -8,6 +8,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from collections import deque
 from pathlib import Path
 
@@ -205,8 +206,12 @@ class Runner:
         return self.save(self.out / "model_last.pt")
 
     def _progress(self, r: dict, end: int) -> None:
+        if math.isnan(r["mean_reward"]):  # the mean of no episode yet
+            episodes = "no episode ended yet"
+        else:
+            episodes = f"reward {r['mean_reward']:.3f} | ep len {r['mean_episode_length']:.0f}"
         print(f"it {r['iteration']}/{end} | {r['iters_per_s']:.2f} it/s | {r['samples_per_s']:.0f} samples/s | "
-              f"reward {r['mean_reward']:.3f} | ep len {r['mean_episode_length']:.0f} | level {r['terrain_level']:.2f} | "
+              f"{episodes} | level {r['terrain_level']:.2f} | "
               f"est loss {r['estimator_vel_loss']:.4f} | arm/waist range {r['action_range']:.2f}", file=sys.stdout, flush=True)
 
     def checkpoint(self) -> dict:
@@ -237,17 +242,23 @@ class Runner:
         return path
 
     @classmethod
-    def resume(cls, path: str | Path, out_dir: str | Path, *, log: bool = True, overrides: list[str] = ()) -> "Runner":
-        """The run saved at `path`, exactly; `overrides` ('a.b=value', as pimd-train --set) may change its config."""
+    def resume(cls, path: str | Path, out_dir: str | Path, *, log: bool = True, overrides: list[str] = (),
+               robot: str | None = None) -> "Runner":
+        """The run saved at `path`, exactly; `overrides` ('a.b=value', as pimd-train --set) may change its config.
+        `robot`, when given, must be the checkpoint's."""
         path = Path(path)
         try:
-            ck = torch.load(path, map_location="cpu", weights_only=True)
+            with warnings.catch_warnings():  # torch warns about some files it then refuses: the error says it
+                warnings.simplefilter("ignore")
+                ck = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:
             raise PimdError(f"{path}: cannot read the checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
         if not isinstance(ck, dict) or TRAIN_STATE_KEY not in ck:
             raise PimdError(f"{path}: has no key '{TRAIN_STATE_KEY}': not a pimd-train checkpoint, cannot resume")
         st = ck[TRAIN_STATE_KEY]
         cfg = from_dict(TrainConfig, json.loads(st["config"]), f"{path}: training config")
+        if robot is not None and robot != cfg.robot:
+            raise PimdError(f"--robot {robot}: {path} is a run of robot '{cfg.robot}'; a resumed run keeps its robot")
         if overrides:
             cfg = with_overrides(cfg, list(overrides))
         r = cls(cfg, out_dir, log=log)

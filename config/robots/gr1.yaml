@@ -91,10 +91,6 @@ stand:
     r_wrist_roll: 0.5}
   standup_s: 2.0
   damping_kd: 5.0
-imu:
-  body: base
-  pos: [-0.0648, 0.0, -0.0596]
-  rpy: [3.141592653589793, 0.0, 0.0]
 lidar:
   body: head_pitch
   pos: [0.08, 0.0, 0.1]

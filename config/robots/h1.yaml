@@ -72,10 +72,6 @@ stand:
     right_elbow_joint: 1.5}
   standup_s: 2.0
   damping_kd: 8.0
-imu:
-  body: torso_link
-  pos: [-0.0445, -0.0189, 0.2776]
-  rpy: [0.0, 0.0, 0.0]
 lidar:
   body: torso_link
   pos: [0.05, 0.0, 0.68]

@@ -1,4 +1,5 @@
 """`pimd` bad input: exit code 2 and one line naming the problem, before anything starts."""
+import json
 import subprocess
 import sys
 import warnings
@@ -50,6 +51,13 @@ def test_not_a_policy_file(tmp_path, capsys):
     junk.write_bytes(b"not a model")
     code, err = _run(["--robot", "h1", "--emulate", "--policy", str(junk)], capsys)
     assert code == 2 and len(err) == 1 and "junk.onnx: not a loadable ONNX model" in err[0]
+    import torch
+
+    checkpoint = tmp_path / "model_last.pt"  # a training checkpoint: torch said "file is corrupted"
+    torch.save({"model_state_dict": {"w": torch.zeros(2)}}, checkpoint)
+    code, err = _run(["--robot", "h1", "--emulate", "--policy", str(checkpoint)], capsys)
+    assert code == 2 and len(err) == 1 and "model_last.pt: a torch checkpoint (torch.save), not an exported policy: " \
+        "turn it into one with pimd-export" in err[0], err
 
 
 def _widened_onnx(src, dst, extra: int) -> None:
@@ -132,6 +140,11 @@ def test_main_job_runs_as_a_process():
     (["--duration", "inf"], "--duration must be positive and finite, got inf"),
     (["--sequence", "stand@nan"], "--sequence: bad time 'nan' in step 'stand@nan'"),
     (["--sequence", "walk@-1"], "--sequence: bad time '-1' in step 'walk@-1'"),
+    (["--sequence", "stand@0.5,walk@25"], "--sequence: step 'walk@25' comes at or after the run's end (--duration 20)"),
+    (["--transport", "can"], "--transport can is for a robot (or pimd-emulate's wire face)"),
+    (["--du", "5"], "unrecognized arguments: --du 5"),  # abbreviations are refused: --v must not mean --vx
+    (["--policy", "."], ".: is a folder, not a policy file (.onnx or .pt)"),
+    (["--record", __file__], f"--record {__file__}: is a file; give a folder"),
 ])
 def test_bad_commands_are_refused_before_the_robot_moves(flags, says, capsys):
     """A NaN command walked the emulated GR-1 into a nan_observation trip and a collapse in damping;
@@ -139,6 +152,15 @@ def test_bad_commands_are_refused_before_the_robot_moves(flags, says, capsys):
     flag is refused."""
     code, err = _run(["--robot", "gr1", "--emulate", *flags], capsys)
     assert code == 2 and len(err) == 1 and says in err[0], err
+
+
+def test_robot_only_and_emulation_only_flags_are_not_mixed(tmp_path, capsys):
+    code, err = _run(["--robot", "gr1", "--terrain", "stairs_up"], capsys)
+    assert code == 2 and len(err) == 1 and "--terrain stairs_up is an emulation option (needs --emulate)" in err[0], err
+    endpoints = tmp_path / "gr1.json"
+    endpoints.write_text(json.dumps({"robot": "gr1", "transport": "can"}))
+    code, err = _run(["--robot", "gr1", "--endpoints", str(endpoints), "--transport", "fsa-udp"], capsys)
+    assert code == 2 and len(err) == 1 and "--transport fsa-udp: the endpoints file serves 'can'" in err[0], err
 
 
 def test_command_limits_come_from_the_services_config(tmp_path, capsys):
@@ -152,6 +174,11 @@ def test_command_limits_come_from_the_services_config(tmp_path, capsys):
     (["--duration", "nan"], "pimd-emulate: --duration must be positive and finite, got nan"),
     (["--duration", "-1"], "pimd-emulate: --duration must be positive and finite, got -1.0"),
     (["--transport", "warp"], "pimd-emulate: unknown transport 'warp' for gr1 (known: fsa-udp, can)"),
+    # checked before the wire faces start their threads: a failed write at that point hung the process
+    (["--write-endpoints", "/"], "pimd-emulate: --write-endpoints /: is a folder; give a file path"),
+    (["--write-endpoints", "/nonexistent-dir/gr1.json"],
+     "pimd-emulate: --write-endpoints /nonexistent-dir/gr1.json: folder /nonexistent-dir does not exist"),
+    (["--summary", "/"], "pimd-emulate: --summary /: is a folder; give a file path"),
 ])
 def test_pimd_emulate_refuses_bad_flags_before_serving(flags, says, capsys):
     from pimd.drivers.emulate_cli import main as emulate

@@ -99,7 +99,7 @@ def _set(data, dotted, value):
     ("safety.perception_min_valid", 2.0, "'safety.perception_min_valid': 2.0 is not a number in [0, 1]"),
     ("safety.torque_saturation_ticks", 0, "'safety.torque_saturation_ticks': 0 is not an integer >= 1"),
     ("limits.left_knee_joint.velocity", float("nan"), "'limits.left_knee_joint.velocity': nan is not a finite number > 0"),
-    ("imu.pos", [0.0, float("inf"), 0.0], "'imu.pos': (0.0, inf, 0.0) is not three finite numbers"),
+    ("lidar.pos", [0.0, float("inf"), 0.0], "'lidar.pos': (0.0, inf, 0.0) is not three finite numbers"),
     ("nominal_base_height", 0.0, "'nominal_base_height': 0.0 is not a finite number > 0"),
 ])
 def test_values_without_meaning_name_the_field_and_value(tmp_path, h1_data, field, value, says):

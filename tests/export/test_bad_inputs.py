@@ -172,3 +172,16 @@ def test_a_bad_flag_is_one_line_and_exit_2(argv, says, capsys):
         main(argv)
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and err.startswith("pimd-export: ") and says in err and "\n" not in err
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_export(kit, capsys):
+    (kit.tmp / "afile").write_text("x")
+    for out, says in ((kit.tmp / "missing" / "p", f"-o {kit.tmp / 'missing' / 'p.onnx'}: folder {kit.tmp / 'missing'} does not exist"),
+                      (kit.tmp / "afile" / "p", "afile is a file, not a folder")):
+        refuse(capsys, ["--stand", "--robot", "h1", "-o", out], says)
+
+
+def test_an_output_folder_takes_the_default_name_inside_it(kit, capsys):
+    (kit.tmp / "policies").mkdir()
+    assert main(["--stand", "--robot", "h1", "-o", str(kit.tmp / "policies")]) == 0
+    assert (kit.tmp / "policies" / "h1_stand.onnx").is_file() and (kit.tmp / "policies" / "h1_stand.pt").is_file()

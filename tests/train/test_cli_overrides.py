@@ -49,6 +49,9 @@ def test_resume_may_move_the_run_but_not_change_its_method(capsys, tmp_path):
     assert main(["--resume", ck, "--set", "ppo.clip=0.1", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip()
     assert "'ppo.clip=0.1' with --resume" in err and "device, torch_threads" in err and "\n" not in err
+    assert main(["--resume", ck, "--robot", "h1", "--out", str(tmp_path / "b")]) == 2  # once trained the GR-1 silently
+    err = capsys.readouterr().err.strip()
+    assert f"--robot h1: {ck} is a run of robot 'gr1'; a resumed run keeps its robot" in err and "\n" not in err
     assert main(["--resume", ck, "--set", "device=cpu", "--set", "torch_threads=1", "--iterations", "1",
                  "--out", str(tmp_path / "b"), "--quiet"]) == 0
     r = Runner.resume(tmp_path / "b" / "model_last.pt", tmp_path / "c", log=False)
@@ -91,3 +94,12 @@ def test_flags_out_of_range_are_refused_before_anything_starts(argv, says, capsy
     err = capsys.readouterr().err.strip()
     assert err.startswith("pimd-train: ") and says in err and "\n" not in err
     assert not any(tmp_path.iterdir())
+
+
+def test_an_out_folder_that_cannot_be_made_is_refused(capsys, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    for out, says in ((tmp_path / "afile", "is a file; give a folder"),
+                      (tmp_path / "afile" / "run", "afile is a file, so the folder cannot be made")):
+        assert main(["--robot", "gr1", "--num-envs", "4", "--iterations", "1", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"pimd-train: --out {out}: ") and says in err and "\n" not in err, err
