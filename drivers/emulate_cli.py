@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         if lidar is not None:
             endpoints["lidar"] = lidar.open()
         if args.write_endpoints:
-            write_endpoints(args.write_endpoints, robot.robot, transport, endpoints)
+            write_endpoints(args.write_endpoints, robot.robot, transport, endpoints, robot.variant)
         print(f"pimd-emulate: {robot.robot} over {transport}: {json.dumps(endpoints)}", file=sys.stderr, flush=True)
     except PimdError as e:
         print(f"pimd-emulate: {e}", file=sys.stderr)

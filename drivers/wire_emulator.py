@@ -40,11 +40,12 @@ class WireFace(ABC):
         pass
 
 
-def write_endpoints(path: str | Path, robot: str, transport: str, endpoints: dict) -> None:
-    """Written atomically, so a driver polling for the file never reads half of it."""
+def write_endpoints(path: str | Path, robot: str, transport: str, endpoints: dict, variant: str | None = None) -> None:
+    """Written atomically, so a driver polling for the file never reads half of it. `variant`: the
+    emulated hardware variant (GR-1 T1/T2), which the daemon's config must match."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"robot": robot, "transport": transport, **endpoints}, indent=2))
+    tmp.write_text(json.dumps({"robot": robot, "variant": variant, "transport": transport, **endpoints}, indent=2))
     tmp.replace(path)
 
 

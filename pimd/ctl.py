@@ -57,7 +57,8 @@ def parser() -> OneLineParser:
     t.add_argument("--turn-step", type=float, default=0.2, help="rad/s per key press (default 0.2)")
     m = sub.add_parser("mode", help="request a mode")
     m.add_argument("name", choices=MODE_NAMES)
-    e = sub.add_parser("estop", help="emergency stop: damp every joint (latched until reset)")
+    e = sub.add_parser("estop", help="emergency stop: damp every joint (latched until reset); "
+                                         "exit 0 once the daemon reports mode damp")
     e.add_argument("--reason", default="", help="logged by the daemon")
     sub.add_parser("reset", help="clear a latched safety trip (leaves damp for passive)")
     r = sub.add_parser("record", help="switch recording on or off")
@@ -100,22 +101,25 @@ class Console:
                 pubs[topic] = pub
         pub.put(payload)
 
-    def status(self) -> dict:
+    def status(self, until: Callable[[dict], bool] = lambda st: True, missing: str = "sent no status") -> dict:
+        """The first status the daemon publishes for which `until` holds; Unreachable after the timeout."""
         got: list[dict] = []
         done = threading.Event()
 
         def on_sample(sample: zenoh.Sample) -> None:
             if not done.is_set():
                 try:
-                    got.append(json.loads(sample.payload.to_bytes()))
+                    st = json.loads(sample.payload.to_bytes())
                 except ValueError:
                     return
-                done.set()
+                if isinstance(st, dict) and until(st):
+                    got.append(st)
+                    done.set()
 
         sub = self.session.declare_subscriber(self.keys.state("status"), on_sample)
         try:
             if not done.wait(self.timeout):
-                raise Unreachable(f"pimd for robot '{self.keys.robot}' is alive but sent no status in {self.timeout:g} s")
+                raise Unreachable(f"pimd for robot '{self.keys.robot}' is alive but {missing} in {self.timeout:g} s")
         finally:
             sub.undeclare()
         return got[0]
@@ -283,9 +287,14 @@ def run(args, in_fd: int | None, out: Callable[[str], None]) -> int:
             _show_status(console.status(), args.json)
         elif args.command == "teleop":
             teleop(console, sys.stdin.fileno() if in_fd is None else in_fd, args.rate, args.step, args.turn_step, out)
+        elif args.command == "estop":
+            console.send(EStop(args.reason))
+            # exit 0 means the robot damps: the daemon's own status says so, not only the bus
+            st = console.status(lambda st: st.get("mode") == "damp", "did not report mode damp after the e-stop")
+            out(f"e-stop applied: mode damp ({st.get('latched')})")
         else:
-            cmd = {"mode": lambda: ModeRequest(args.name), "estop": lambda: EStop(args.reason),
-                   "reset": Reset, "record": lambda: Record(args.state == "on")}[args.command]()
+            cmd = {"mode": lambda: ModeRequest(args.name), "reset": Reset,
+                   "record": lambda: Record(args.state == "on")}[args.command]()
             console.send(cmd)
         return 0
     finally:

@@ -43,6 +43,9 @@ def read_endpoints(path: str | Path, robot: RobotConfig) -> dict:
         raise PimdError(f"{path}: endpoints file has no field 'transport'")
     if data.get("robot") != robot.robot:
         raise PimdError(f"{path}: field 'robot': endpoints are for '{data.get('robot')}', not '{robot.robot}'")
+    if "variant" in data and data["variant"] != robot.variant:  # efforts and ankle geometry differ
+        raise PimdError(f"{path}: field 'variant': the emulator serves {robot.robot} {data['variant']}, "
+                        f"this config is {robot.variant} (--variant)")
     return data
 
 

@@ -29,9 +29,41 @@ def _drain(bus, wait_for, n):
 
 
 def test_one_shot_commands_arrive(bus, ctl_args, wait_for):
-    for argv in (["mode", "stand"], ["estop", "--reason", "drill"], ["reset"], ["record", "on"], ["record", "off"]):
+    for argv in (["mode", "stand"], ["reset"], ["record", "on"], ["record", "off"]):
         assert ctl.main(ctl_args("operator", *argv)) == 0, argv
-    assert _drain(bus, wait_for, 5) == [ModeRequest("stand"), EStop("drill"), Reset(), Record(True), Record(False)]
+    assert _drain(bus, wait_for, 4) == [ModeRequest("stand"), Reset(), Record(True), Record(False)]
+
+
+def _daemon_status(bus, done: threading.Event) -> None:
+    """What the daemon publishes at its state rate: mode hold until an e-stop arrives, then damp."""
+    mode = "hold"
+    for _ in range(200):  # bounded: at most 10 s
+        if done.wait(0.05):
+            return
+        if any(isinstance(c, EStop) for c in bus.poll()):
+            mode = "damp"
+        bus.publish_state("status", {"robot": "h1", "mode": mode, "latched": "safety trip 'estop:operator'"
+                                     if mode == "damp" else None})
+
+
+def test_estop_is_done_when_the_daemon_reports_damp(bus, ctl_args, capsys):
+    done = threading.Event()
+    t = threading.Thread(target=_daemon_status, args=(bus, done))
+    t.start()
+    try:
+        assert ctl.main(ctl_args("operator", "estop", "--reason", "drill", timeout=5.0)) == 0
+    finally:
+        done.set()
+        t.join()
+    assert capsys.readouterr().err.strip() == "e-stop applied: mode damp (safety trip 'estop:operator')"
+
+
+def test_an_estop_that_does_not_show_is_exit_1(bus, ctl_args, capsys):
+    """The daemon took the message (the bus queued it) but its status never showed damp."""
+    assert ctl.main(ctl_args("operator", "estop", timeout=0.5)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["pimd-ctl: pimd for robot 'h1' is alive but did not report mode damp after the e-stop in 0.5 s"]
+    assert bus.poll() == [EStop()]
 
 
 def test_a_viewer_is_told_it_may_not_command(bus, ctl_args, capsys):
