@@ -69,8 +69,8 @@ def make_driver(robot: RobotConfig, endpoints: dict | None, transport: str | Non
     if transport not in known:
         raise PimdError(f"unknown transport '{transport}' for {robot.robot} (known: {', '.join(known)})")
     module, factory = known[transport].split(":")
-    # the 'lidar' object is the perception process's (lidar_endpoints), not the driver's
-    own = None if endpoints is None else {k: v for k, v in endpoints.items() if k != "lidar"}
+    # the 'lidar' object is the perception process's (lidar_endpoints), 'variant' read_endpoints' check
+    own = None if endpoints is None else {k: v for k, v in endpoints.items() if k not in ("lidar", "variant")}
     return getattr(importlib.import_module(module), factory)(robot, own)
 
 
