@@ -78,7 +78,7 @@ class ControlLoop:
         self._hw_shape = (len(hw),)
         self._action_shape = (len(c.joint_names),)
         self._heights_shape = (c.heights.size,) if c.heights is not None else None
-        self._failures: dict[str, int] = {}  # unexpected tick errors by type, since the start
+        self._failures: dict[str, int] = {}  # unexpected errors (and failed damping writes) by type, since the start
         self.ticks = 0
         self.times = TickTimes()
         self.last_command: JointCommand | None = None
@@ -275,7 +275,9 @@ class ControlLoop:
         try:
             self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
         except Exception as w:  # the driver's own stop() damps again at the end of the run
-            if n == 1:
+            key = f"write:{type(w).__name__}"
+            if key not in self._failures:
+                self._failures[key] = 1
                 log.error("damping command not sent: %s: %s", type(w).__name__, w)
 
 
