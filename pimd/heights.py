@@ -29,15 +29,13 @@ class HeightSample:
 class HeightEncoder:
     """`HeightGrid.encode` with the same float64 arithmetic in the same order, compiled: this runs
     every control tick. Returns a new float32 array (the policy and the recorder keep it) and sets
-    `finite`."""
+    `finite` (False also for a wrong number of heights: then all NaN)."""
 
     def __init__(self, grid: HeightGrid):
         self.n, self.offset, self.clip, self.scale = grid.size, float(grid.offset), float(grid.clip), float(grid.scale)
         self.finite = True  # the last call's heights (and base z) are all finite
 
     def __call__(self, terrain_z: np.ndarray, base_z: float) -> np.ndarray:
-        if terrain_z.shape != (self.n,):  # the compiled loop would read past its end
-            raise ValueError(f"heights of shape {terrain_z.shape}, the grid has {self.n} points")
         out = np.empty(self.n, dtype=np.float32)
         z = terrain_z if terrain_z.dtype in _HEIGHT_DTYPES else np.asarray(terrain_z, dtype=np.float64)
         self.finite = encode_heights(z, float(base_z), self.offset, self.clip, self.scale, out)

@@ -74,7 +74,7 @@ class ControlLoop:
         self.state_time: float | None = None
         self.gravity = np.array([0.0, 0.0, -1.0])  # the state's projected gravity (scan_state writes it)
         self._scan = [0.0, -1, -1]  # the state's tilt and joints past their limits (scan_state)
-        # the sizes the compiled tick kernels take on trust (they check no bounds)
+        # the sizes the tick's compiled steps refuse to work on otherwise: named when they do
         self._hw_shape = (len(hw),)
         self._action_shape = (len(c.joint_names),)
         self._heights_shape = (c.heights.size,) if c.heights is not None else None
@@ -159,18 +159,14 @@ class ControlLoop:
         """Scan a new state (one compiled pass: finiteness, gravity, tilt, joint limits) and keep it
         if it is usable; else the named checks say which part is not, and the last one stays."""
         sf, imu = self.safety, s.imu
-        if not (s.q.shape == s.dq.shape == self._hw_shape and imu.quat.shape == (4,) and imu.gyro.shape == (3,)):
-            for name, values, shape in (("state_q", s.q, self._hw_shape), ("state_dq", s.dq, self._hw_shape),
-                                        ("imu_quat", imu.quat, (4,)), ("imu_gyro", imu.gyro, (3,))):
-                sf.check_shape(name, values, shape, self.ticks)
-            return
         ok, *scan = scan_state(s.q, s.dq, imu.quat, imu.gyro, sf.q_low, sf.q_high, sf.dq_max, self.gravity)
         if ok:
             self.state, self.state_time, self._scan = s, now, scan
             return
-        ticks = self.ticks
-        for name, values in (("state_q", s.q), ("state_dq", s.dq), ("imu_quat", imu.quat), ("imu_gyro", imu.gyro)):
-            if not sf.check_finite(name, values, ticks):
+        ticks, parts = self.ticks, (("state_q", s.q, self._hw_shape), ("state_dq", s.dq, self._hw_shape),
+                                    ("imu_quat", imu.quat, (4,)), ("imu_gyro", imu.gyro, (3,)))
+        for name, values, shape in parts:
+            if not (sf.check_shape(name, values, shape, ticks) and sf.check_finite(name, values, ticks)):
                 return
         sf.check_unit_quaternion(imu.quat, QUAT_NORM_TOL, ticks)
 
@@ -187,9 +183,6 @@ class ControlLoop:
         heights = None
         if self.heights is not None:
             h = self.heights.sample()
-            if h.z.shape != self._heights_shape:  # a broken height source: no step on it
-                safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
-                return None, 0.0
             heights = self._encode_heights(h.z, h.base_z)
             self.last_heights = heights
             finite = self._encode_heights.finite
@@ -198,17 +191,15 @@ class ControlLoop:
             else:
                 safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
                 if not finite:  # a broken height source: no step on it (a stop, as for stale heights)
-                    obs_ok = safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid")
+                    obs_ok = (safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
+                              and safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid"))
         if mode != Mode.WALK or not obs_ok:
             return None, 0.0
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)
         t_inf = time.perf_counter() - t0
-        if raw.shape != self._action_shape:
-            safety.check_shape("action", raw, self._action_shape, ticks)
-            return None, t_inf
         targets = self.actions.targets(raw, record_into=self.observer.last_action)
-        if targets is None:
+        if targets is None and safety.check_shape("action", raw, self._action_shape, ticks):
             safety.check_finite("action", raw, ticks)
         return targets, t_inf
 

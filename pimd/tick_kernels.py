@@ -65,9 +65,11 @@ def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
     """A state's checks in one pass: (usable, tilt, joint furthest past its position limits,
     joint furthest past its velocity limit), with the projected gravity R^T (0, 0, -1) written
     into `gravity`. Excess: max(q_low - q, q - q_high) and |dq| - dq_max; -1 when no joint is
-    past, the first on ties. Not usable (a value not finite, or the quaternion's norm more than
-    QUAT_NORM_TOL from 1): nothing written, (False, nan, -1, -1). Arrays of the robot's sizes
-    (the loop checks them): nothing here checks bounds."""
+    past, the first on ties. Not usable (an array not of the robot's size, a value not finite, or
+    the quaternion's norm more than QUAT_NORM_TOL from 1): nothing written, (False, nan, -1, -1)."""
+    n = q_low.shape[0]
+    if q.shape[0] != n or dq.shape[0] != n or quat_wxyz.shape[0] != 4 or gyro.shape[0] != 3:
+        return False, np.nan, -1, -1
     if not (_finite(q) and _finite(dq) and _finite(quat_wxyz) and _finite(gyro)):
         return False, np.nan, -1, -1
     w, x, y, z = quat_wxyz[0], quat_wxyz[1], quat_wxyz[2], quat_wxyz[3]
@@ -127,7 +129,11 @@ def push_step(ring, k, window, H, fill, layout, command, gyro, gravity, q_hw, dq
           _T.boolean(_R4, _T.float64, _T.float64, _T.float64, _T.float64, _F4))
 def encode_heights(terrain_z, base_z, offset, clip, scale, out):
     """clip(z - base_z - offset, +-clip) * scale in float64, stored as float32. Returns whether
-    every height is finite (a nan stays nan through the clip)."""
+    every height is finite (a nan stays nan through the clip); False, and NaN written, when
+    there are not as many heights as `out` holds."""
+    if terrain_z.shape[0] != out.shape[0]:
+        out[:] = np.nan
+        return False
     finite = np.isfinite(base_z)
     for i in range(terrain_z.shape[0]):
         finite &= np.isfinite(terrain_z[i])
@@ -144,10 +150,12 @@ def encode_heights(terrain_z, base_z, offset, clip, scale, out):
 @_compile(_T.boolean(_R4, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8),
           _T.boolean(_R8, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8))
 def action_targets(raw, clip, last_action, scale, default, lower, upper, out):
-    """False (nothing written) if an action is not finite. Else the clipped action into
+    """False (nothing written) if there is not one action per target or an action is not finite. Else the clipped action into
     `last_action` (float32) and the joint targets default + scale * clip(a) inside [lower, upper]
     into `out`. The clip runs in float64: rounding is monotone, so storing the float64 clip of a
     float32 value gives the float32 clip against float32 bounds."""
+    if raw.shape[0] != out.shape[0] or last_action.shape[0] != out.shape[0]:
+        return False
     for v in raw:
         if not np.isfinite(v):
             return False
