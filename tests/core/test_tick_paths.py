@@ -19,7 +19,7 @@ from pimd.observation import Observer
 from pimd.robot_config import load_robot_config
 from pimd.safety import Safety
 from pimd.terrain import TERRAIN_NAMES, make_terrain
-from pimd.tick_kernels import scan_state
+from pimd.tick_kernels import action_targets, encode_heights, scan_state
 
 GRID = HeightGrid(nx=12, ny=8, length_x=1.6, length_y=1.0, offset=0.5, scale=5.0, clip=1.0)
 
@@ -264,3 +264,27 @@ def test_base_height_on_the_leg_chains_is_the_full_models(robot_name):
         mujoco.mj_kinematics(full, data)
         low = min(data.geom_xpos[g, 2] - np.abs(data.geom_xmat[g].reshape(3, 3)[2]) @ full.geom_size[g] for g in soles)
         assert bh(q, quat) == pytest.approx(data.qpos[2] - low, abs=1e-12)
+
+
+def test_compiled_steps_refuse_arrays_of_the_wrong_size(h1):
+    """They index without bounds checks: a wrong size must be refused before any element is read
+    or written (a policy output 4 wider once corrupted the heap)."""
+    safety = Safety(h1)
+    n = len(h1.joint_names)
+    gravity = np.full(3, 7.0)
+    for q, dq, quat, gyro in ((np.zeros(n - 3), np.zeros(n), np.array([1.0, 0, 0, 0]), np.zeros(3)),
+                              (np.zeros(n), np.zeros(n + 3), np.array([1.0, 0, 0, 0]), np.zeros(3)),
+                              (np.zeros(n), np.zeros(n), np.array([1.0, 0, 0]), np.zeros(3)),
+                              (np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), np.zeros(4))):
+        assert not scan_state(q, dq, quat, gyro, safety.q_low, safety.q_high, safety.dq_max, gravity)[0]
+    assert np.all(gravity == 7.0)
+    k = 19
+    ones = np.ones(k)
+    for raw, last in ((np.zeros(k + 4), np.zeros(k, np.float32)), (np.zeros(0), np.zeros(k, np.float32)),
+                      (np.zeros(k), np.zeros(k - 1, np.float32))):
+        out = np.full(k, 5.0)
+        assert not action_targets(raw, 1.0, last, ones, ones, -ones, ones, out)
+        assert np.all(out == 5.0)
+    out = np.zeros(96, np.float32)
+    assert not encode_heights(np.zeros(90), 0.0, 0.0, 1.0, 1.0, out)
+    assert np.isnan(out).all()
