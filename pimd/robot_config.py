@@ -240,4 +240,8 @@ def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotCon
         v = cfg.variants[cfg.variant]
         limits = {j: dataclasses.replace(lim, effort=v.effort.get(j, lim.effort)) for j, lim in cfg.limits.items()}
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, file=v.model_file), limits=limits)
+    field_name = f"variants.{cfg.variant}.model_file" if cfg.variant is not None else "model.file"
+    if not cfg.model_path.is_file():
+        raise ConfigError(f"{path}: field '{field_name}': no model file at {cfg.model_path} (a relative path is taken "
+                          f"under the bundled {models_dir()}; give your own model as an absolute path)")
     return dataclasses.replace(cfg, source=str(path))

@@ -107,3 +107,12 @@ def test_values_without_meaning_name_the_field_and_value(tmp_path, h1_data, fiel
     with pytest.raises(ConfigError) as e:
         load_robot_config(_write(tmp_path, h1_data))
     assert str(e.value).startswith(str(tmp_path / "robot.yaml")) and says in str(e.value), str(e.value)
+
+
+def test_a_model_file_that_is_not_there_names_the_field(tmp_path, h1_data):
+    """A copied YAML with a relative model.file looks under the bundled models, not beside the YAML."""
+    h1_data["model"]["file"] = "my_h1.xml"
+    with pytest.raises(ConfigError) as e:
+        load_robot_config(_write(tmp_path, h1_data))
+    assert str(e.value).startswith(f"{tmp_path / 'robot.yaml'}: field 'model.file': no model file at ")
+    assert "my_h1.xml (a relative path is taken under the bundled" in str(e.value)
