@@ -69,11 +69,21 @@ def main(argv: list[str] | None = None) -> int:
         make_emulator = getattr(face, "make_emulator", None)
         emulator = make_emulator(terrain) if make_emulator is not None else Emulator(robot, terrain)
         endpoints = face.open()
-        lidar = LidarFace(robot, emulator) if with_lidar else None
-        if lidar is not None:
-            endpoints["lidar"] = lidar.open()
-        if args.write_endpoints:
-            write_endpoints(args.write_endpoints, robot.robot, transport, endpoints, robot.variant)
+        lidar = None
+        try:  # the faces run threads of their own: anything failing from here closes them, or the process hangs
+            lidar = LidarFace(robot, emulator) if with_lidar else None
+            if lidar is not None:
+                endpoints["lidar"] = lidar.open()
+            if args.write_endpoints:
+                try:
+                    write_endpoints(args.write_endpoints, robot.robot, transport, endpoints, robot.variant)
+                except OSError as e:  # checked writable above; the disk may still refuse
+                    raise PimdError(f"--write-endpoints {args.write_endpoints}: {e.strerror or e}") from None
+        except BaseException:
+            face.close()
+            if lidar is not None:
+                lidar.close()
+            raise
         print(f"pimd-emulate: {robot.robot} over {transport}: {json.dumps(endpoints)}", file=sys.stderr, flush=True)
     except PimdError as e:
         print(f"pimd-emulate: {e}", file=sys.stderr)

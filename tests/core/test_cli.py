@@ -189,3 +189,25 @@ def test_pimd_emulate_refuses_bad_flags_before_serving(flags, says, capsys):
     assert emulate(["--robot", "gr1", *flags]) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert err == [says]
+
+
+@pytest.mark.timeout(60)
+def test_pimd_emulate_closes_its_servers_when_it_cannot_start(tmp_path, monkeypatch, capsys):
+    """A failure after the wire face opened (here: the disk refuses the endpoints file) once left
+    its threads running after the traceback: the process never exited."""
+    import threading
+
+    import pimd.drivers.wire_emulator as wire
+    from pimd.drivers.emulate_cli import main as emulate
+
+    def refuse(*_args, **_kw):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(wire, "write_endpoints", refuse)
+    before = set(threading.enumerate())
+    out = tmp_path / "h1.json"
+    assert emulate(["--robot", "h1", "--lidar", "off", "--write-endpoints", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert err == [f"pimd-emulate: --write-endpoints {out}: No space left on device"]
+    left = [t for t in set(threading.enumerate()) - before if t.is_alive() and not t.daemon]
+    assert left == [], left
