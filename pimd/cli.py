@@ -23,8 +23,8 @@ def parser() -> OneLineParser:
     p.add_argument("--endpoints", metavar="FILE", help="connection settings written by pimd-emulate --write-endpoints")
     p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
     p.add_argument("--sequence", help="scripted requests, e.g. stand@0.5,walk@6,damp@20 (seconds from start)")
-    p.add_argument("--terrain", help="emulated terrain (flat, the default; stairs_up, stairs_down, platform, gap, slope, "
-                                     "mixed)")
+    p.add_argument("--terrain", help="emulated terrain (flat, the default; stairs_up, stairs_down, platform, gap, "
+                                     "slope, mixed)")
     p.add_argument("--duration", type=float,
                    help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
@@ -86,8 +86,8 @@ def services_config(path: str | None, record_dir: str | None):
 
     cfg = load_services_config(path) if path else ServicesConfig()
     if record_dir:
-        cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True,
-                                                                     directory=str(output_folder(record_dir, "--record"))))
+        folder = str(output_folder(record_dir, "--record"))
+        cfg = dataclasses.replace(cfg, recording=dataclasses.replace(cfg.recording, enabled=True, directory=folder))
     elif cfg.recording.enabled:
         output_folder(cfg.recording.directory, f"{path}: field 'recording.directory':")
     return cfg

@@ -118,7 +118,8 @@ class ActionMap:
 
     def targets(self, raw_action: np.ndarray, record_into: np.ndarray | None = None) -> np.ndarray | None:
         """Targets in policy order (a buffer the next call overwrites), None if an action is not
-        finite or there is not one per joint. The clipped action goes into `record_into` (the observer's last action)."""
+        finite or there is not one per joint. The clipped action goes into `record_into` (the
+        observer's last action)."""
         into = self._unrecorded if record_into is None else record_into
         if not action_targets(raw_action, self.clip, into, self.scale, self.default, self.lower, self.upper, self._out):
             return None

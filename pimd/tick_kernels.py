@@ -150,10 +150,10 @@ def encode_heights(terrain_z, base_z, offset, clip, scale, out):
 @_compile(_T.boolean(_R4, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8),
           _T.boolean(_R8, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8))
 def action_targets(raw, clip, last_action, scale, default, lower, upper, out):
-    """False (nothing written) if there is not one action per target or an action is not finite. Else the clipped action into
-    `last_action` (float32) and the joint targets default + scale * clip(a) inside [lower, upper]
-    into `out`. The clip runs in float64: rounding is monotone, so storing the float64 clip of a
-    float32 value gives the float32 clip against float32 bounds."""
+    """False (nothing written) if there is not one action per target or an action is not finite.
+    Else the clipped action into `last_action` (float32) and the joint targets default + scale *
+    clip(a) inside [lower, upper] into `out`. The clip runs in float64: rounding is monotone, so
+    storing the float64 clip of a float32 value gives the float32 clip against float32 bounds."""
     if raw.shape[0] != out.shape[0] or last_action.shape[0] != out.shape[0]:
         return False
     for v in raw:

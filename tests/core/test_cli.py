@@ -163,7 +163,8 @@ def test_robot_only_and_emulation_only_flags_are_not_mixed(tmp_path, capsys):
     assert code == 2 and len(err) == 1 and "--transport fsa-udp: the endpoints file serves 'can'" in err[0], err
     endpoints.write_text(json.dumps({"robot": "gr1", "variant": "T2", "transport": "can"}))
     code, err = _run(["--robot", "gr1", "--endpoints", str(endpoints)], capsys)
-    assert code == 2 and len(err) == 1 and "field 'variant': the emulator serves gr1 T2, this config is T1" in err[0], err
+    says = "field 'variant': the emulator serves gr1 T2, this config is T1"
+    assert code == 2 and len(err) == 1 and says in err[0], err
 
 
 def test_command_limits_come_from_the_services_config(tmp_path, capsys):

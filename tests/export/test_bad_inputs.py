@@ -176,7 +176,8 @@ def test_a_bad_flag_is_one_line_and_exit_2(argv, says, capsys):
 
 def test_an_output_that_cannot_be_written_is_refused_before_the_export(kit, capsys):
     (kit.tmp / "afile").write_text("x")
-    for out, says in ((kit.tmp / "missing" / "p", f"-o {kit.tmp / 'missing' / 'p.onnx'}: folder {kit.tmp / 'missing'} does not exist"),
+    missing = kit.tmp / "missing"
+    for out, says in ((missing / "p", f"-o {missing / 'p.onnx'}: folder {missing} does not exist"),
                       (kit.tmp / "afile" / "p", "afile is a file, not a folder")):
         refuse(capsys, ["--stand", "--robot", "h1", "-o", out], says)
 

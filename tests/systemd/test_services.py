@@ -103,8 +103,8 @@ def test_the_emulated_daemon_runs_its_services_as_on_the_robot(tmp_path):
 
     from pimd.emulated_run import run_emulated
 
-    cfg = ServicesConfig(operator=OperatorBusConfig(enabled=True, access_rules="", listen=(f"tcp/127.0.0.1:{_free_port()}",)),
-                         recording=RecorderConfig(enabled=True, directory=str(tmp_path / "rec")))
+    bus = OperatorBusConfig(enabled=True, access_rules="", listen=(f"tcp/127.0.0.1:{_free_port()}",))
+    cfg = ServicesConfig(operator=bus, recording=RecorderConfig(enabled=True, directory=str(tmp_path / "rec")))
     with DaemonServices("h1", cfg, Notifier({})) as services:
         services.bus.receive("estop", b'{"reason": "drill"}')  # queued as the bus's subscriber queues it
         result = run_emulated(load_robot_config("h1"), make_terrain("flat"), load_policy(default_policy("h1")), 1.0,
