@@ -76,15 +76,24 @@ class TorchScriptPolicy(Policy):
             return self.module(*args)[0].numpy()
 
 
-def _not_torchscript(path: Path, e: Exception) -> str:
-    """Why torch.jit.load refused `path`, in the user's terms: torch's own message for a training
-    checkpoint says the file is corrupted."""
+def torch_archive_kind(path: Path) -> str | None:
+    """'torchscript' (a scripted module: it carries code), 'checkpoint' (torch.save) or None (not a
+    torch zip archive): what torch's own load errors do not say plainly."""
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
     except (zipfile.BadZipFile, OSError):
+        return None
+    return "torchscript" if any("/code/" in n for n in names) else "checkpoint"
+
+
+def _not_torchscript(path: Path, e: Exception) -> str:
+    """Why torch.jit.load refused `path`, in the user's terms: torch's own message for a training
+    checkpoint says the file is corrupted."""
+    kind = torch_archive_kind(path)
+    if kind is None:
         return "not a TorchScript module (not even a zip archive)"
-    if not any("/code/" in n for n in names):
+    if kind == "checkpoint":
         return "a torch checkpoint (torch.save), not an exported policy: turn it into one with pimd-export"
     return f"not a loadable TorchScript module: {str(e).splitlines()[0]}"
 

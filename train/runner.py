@@ -20,6 +20,7 @@ from pimd.errors import PimdError
 from pimd.export.checkpoint import make_checkpoint
 from pimd.export.networks import HimEstimator, PimActorCritic, PimDims
 from pimd.robot_config import load_robot_config
+from pimd.runtime import torch_archive_kind
 from pimd.train.config import TrainConfig, with_overrides
 from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
@@ -252,6 +253,9 @@ class Runner:
                 warnings.simplefilter("ignore")
                 ck = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:
+            if torch_archive_kind(path) == "torchscript":
+                raise PimdError(f"{path}: an exported TorchScript policy, not a pimd-train checkpoint: resume from a "
+                                "run's model_*.pt") from None
             raise PimdError(f"{path}: cannot read the checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
         if not isinstance(ck, dict) or TRAIN_STATE_KEY not in ck:
             raise PimdError(f"{path}: has no key '{TRAIN_STATE_KEY}': not a pimd-train checkpoint, cannot resume")

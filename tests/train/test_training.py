@@ -67,6 +67,13 @@ def test_curriculum_run_and_cli(tmp_path, capsys):
     assert "samples/s" in out and "est loss" in out and "wrote" in out
     assert main(["--resume", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "x")]) == 2
     assert "missing.pt" in capsys.readouterr().err
+    from pimd.robot_config import configs_dir
+
+    policy = configs_dir() / "policies" / "h1_stand.pt"  # an exported policy, not a run: say so, in one line
+    assert main(["--resume", str(policy), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"pimd-train: {policy}: an exported TorchScript policy, not a pimd-train checkpoint: resume from " \
+        "a run's model_*.pt"
 
 
 def test_every_tensor_of_an_iteration_is_made_on_the_training_device(tmp_path):
