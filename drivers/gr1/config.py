@@ -117,8 +117,10 @@ class FsaTransportConfig:
         if len(set(loopback.values())) > 1:  # e.g. an endpoints file naming only some actuators
             local = next(j for j, v in loopback.items() if v)
             remote = next(j for j, v in loopback.items() if not v)
+            n_local = sum(loopback.values())
             raise _fail(where, path, "actuators", f"mixes loopback ({local}: {self.actuators[local].ip}) and "
-                        f"robot addresses ({remote}: {self.actuators[remote].ip}): all must be one or the other")
+                        f"robot addresses ({remote}: {self.actuators[remote].ip}); {n_local} of {len(loopback)} on "
+                        "loopback: all must be one or the other (an endpoints file names every actuator)")
 
 
 # -- MIT-mode CAN ----------------------------------------------------------------------------
