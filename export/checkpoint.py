@@ -9,7 +9,6 @@ from __future__ import annotations
 import pickletools
 import re
 import warnings
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from torch import Tensor
 
 from pimd.contract import TORCHSCRIPT_CONTRACT_FILE, PolicyContract
 from pimd.errors import PimdError
+from pimd.runtime import torch_archive_kind
 
 CONTRACT_KEY = "contract"
 _SCAN_LIMIT = 64 << 20  # bytes of a raw pickle scanned for code calls when torch refuses it
@@ -59,9 +59,9 @@ def read_source(path: str | Path) -> Source:
     if not path.is_file():
         raise CheckpointError(f"{path}: not a file")
     if path.suffix == ".onnx":
-        raise CheckpointError(f"{path}: an ONNX model; pimd-export reads checkpoints and TorchScript modules "
+        raise CheckpointError(f"{path}: a .onnx file; pimd-export reads checkpoints and TorchScript modules "
                               f"(--inspect shows an ONNX artifact)")
-    if zipfile.is_zipfile(path) and _is_torchscript(path):
+    if torch_archive_kind(path) == "torchscript":
         return _read_torchscript(path)
     try:
         with warnings.catch_warnings():
@@ -70,11 +70,6 @@ def read_source(path: str | Path) -> Source:
     except Exception as e:
         raise _load_failure(path, e) from None
     return _read_checkpoint(path, obj)
-
-
-def _is_torchscript(path: Path) -> bool:
-    with zipfile.ZipFile(path) as z:
-        return any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in z.namelist())
 
 
 def _load_failure(path: Path, err: Exception) -> CheckpointError:

@@ -77,14 +77,14 @@ class TorchScriptPolicy(Policy):
 
 
 def torch_archive_kind(path: Path) -> str | None:
-    """'torchscript' (a scripted module: it carries code), 'checkpoint' (torch.save) or None (not a
-    torch zip archive): what torch's own load errors do not say plainly."""
+    """'torchscript' (a scripted module: its archive has constants.pkl), 'checkpoint' (torch.save)
+    or None (not a zip archive): what torch's own load errors do not say plainly."""
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
     except (zipfile.BadZipFile, OSError):
         return None
-    return "torchscript" if any("/code/" in n for n in names) else "checkpoint"
+    return "torchscript" if any(n == "constants.pkl" or n.endswith("/constants.pkl") for n in names) else "checkpoint"
 
 
 def _not_torchscript(path: Path, e: Exception) -> str:

@@ -39,7 +39,7 @@ def test_not_a_file_and_not_a_torch_file(kit, capsys):
     refuse(capsys, [kit.save("list.pt", [torch.zeros(2)])], "list.pt: holds a list, expected a dict with key 'model_state_dict'")
     model = kit.tmp / "policy.onnx"
     model.write_bytes(b"\x08\x07")
-    refuse(capsys, [model, "--robot", "h1"], "policy.onnx: an ONNX model")
+    refuse(capsys, [model, "--robot", "h1"], "policy.onnx: a .onnx file; pimd-export reads checkpoints")
     refuse(capsys, ["--inspect", model], "policy.onnx: not a loadable ONNX model")
 
 
