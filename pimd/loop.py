@@ -19,7 +19,7 @@ from pimd.observation import ActionMap, JointMap, Observer
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.safety import FAULT_WARN_EVERY_TICKS, Reaction, Safety
-from pimd.tick_kernels import QUAT_NORM_TOL, scan_state
+from pimd.tick_kernels import scan_state
 
 log = logging.getLogger("pimd.loop")
 
@@ -168,7 +168,7 @@ class ControlLoop:
         for name, values, shape in parts:
             if not (sf.check_shape(name, values, shape, ticks) and sf.check_finite(name, values, ticks)):
                 return
-        sf.check_unit_quaternion(imu.quat, QUAT_NORM_TOL, ticks)
+        sf.check_unit_quaternion(imu.quat, ticks)
 
     def _policy_step(self, s: RobotState) -> tuple[np.ndarray | None, float]:
         """Observe in hold and walk (so the history is warm and checked before walking starts);

@@ -10,7 +10,7 @@ import numpy as np
 
 from pimd.drivers.base import Fault, JointCommand
 from pimd.robot_config import RobotConfig
-from pimd.tick_kernels import torque_streaks
+from pimd.tick_kernels import QUAT_NORM_TOL, torque_streaks
 
 log = logging.getLogger("pimd.safety")
 
@@ -88,10 +88,11 @@ class Safety:
         self.trip(f"malformed_{name}", float(np.size(values)), float(np.prod(shape)), self.reaction_of(monitor), tick)
         return False
 
-    def check_unit_quaternion(self, quat: np.ndarray, tol: float, tick: int) -> None:
-        """The base orientation's norm within `tol` of 1: a zero quaternion reads as upright."""
+    def check_unit_quaternion(self, quat: np.ndarray, tick: int) -> None:
+        """The base orientation's norm within QUAT_NORM_TOL of 1 (scan_state's test): a zero quaternion
+        reads as upright."""
         norm = float(np.linalg.norm(quat))
-        if not abs(norm - 1.0) <= tol:
+        if not abs(norm - 1.0) <= QUAT_NORM_TOL:
             self.trip("malformed_imu_quat_norm", norm, 1.0, self.reaction_of("malformed"), tick)
 
     def check_tilt(self, tilt_rad: float, tick: int) -> None:
