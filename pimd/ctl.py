@@ -247,7 +247,8 @@ def teleop(console: Console, in_fd: int, rate_hz: float, step: float, turn_step:
                 if not ready:
                     continue
                 data = os.read(in_fd, 64).decode(errors="replace")
-                if not data:  # end of input
+                if not data:  # end of input: a pipe that closed, or no terminal (stdin /dev/null)
+                    show("teleop: end of input, velocity zeroed")
                     return
                 for k in decode_keys(data):
                     what = state.key(k)

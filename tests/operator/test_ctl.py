@@ -124,7 +124,7 @@ def test_teleop_from_injected_keys(bus, ctl_args, wait_for):
     assert bus.heartbeat_age() is None, "teleop ended without telling the daemon"
 
 
-def test_teleop_estop_key_sends_an_estop(bus, ctl_args, wait_for):
+def test_teleop_estop_key_sends_an_estop(bus, ctl_args, wait_for, capsys):
     r, w = os.pipe()
     os.write(w, b"w!")
     os.close(w)  # end of input ends teleop
@@ -132,6 +132,7 @@ def test_teleop_estop_key_sends_an_estop(bus, ctl_args, wait_for):
         assert ctl.main(ctl_args("operator", "teleop"), in_fd=r) == 0
     finally:
         os.close(r)
+    assert capsys.readouterr().err.splitlines()[-1] == "teleop: end of input, velocity zeroed"
     assert wait_for(lambda: bus.stats().get("accepted", 0) >= 4)
     assert EStop("pimd-ctl teleop") in bus.poll()
 
