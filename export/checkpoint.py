@@ -73,6 +73,8 @@ def read_source(path: str | Path) -> Source:
 
 
 def _load_failure(path: Path, err: Exception) -> CheckpointError:
+    if isinstance(err, OSError):
+        return CheckpointError(f"{path}: not readable: {err.strerror or err}")
     text = str(err)
     calls = list(dict.fromkeys(re.findall(r"GLOBAL ([\w.]+)", text) or _raw_pickle_calls(path)))
     if calls:

@@ -10,16 +10,16 @@ import yaml
 
 from pimd.contract import PolicyContract
 from pimd.errors import ConfigError, ContractError
+from pimd.input_files import read_text
 from pimd.robot_config import RobotConfig
 from pimd.typed_config import from_dict, to_dict
 
 
 def read_contract_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: contract file not found")
+    text = read_text(path, "contract file")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {str(e).splitlines()[0]}") from None
     if not isinstance(data, dict):

@@ -14,6 +14,7 @@ from pathlib import Path
 import yaml
 
 from pimd.errors import ConfigError
+from pimd.input_files import read_text
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.recorder import Recorder, RecorderConfig, metadata_of
@@ -32,10 +33,9 @@ class ServicesConfig:
 
 def load_services_config(path: str | Path) -> ServicesConfig:
     path = Path(path)
+    text = read_text(path, "services config")
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: services config not readable: {e.strerror}") from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         raise ConfigError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark else ''}") from None

@@ -9,6 +9,7 @@ from pathlib import Path
 from pimd.clock import RealtimeClock
 from pimd.drivers.base import Driver
 from pimd.errors import PimdError
+from pimd.input_files import read_text
 from pimd.loop import ControlLoop
 from pimd.perception.mid360 import Mid360Config
 from pimd.perception.pipeline import PerceptionPipeline
@@ -29,13 +30,10 @@ def read_endpoints(path: str | Path, robot: RobotConfig) -> dict:
     path = Path(path)
     if path.is_dir():
         raise PimdError(f"{path}: is a folder, not an endpoints file (pimd-emulate --write-endpoints FILE writes one)")
+    text = read_text(path, "endpoints file", PimdError)
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PimdError(f"{path}: endpoints file not found") from None
-    except OSError as e:
-        raise PimdError(f"{path}: endpoints file not readable: {e.strerror}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
         raise PimdError(f"{path}: endpoints file is not valid JSON: {e}") from None
     if not isinstance(data, dict):
         raise PimdError(f"{path}: endpoints file holds a JSON {type(data).__name__}, expected an object")

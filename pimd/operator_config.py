@@ -12,6 +12,7 @@ from typing import Any
 import zenoh
 
 from pimd.errors import ConfigError
+from pimd.input_files import read_text
 from pimd.operator_commands import VelocityLimits
 from pimd.robot_config import configs_dir
 from pimd.typed_config import check_fields
@@ -146,10 +147,7 @@ def load_access_rules(access_rules: str, operators: tuple[str, ...], *, username
     """The `access_control` block of a json5 rules file, with the identities of subject
     'operator' (if the file has one) replaced by `operators`."""
     path = rules_path(access_rules)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise ConfigError(f"{path}: access rules not readable: {e.strerror}") from None
+    text = read_text(path, "access rules file")
     try:
         acl = json.loads(zenoh.Config.from_json5(text).get_json("access_control"))
     except (zenoh.ZError, ValueError) as e:  # zenoh parses json5 and checks the ACL's shape
@@ -168,10 +166,7 @@ def load_access_rules(access_rules: str, operators: tuple[str, ...], *, username
 
 
 def _read_secret(path: str, what: str) -> str:
-    try:
-        return Path(path).read_text().strip()
-    except OSError as e:
-        raise ConfigError(f"{path}: {what} not readable: {e.strerror}") from None
+    return read_text(path, what).strip()
 
 
 def _insert(conf: zenoh.Config, values: dict[str, Any]) -> zenoh.Config:

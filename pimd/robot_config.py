@@ -11,6 +11,7 @@ from typing import Any, Literal
 import yaml
 
 from pimd.errors import ConfigError
+from pimd.input_files import read_text
 from pimd.typed_config import check_fields, from_dict
 
 ROBOTS = ("h1", "gr1")
@@ -225,8 +226,9 @@ def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotCon
         raise ConfigError(f"unknown robot '{robot}' (known: {', '.join(ROBOTS)}, or a path to a .yaml config)")
     if not path.is_file():
         raise ConfigError(f"{path}: robot config not found")
+    text = read_text(path, "robot config")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark else ""

@@ -5,12 +5,14 @@ several logs are drawn over each other, against iterations, wall time, CPU time 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import sys
 from pathlib import Path
 
 from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
+from pimd.input_files import read_text
 
 X_AXES = {"iteration": "iteration", "wall_s": "wall time (s)", "cpu_s": "CPU time (s, all threads)", "samples": "samples"}
 PANELS = (("mean_reward", "mean episode reward"), ("mean_episode_length", "mean episode length (steps)"),
@@ -18,10 +20,7 @@ PANELS = (("mean_reward", "mean episode reward"), ("mean_episode_length", "mean 
 
 
 def read_log(path: Path) -> dict[str, list[float]]:
-    if not path.is_file():
-        raise PimdError(f"{path}: log not found")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(csv.DictReader(io.StringIO(read_text(path, "log", PimdError), newline="")))
     if not rows or "iteration" not in rows[0]:
         raise PimdError(f"{path}: not a pimd-train log (no 'iteration' column)")
     return {k: [float(r[k]) if r[k] not in ("", None) else math.nan for r in rows] for k in rows[0]}

@@ -92,7 +92,7 @@ def test_services_file(tmp_path):
     p.write_text("operator: {enabled: true}\n")
     with pytest.raises(ConfigError, match=r"field 'operator.access_rules': the rules identify operators"):
         load_services_config(p)
-    with pytest.raises(ConfigError, match="not readable"):
+    with pytest.raises(ConfigError, match="missing.yaml: services config not found"):
         load_services_config(tmp_path / "missing.yaml")
 
 
