@@ -134,6 +134,11 @@ def load_policy(path: str | Path, backend: str | None = None, threads: int = 1) 
         raise ContractError(f"{path}: is a folder, not a policy file (.onnx or .pt)")
     if not path.is_file():
         raise ContractError(f"{path}: policy file not found")
+    try:  # the runtimes' own errors for an unreadable file blame its format
+        with open(path, "rb") as f:
+            f.read(1)
+    except OSError as e:
+        raise ContractError(f"{path}: policy file not readable: {e.strerror or e}") from None
     backend = backend or ("torchscript" if path.suffix == ".pt" else "onnx")
     if backend == "onnx":
         policy: Policy = OnnxPolicy(path, threads)

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from pimd import cli
+from pimd.export import cli as export_cli
 from pimd.errors import ConfigError
 from pimd.input_files import read_text
 from pimd.train import plot
@@ -48,6 +49,13 @@ def test_clis_refuse_an_unreadable_or_binary_file_with_exit_2(tmp_path, unreadab
             (cli.main, ["--robot", "gr1", "--emulate", "--duration", "1", "--services", str(unreadable)],
              "services config not readable"),
             (plot.main, [str(binary)], "log is not UTF-8 text")]
+    for suffix in (".onnx", ".pt"):
+        policy = unreadable.with_suffix(suffix)
+        policy.symlink_to("/proc/self/mem")
+        runs.append((cli.main, ["--robot", "gr1", "--emulate", "--duration", "1", "--policy", str(policy)],
+                     f"bad{suffix}: policy file not readable: Input/output error"))
+    runs.append((export_cli.main, [str(unreadable.with_suffix(".pt")), "-o", str(tmp_path / "out")],
+                 "bad.pt: not readable: Input/output error"))
     for main, argv, msg in runs:
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
