@@ -172,9 +172,11 @@ def build_train_world(robot: RobotConfig, terrain: TerrainWorld, contract: Polic
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         a.forcerange = [-eff, eff]
-    for j in names:
-        spec.add_sensor(name=f"{j}_torque", type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
-                        objtype=mujoco.mjtObj.mjOBJ_ACTUATOR, objname=by_joint[j].name)
+    # in the model's actuator order, which SensorLayout.torque promises (the config's joint order is another:
+    # H1's differs)
+    for a in spec.actuators:
+        spec.add_sensor(name=f"{a.target}_torque", type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
+                        objtype=mujoco.mjtObj.mjOBJ_ACTUATOR, objname=a.name)
     _add_foot_sensors(spec, robot.model.foot_bodies)
     try:
         m = spec.compile()
