@@ -282,24 +282,28 @@ class TrainEnv:
         kin = self._kinematics()
         rs = self._reward_state(kin, q_target)
         reward, parts = R.compute(rs, self.rparams, self.cfg.reward_weights)
+        qpos, qvel = self.backend.qpos(), self.backend.qvel()
+        bad = ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1) | (np.abs(qvel).max(1) > 100.0)
+        if bad.any():  # a blown-up env's step earns 0: one NaN reward would turn the whole batch's advantages NaN
+            reward = np.where(bad, 0.0, reward)
+            parts = {k: np.where(bad, 0.0, v) for k, v in parts.items()}
         if self.cfg.only_positive_rewards:
             reward = np.maximum(reward, 0.0)
         self.episode_return += reward
         for k, v in parts.items():
             self.episode_terms[k] += v
-        qpos, qvel = self.backend.qpos(), self.backend.qvel()
         ground = w.terrain.heightmap.height(qpos[:, 0], qpos[:, 1])
         tilt = kin["gravity"][:, 2] > -np.cos(w.robot.safety.max_tilt_rad)
         low = qpos[:, 2] - ground < w.robot.safety.base_height_min
-        bad = ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1) | (np.abs(qvel).max(1) > 100.0)
         timeout = self.episode_len >= self.max_len
         done = tilt | low | bad | timeout
         timeout &= ~(tilt | low | bad)
         self.dq_prev[:] = kin["dq"]
         self.contact_prev[:] = rs.contact
-        next_vel = kin["lin_vel"].copy()
+        next_vel = np.where(bad[:, None], 0.0, kin["lin_vel"])  # and no NaN estimator target
         clean = self._one_step(kin, noise=False)
         next_target = np.concatenate([clean[:, 3:], next_vel * LIN_VEL_SCALE], axis=1).astype(np.float32)
+        next_target[bad] = 0.0
         # schedules
         self.command_timer -= self.dt
         self._resample_commands(np.flatnonzero(self.command_timer <= 0))

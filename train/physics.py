@@ -52,6 +52,11 @@ class MujocoRollout:
         m = world.model
         self.world, self.num_envs, self.substeps = world, num_envs, substeps
         self.models = [copy.copy(m) for _ in range(num_envs)]
+        for mm in self.models:
+            # an unstable env must reach TrainEnv's non-finite/huge-state termination, not be silently restarted
+            # by MuJoCo at the model's qpos0 (the world origin, zero joint angles) mid-episode. Only here: MuJoCo
+            # Warp refuses the flag (it never resets a world itself)
+            mm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
         self.nthread = max(int(nthread), 0)
         self.datas = [mujoco.MjData(m) for _ in range(max(self.nthread, 1))]
         self.pool = rollout.Rollout(nthread=self.nthread)

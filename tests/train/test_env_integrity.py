@@ -29,6 +29,26 @@ def test_torque_sensors_are_in_actuator_order(robot):
     assert np.abs(d.actuator_force).min() > 0  # every joint pushed: a swap would show
 
 
+@pytest.mark.parametrize("qvel", [np.nan, 1e12])
+def test_a_blown_up_env_ends_and_its_step_is_finite(qvel):
+    """NaN (MuJoCo Warp) or a huge velocity (CPU MuJoCo, which would silently restart it at the
+    model's qpos0): the env is ended, and its reward and estimator targets stay finite."""
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("flat"))
+    env = TrainEnv(w, EnvConfig(num_envs=2, nthread=0), seed=0)
+    env.reset_all()
+    v = env.backend.qvel().copy()
+    v[1, 6:] = qvel
+    env.backend.reset(np.arange(2), env.backend.qpos().copy(), v)
+    st = env.step(np.zeros((2, env.n)))
+    env.close()
+    assert list(st.done) == [False, True] and not st.timeout[1]
+    assert np.isfinite(st.reward).all() and np.isfinite(st.next_vel).all() and np.isfinite(st.next_target).all()
+    assert all(np.isfinite(ret) for ret, _ in env.finished)
+    assert np.isfinite(st.obs.history).all() and np.isfinite(st.obs.critic).all()
+    h = st.obs.history[1].reshape(env.H, env.one_step)  # the new episode's history: its first step, H times
+    assert (h == h[0]).all()
+
+
 def _mirrored_pair(w, terrain, rng):
     """A random state on a stairs tile and its mirror image about the tile's x-z plane."""
     cx, cy = terrain.tile_centre(np.array([1]), np.array([terrain.kinds.index("stairs_up")]))
