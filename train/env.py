@@ -3,7 +3,7 @@ rewards, terminations, resets. Everything is a numpy operation over the batch.
 
 Observations follow the policy contract exactly as the daemon builds them (pimd.observation):
 one step = commands, base angular velocity, projected gravity, q - q_default, dq, last action,
-scaled and clipped; history newest first, filled with the first step after a reset; heights
+scaled and clipped; history in the contract's order, filled with the first step after a reset; heights
 encoded with HeightGrid's offset, clip and scale. Joint targets = default + scale * clip(a),
 inside the soft limits (as the daemon's ActionMap), and inside the action curriculum's range."""
 from __future__ import annotations
@@ -390,8 +390,12 @@ class TrainEnv:
     def _observe(self, kin: dict) -> Obs:
         step = self._one_step(kin, noise=True)
         h = self.history
-        h[:, 1:] = h[:, :-1].copy()
-        h[:, 0] = step
+        if self.contract.history_order == "newest_first":
+            h[:, 1:] = h[:, :-1].copy()
+            h[:, 0] = step
+        else:  # the order the contract (and so the daemon's Observer and the actor's current_obs) reads
+            h[:, :-1] = h[:, 1:].copy()
+            h[:, -1] = step
         if self.fresh.any():
             h[self.fresh] = step[self.fresh][:, None, :]
             self.fresh[:] = False

@@ -49,6 +49,22 @@ def test_a_blown_up_env_ends_and_its_step_is_finite(qvel):
     assert (h == h[0]).all()
 
 
+def test_history_follows_the_contracts_order():
+    robot = load_robot_config("gr1")
+    w = build_train_world(robot, build_terrain_world("flat"))
+    w = dataclasses.replace(w, contract=dataclasses.replace(w.contract, history_order="newest_last"))
+    env = TrainEnv(w, EnvConfig(num_envs=2, nthread=0), seed=0)
+    o0 = env.reset_all().history
+    o1 = env.step(np.full((2, env.n), 0.3)).obs.history
+    kin = env._kinematics()
+    env.close()
+    d, H = env.one_step, env.H
+    newest = o1[:, (H - 1) * d:]
+    assert np.allclose(newest[:, -env.n:], 0.3)  # the step just taken carries its action
+    assert np.array_equal(o1[:, (H - 2) * d:(H - 1) * d], o0[:, (H - 1) * d:])  # the old newest moved back one
+    assert np.allclose(newest, env._one_step(kin, noise=False), atol=0.2)  # only the observation noise apart
+
+
 def _mirrored_pair(w, terrain, rng):
     """A random state on a stairs tile and its mirror image about the tile's x-z plane."""
     cx, cy = terrain.tile_centre(np.array([1]), np.array([terrain.kinds.index("stairs_up")]))
