@@ -222,6 +222,7 @@ class TrainEnv:
         self._resample_commands(idx)
         self.push_timer[idx] = rng.uniform(*rc.push_interval_s, k)
         self.push_left[idx] = 0
+        self.push_force[idx] = 0.0  # else the critic's first look at the new episode shows the old one's push
         for a in (self.actions, self.last_actions, self.last_last_actions, self.dq_prev):
             a[idx] = 0.0
         self.ctrl[idx] = w.default_q

@@ -65,6 +65,17 @@ def test_history_follows_the_contracts_order():
     assert np.allclose(newest, env._one_step(kin, noise=False), atol=0.2)  # only the observation noise apart
 
 
+def test_a_reset_clears_the_push():
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("flat"))
+    env = TrainEnv(w, EnvConfig(num_envs=2, nthread=0), seed=0)
+    env.reset_all()
+    env.push_force[:] = [100.0, 50.0, 0.0]
+    env.push_left[:] = 5
+    env._reset(np.array([1]))
+    env.close()
+    assert np.all(env.push_force[1] == 0) and np.all(env.push_force[0] == [100.0, 50.0, 0.0])
+
+
 def _mirrored_pair(w, terrain, rng):
     """A random state on a stairs tile and its mirror image about the tile's x-z plane."""
     cx, cy = terrain.tile_centre(np.array([1]), np.array([terrain.kinds.index("stairs_up")]))
