@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pimd.errors import ConfigError
 from pimd.train import rewards as R
 from pimd.train.config import EnvConfig
 from pimd.train.mirror import LIN_SIGNS, Mirror
@@ -66,6 +67,11 @@ class TrainEnv:
         self.n = world.n_policy
         self.substeps = c.decimation
         self.dt = c.dt
+        period = world.model.opt.timestep * c.decimation
+        if abs(period - c.dt) > 1e-9:  # else rewards, timers and the contract's dt describe another rate
+            raise ConfigError(f"env.physics_dt {world.model.opt.timestep:g}: {c.decimation} physics steps a control "
+                              f"period make {period:g} s, the policy contract's dt is {c.dt:g} s "
+                              f"(use {c.dt / c.decimation:g})")
         self.rng = np.random.default_rng(seed)
         self.backend = backend or make_backend(world, cfg, self.substeps)
         self.mirror = Mirror.build(world.model, c)

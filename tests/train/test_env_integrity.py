@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from pimd.errors import ConfigError
 from pimd.robot_config import load_robot_config
 from pimd.train import rewards as R
 from pimd.train.config import EnvConfig, HeightNoiseConfig, ObsNoiseConfig, RandomizationConfig
@@ -74,6 +75,13 @@ def test_a_reset_clears_the_push():
     env._reset(np.array([1]))
     env.close()
     assert np.all(env.push_force[1] == 0) and np.all(env.push_force[0] == [100.0, 50.0, 0.0])
+
+
+def test_a_physics_step_that_misses_the_contracts_period_is_refused():
+    """legged_gym's 0.005 s with the contract's decimation 10 would train a 20 Hz policy labelled 50 Hz."""
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("flat"), timestep=0.005)
+    with pytest.raises(ConfigError, match=r"physics_dt 0.005: 10 physics steps .* 0.05 s, .* 0.02 s \(use 0.002\)"):
+        TrainEnv(w, EnvConfig(num_envs=2, nthread=0))
 
 
 def _mirrored_pair(w, terrain, rng):
