@@ -83,6 +83,9 @@ class EnvConfig:
     terrain_levels: int = 10
     init_level_max: int = 2
     episode_s: float = 20.0
+    # the first episodes time out after a random share of episode_s (HIMLoco's init_at_random_ep_len), so that
+    # time-outs and command changes do not hit the whole batch in one iteration
+    random_initial_episode_len: bool = True
     physics_dt: float = 0.002
     physics: Literal["mujoco", "warp"] = "mujoco"  # CPU MuJoCo's rollout, or MuJoCo Warp (a GPU; '.[warp]')
     nthread: int = 2  # mujoco's threads

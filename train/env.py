@@ -144,6 +144,7 @@ class TrainEnv:
         self.dq_prev = f((N, n))
         self.contact_prev = np.zeros((N, 2), dtype=bool)
         self.episode_len = np.zeros(N, dtype=np.int64)
+        self.episode_limit = np.full(N, self.max_len, dtype=np.int64)  # the time-out, in steps
         self.episode_return = f(N)
         self.episode_terms: dict[str, np.ndarray] = {k: f(N) for k, w in self.cfg.reward_weights.items() if w != 0.0}
         self.history = np.zeros((N, self.H, self.one_step), dtype=np.float32)
@@ -166,7 +167,7 @@ class TrainEnv:
 
     # --- state for exact resume ----------------------------------------------------------------
     _STATE_KEYS = ("commands", "command_timer", "actions", "last_actions", "last_last_actions", "ctrl", "dq_prev",
-                   "contact_prev", "episode_len", "episode_return", "history", "fresh", "push_timer", "push_left",
+                   "contact_prev", "episode_len", "episode_limit", "episode_return", "history", "fresh", "push_timer", "push_left",
                    "push_force", "friction", "added_mass", "strength", "delay", "h_z_offset", "h_xy_offset",
                    "h_dilation", "level", "kind", "origin")
 
@@ -179,6 +180,7 @@ class TrainEnv:
         return st
 
     def set_state(self, st: dict) -> None:
+        st = {"episode_limit": self.max_len, **st}  # checkpoints from before the random first time-outs
         for k in self._STATE_KEYS:
             getattr(self, k)[...] = st[k]
         self.backend.set_state(st["physics"])
@@ -194,6 +196,8 @@ class TrainEnv:
         if self.world.terrain.mode == "curriculum":
             self.level[:] = self.rng.integers(0, min(self.cfg.init_level_max, self.world.terrain.levels - 1) + 1, self.N)
         self._reset(idx, curriculum=False)
+        if self.cfg.random_initial_episode_len:  # HIMLoco's init_at_random_ep_len: else every env times out together
+            self.episode_limit[:] = self.rng.integers(1, self.max_len + 1, self.N)
         return self._observe(self._kinematics())
 
     def _reset(self, idx: np.ndarray, curriculum: bool = True) -> None:
@@ -234,6 +238,7 @@ class TrainEnv:
         self.ctrl[idx] = w.default_q
         self.contact_prev[idx] = False
         self.episode_len[idx] = 0
+        self.episode_limit[idx] = self.max_len
         self.episode_return[idx] = 0.0
         for v in self.episode_terms.values():
             v[idx] = 0.0
@@ -302,7 +307,7 @@ class TrainEnv:
         ground = w.terrain.heightmap.height(qpos[:, 0], qpos[:, 1])
         tilt = kin["gravity"][:, 2] > -np.cos(w.robot.safety.max_tilt_rad)
         low = qpos[:, 2] - ground < w.robot.safety.base_height_min
-        timeout = self.episode_len >= self.max_len
+        timeout = self.episode_len >= self.episode_limit
         done = tilt | low | bad | timeout
         timeout &= ~(tilt | low | bad)
         self.dq_prev[:] = kin["dq"]

@@ -166,3 +166,28 @@ def test_height_holes_take_the_mean_of_their_row(p_hole):
             assert np.allclose(z, c.mean(), atol=1e-12)
         elif not kept.all():
             assert np.allclose(z[~kept], c[kept].mean(), atol=1e-12)
+
+
+def test_first_episodes_time_out_at_spread_steps_then_at_the_full_length():
+    """HIMLoco's random initial episode length: the batch's first time-outs are spread, not one iteration."""
+    w = build_train_world(load_robot_config("gr1"), build_terrain_world("flat"))
+    env = TrainEnv(w, EnvConfig(num_envs=8, nthread=0, episode_s=0.2), seed=3)  # 10 steps
+    try:
+        env.reset_all()
+        first = env.episode_limit.copy()
+        assert 1 <= first.min() and first.max() <= env.max_len == 10 and len(set(first)) > 2
+        ended_at = np.zeros(8, dtype=int)
+        hold = np.zeros((8, env.n))
+        for t in range(1, 11):
+            st = env.step(hold)
+            newly = st.done & (ended_at == 0)
+            assert (st.timeout[newly] | (first[newly] > t)).all()
+            ended_at[newly] = t
+        timed_out = ended_at == first  # the ones that did not fall first
+        assert timed_out.sum() > 2 and (env.episode_limit == env.max_len).all()
+    finally:
+        env.close()
+    off = TrainEnv(w, EnvConfig(num_envs=4, nthread=0, random_initial_episode_len=False), seed=3)
+    off.reset_all()
+    assert (off.episode_limit == off.max_len).all()
+    off.close()
