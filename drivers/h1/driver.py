@@ -51,6 +51,7 @@ STATE_SOURCE = "h1:lowstate"
 CMD_SOURCE = "h1:lowcmd"
 
 _ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 class H1TransportError(PimdError):
@@ -360,12 +361,13 @@ class H1Driver(Driver):
         parts = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
         try:
             rows = np.array(parts, dtype=np.float64)
-            ok = rows.shape == (5, n) and bool(np.isfinite(rows).all())
+            # the wire fields are float32: a finite float64 beyond its range would go out as inf
+            ok = rows.shape == (5, n) and bool((np.abs(rows) <= _F32_MAX).all())  # False for NaN too
         except (ValueError, TypeError):  # ragged or not numbers
             ok = False
         if not ok:
             shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
-            self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite numbers of shape ({n},), got shapes {shapes}: sent damping")
+            self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite float32 numbers of shape ({n},), got shapes {shapes}: sent damping")
             with self._lock:
                 self._counts["bad_commands"] += 1
             rows = self._damping_rows

@@ -410,6 +410,21 @@ def test_loopback_bad_command_becomes_damping(robot, driver_for):
     assert d.stats()["bad_commands"] >= 3
 
 
+def test_loopback_command_beyond_float32_becomes_damping(robot, driver_for):
+    """MotorCmd_'s q, dq, tau, kp, kd are f32 on the wire (facts): a float64 that is finite but
+    beyond f32's largest (3.4028235e38, IEEE 754) would reach the motor as inf."""
+    d = driver_for()
+    assert first_state(robot, d) is not None
+    n = len(d.joint_names)
+    cmd = JointCommand(q=np.zeros(n), dq=np.zeros(n), kp=np.full(n, 1e39), kd=np.ones(n), tau_ff=np.full(n, -1e300))
+    cmds = wait_for(robot.commands, step=lambda: d.write(cmd))
+    body = cmds[-1][4:]
+    used = [i for i, name in enumerate(H1_MOTOR_SLOTS) if name]
+    for i in used:  # motor i's tau, kp, kd at body 32 + 36i, 36 + 36i, 40 + 36i; damping is kp 0, kd 8
+        assert struct.unpack_from("<3f", body, 32 + 36 * i) == (0.0, 0.0, 8.0)
+    assert any(f.kind == "bad_command" and f.source == "h1:lowcmd" for f in d.poll_faults())
+
+
 def test_stop_sends_nothing_to_a_robot_never_heard(robot, caplog):
     """The take-over rule holds to the end: another controller may hold the robot."""
     d = H1Driver(H1_MOTOR_SLOTS, robot.config(stop_damping_s=0.1, stop_period_s=0.02))
