@@ -64,6 +64,7 @@ class CanFace(MotorFace):
         self.bus_names = tuple(dict.fromkeys(m.bus for m in motors))
         self._index = {(m.bus, m.id): i for i, m in enumerate(motors)}
         self._ranges = [self.cfg.models[m.model].ranges() for m in motors]
+        self._reply_ranges = [self.cfg.models[m.model].reply_ranges() for m in motors]
         models = [self.cfg.models[m.model] for m in motors]
         self._tau_scale = np.array([mdl.torque_constant if mdl.reply_field == "current" else 1.0 for mdl in models])
         self._sign = np.array([float(m.direction) for m in motors])
@@ -173,7 +174,7 @@ class CanFace(MotorFace):
 
     def _reply(self, i: int) -> bytes:
         m, s = self.motors, float(self._sign[i])
-        return pack_reply(self._ranges[i], self._ids[i], self._position(i), s * float(m.dq[i]),
+        return pack_reply(self._reply_ranges[i], self._ids[i], self._position(i), s * float(m.dq[i]),
                           s * float(m.tau[i]) / float(self._tau_scale[i]))
 
     # -- the emulator's side -------------------------------------------------------------------

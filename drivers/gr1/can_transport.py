@@ -151,9 +151,12 @@ class CanTransport:
         self._index = {(self._bus_of[i], m.id): i for i, m in enumerate(motors)}
         models = [cfg.models[m.model] for m in motors]
         ranges = [mdl.ranges() for mdl in models]
-        # per field (rows: position, velocity, kp, kd, torque) and motor: wire range
+        # per field (rows: position, velocity, kp, kd, torque) and motor: the command's wire range
         self._lo = np.array([[getattr(r, f)[0] for r in ranges] for f in _FIELDS]).reshape(5, n)
         self._hi = np.array([[getattr(r, f)[1] for r in ranges] for f in _FIELDS]).reshape(5, n)
+        # the reply's third field: torque over the torque range, or current over the current range
+        self._reply_lo = np.array([mdl.reply_ranges().torque[0] for mdl in models])
+        self._reply_hi = np.array([mdl.reply_ranges().torque[1] for mdl in models])
         self._tau_scale = np.array([mdl.torque_constant if mdl.reply_field == "current" else 1.0 for mdl in models])
         self._sign = np.array([float(m.direction) for m in motors])
         self._offset = np.array([m.offset for m in motors])
@@ -299,7 +302,8 @@ class CanTransport:
         s = self._sign[i]
         self.q[i] = s * (lo[0] + p * (hi[0] - lo[0]) / ((1 << POSITION_BITS) - 1)) + self._offset[i]
         self.dq[i] = s * (lo[1] + v * (hi[1] - lo[1]) / ((1 << VELOCITY_BITS) - 1))
-        self.tau[i] = s * (lo[4] + t * (hi[4] - lo[4]) / ((1 << TORQUE_BITS) - 1)) * self._tau_scale[i]
+        t_lo, t_hi = self._reply_lo[i], self._reply_hi[i]
+        self.tau[i] = s * (t_lo + t * (t_hi - t_lo) / ((1 << TORQUE_BITS) - 1)) * self._tau_scale[i]
         self._fresh[i] = True
         self._waiting[i] = False
         self.counts["replies"] += 1
@@ -309,7 +313,7 @@ class CanTransport:
                        tau: np.ndarray) -> tuple[list[bytes], np.ndarray]:
         """Every motor's 8-byte command frame (motor space, SI, finite), packed as mit_can's
         pack_command packs them, all at once; and which motors had a value beyond their ranges."""
-        x = np.array((self._sign * (q - self._offset), self._sign * dq, kp, kd, self._sign * tau / self._tau_scale))
+        x = np.array((self._sign * (q - self._offset), self._sign * dq, kp, kd, self._sign * tau))  # t_ff is torque
         clipped = np.clip(x, self._lo, self._hi)
         beyond = (clipped != x).any(axis=0)
         scaled = (clipped - self._lo) * _TOP[:, None] / (self._hi - self._lo)  # float_to_uint's order of operations

@@ -150,7 +150,9 @@ class CanBusConfig:
 
 @dataclass(frozen=True)
 class MitMotorModel:
-    """One motor model's wire ranges; ``reply_field`` says what the reply's 12-bit field holds."""
+    """One motor model's wire ranges; ``reply_field`` says what the reply's 12-bit field holds.
+    The command's feed-forward field is always torque (N*m, over ``torque``); a reply field that
+    holds current spans ``current`` (A) and reads as torque through ``torque_constant``."""
 
     position: tuple[float, float]
     velocity: tuple[float, float]
@@ -159,13 +161,26 @@ class MitMotorModel:
     torque: tuple[float, float]
     reply_field: Literal["torque", "current"] = "torque"
     torque_constant: float = 1.0  # N*m per A, for reply_field current
+    current: tuple[float, float] | None = None  # A: the reply field's range, for reply_field current
 
     def validate(self, where: str, path: str = "") -> None:
         self.ranges().validate(where, path)
         _positive(where, path, self, "torque_constant")
+        if self.reply_field == "current" and self.current is None:
+            raise _fail(where, path, "current", "required with reply_field current: the reply field's range in A")
+        if self.current is not None:
+            lo, hi = self.current
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise _fail(where, path, "current", f"must be (min, max) with min < max, got {self.current!r}")
 
     def ranges(self) -> MitRanges:
+        """The command frame's ranges."""
         return MitRanges(position=self.position, velocity=self.velocity, kp=self.kp, kd=self.kd, torque=self.torque)
+
+    def reply_ranges(self) -> MitRanges:
+        """The reply frame's ranges: its third field over ``current`` when it holds current."""
+        field = self.current if self.reply_field == "current" else self.torque
+        return MitRanges(position=self.position, velocity=self.velocity, kp=self.kp, kd=self.kd, torque=field)
 
 
 @dataclass(frozen=True)
