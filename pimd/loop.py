@@ -263,6 +263,8 @@ class ControlLoop:
             log.error("%s failed again (%d times): %s: %s", what, n, name, e)
         self.safety.trip(f"tick_exception:{name}", 1, 0, self.safety.reaction_of("tick_exception"), self.ticks)
         self.modes.enter(Mode.DAMP, self.clock.now(), f"{what} failed: {name}: {e}")
+        if self.state is None:  # no robot heard yet: a command would take over one that never answered
+            return
         try:
             self.driver.write(JointCommand.damping(len(self.driver.joint_names), self.robot.stand.damping_kd))
         except Exception as w:  # the driver's own stop() damps again at the end of the run

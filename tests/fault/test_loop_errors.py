@@ -3,6 +3,7 @@ even damp, a clock that fails, a stop signal, and requests that come too early. 
 the robot damped (or refused) and a log that says why once, not once per tick."""
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import signal
@@ -107,3 +108,22 @@ def test_stand_is_refused_until_the_robot_has_sent_a_state(robot, standing, stan
     assert loop.request("stand") and loop.modes.mode == Mode.STANDUP
     loop.tick()  # the ramp starts from the measured pose, not the default one
     np.testing.assert_allclose(driver.written.q, loop.state.q, atol=0.05)
+
+
+def test_an_error_before_the_first_state_commands_nothing(robot, standing, stand_policy, caplog):
+    """No robot heard, no command: the damping of an error path must not take over a robot that never answered."""
+    import copy
+
+    emu = copy.deepcopy(standing)
+    driver = FaultyDriver(EmulatedDriver(emu))
+    driver.state_fault = stale  # nothing from the robot yet
+    loop = ControlLoop(robot, driver, stand_policy, LockstepClock(stand_policy.contract.dt, emu.step_tick))
+
+    def after_tick(lp):
+        raise RuntimeError("injected status-line bug")
+
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        asyncio.run(loop.run(5, after_tick))
+    assert driver.written is None
+    assert loop.modes.mode == Mode.DAMP and [t.monitor for t in loop.safety.trips] == ["tick_exception:RuntimeError"]
+    assert any(r.getMessage() == "after-tick work failed" and r.exc_info for r in caplog.records)
