@@ -17,7 +17,9 @@ log = logging.getLogger("pimd.safety")
 # Driver fault kinds after which the robot no longer follows commands: damp at once. Any other
 # kind (one bad packet, one lost reply) is a warning. "stale" is not here: the loop's own
 # state-age check trips on it, and only once a state has arrived (take-over waits for one).
-UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak", "error_code"})  # error_code: an actuator stopped
+# error_code: an actuator stopped; beyond_limits: a joint past its limits that the state cannot show
+# (GR-1's ankles are reported inside their workspace)
+UNCONTROLLED_FAULT_KINDS = frozenset({"bus_error", "timeout_streak", "error_code", "beyond_limits"})
 FAULT_WARN_EVERY_TICKS = 50  # a repeating fault is logged at most this often per source and kind
 
 

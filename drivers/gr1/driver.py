@@ -62,7 +62,7 @@ class Transport(Protocol):
 class GR1Driver(Driver):
     def __init__(self, joint_names: tuple[str, ...], transport: Transport, imu: ImuUdpClient, geometry: AnkleGeometry,
                  faults: FaultLog, *, source: str, reply_timeout_s: float, loss_limit: int, stop_damping_s: float,
-                 damping_kd: float, imu_timeout_s: float = 0.2, imu_tries: int = 3):
+                 damping_kd: float, beyond_limits_rad: float, imu_timeout_s: float = 0.2, imu_tries: int = 3):
         self.joint_names = tuple(joint_names)
         self.transport = transport
         self.imu = imu
@@ -72,6 +72,7 @@ class GR1Driver(Driver):
         self.reply_timeout_s = reply_timeout_s
         self.loss_limit = loss_limit
         self.stop_damping_s = stop_damping_s
+        self.beyond_limits_rad = beyond_limits_rad
         self._sources = [f"{source}:{j}" for j in self.joint_names]
         self._ankle_names = [f"{source}:{side}_ankle" for side in SIDES]
         self._damping = JointCommand.damping(n, damping_kd)
@@ -156,9 +157,14 @@ class GR1Driver(Driver):
         for side in np.flatnonzero(mapped.excess > UNREACHABLE_TOL):
             self.counts["ankle_unreachable"] += 1
             up, low = readings.q[self.space.slots[side]]
-            self.faults.note(self._ankle_names[side], "ankle_unreachable", f"GR-1 {SIDES[side]} ankle: motor angles "
-                             f"({up:.4f}, {low:.4f}) rad are {mapped.excess[side]:.2g} rad outside the mechanism's workspace: "
-                             "nearest pose reported")
+            # the workspace is the joint-limit box and the reported pose is clamped into it, so the loop's joint_limit
+            # monitor cannot see an ankle past its limits: past the same margin, the driver reports it as uncontrolled
+            far = mapped.excess[side] > self.beyond_limits_rad
+            self.faults.note(self._ankle_names[side], "beyond_limits" if far else "ankle_unreachable",
+                             f"GR-1 {SIDES[side]} ankle: motor angles ({up:.4f}, {low:.4f}) rad are "
+                             f"{mapped.excess[side]:.2g} rad outside the mechanism's workspace (the joint-limit box): "
+                             + ("past the joint-limit margin" if far else "nearest pose reported"),
+                             float(mapped.excess[side]))
         return RobotState(stamp=stamp, q=mapped.q, dq=mapped.dq, tau=mapped.tau, imu=self._imu_state, seq=self.ticks)
 
     def _count_losses(self, fresh: np.ndarray, imu_fresh: bool) -> None:
@@ -227,7 +233,8 @@ def make_fsa_driver(robot, endpoints: dict | None = None) -> GR1Driver:
     transport = FsaTransport(robot.joint_names, cfg, faults)
     return GR1Driver(robot.joint_names, transport, imu, _geometry(robot), faults, source="fsa",
                      reply_timeout_s=cfg.reply_timeout_s, loss_limit=cfg.loss_limit, stop_damping_s=cfg.stop_damping_s,
-                     damping_kd=robot.stand.damping_kd, imu_timeout_s=cfg.discovery_timeout_s,
+                     damping_kd=robot.stand.damping_kd, beyond_limits_rad=robot.safety.joint_limit_margin,
+                     imu_timeout_s=cfg.discovery_timeout_s,
                      imu_tries=cfg.discovery_tries)
 
 
@@ -240,6 +247,7 @@ def make_can_driver(robot, endpoints: dict | None = None, bus_factory: BusFactor
     transport = CanTransport(robot.joint_names, cfg, faults, **({"bus_factory": bus_factory} if bus_factory else {}))
     return GR1Driver(robot.joint_names, transport, imu, _geometry(robot), faults, source="can",
                      reply_timeout_s=cfg.reply_timeout_s, loss_limit=cfg.loss_limit, stop_damping_s=cfg.stop_damping_s,
-                     damping_kd=robot.stand.damping_kd, imu_timeout_s=cfg.discovery_timeout_s,
+                     damping_kd=robot.stand.damping_kd, beyond_limits_rad=robot.safety.joint_limit_margin,
+                     imu_timeout_s=cfg.discovery_timeout_s,
                      imu_tries=cfg.discovery_tries)
 

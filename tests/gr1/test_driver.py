@@ -250,6 +250,35 @@ def test_loop_damps_after_consecutive_losses_over_fsa(fsa_face, gr1, policy):
     assert st_["timeouts"] >= 4 + limit and face.pending() == 0
 
 
+@pytest.mark.parametrize("past, kinds, damped", [(0.02, {"ankle_unreachable"}, False), (0.1, {"beyond_limits"}, True)])
+def test_an_ankle_measured_past_its_limits_damps_the_robot(fsa_face, gr1, make_state, policy, past, kinds, damped):
+    """The reported ankle pose is clamped into the joint-limit box, so joint_limit cannot see it: the driver does.
+    Pitch turns both motors alike: both go `past` rad beyond their angles at the upper pitch limit."""
+    face = fsa_face()
+    names = gr1.joint_names
+    s = make_state(gr1, {"l_ankle_pitch": gr1.limits["l_ankle_pitch"].upper})
+    at_limit = face.motors.space.state_to_motors(s.q, s.dq, s.tau)[0]
+    motors = [names.index("l_ankle_pitch"), names.index("l_ankle_roll")]
+    d = make_fsa_driver(gr1, merge(face.endpoints, QUICK))
+
+    def hook(lp):
+        if lp.ticks == 30:
+            with face.motors.lock:
+                q = face.motors.q.copy()
+                q[motors] = at_limit[motors] + past
+                face.motors.q = q
+
+    loop = run_loop(gr1, d, policy, 40, "stand@0.1", hook)
+    totals = d.stats()["fault_totals"]
+    assert kinds <= set(totals) and ({"ankle_unreachable", "beyond_limits"} - kinds).isdisjoint(totals)
+    monitors = [t.monitor for t in loop.safety.trips]
+    if damped:
+        assert monitors == ["driver_beyond_limits:fsa:left_ankle"] and loop.modes.mode == Mode.DAMP
+        assert not loop.last_command.kp.any()
+    else:
+        assert monitors == [] and loop.modes.mode != Mode.DAMP
+
+
 def test_loop_damps_after_consecutive_losses_over_can(gr1, policy, can_motors, imu_thread):
     motors, imu = can_motors(), imu_thread()
     d = make_can_driver(gr1, merge(motors.endpoints(imu=imu.endpoint()), {**QUICK, "reply_timeout_s": 0.02}))
