@@ -134,6 +134,13 @@ class PolicyContract:
                 raise ContractError(f"{where}: contract obs term '{t.name}' has dim {t.dim}, expected {TERM_DIMS[t.name](n)}")
             if len(t.scale) not in (1, t.dim):
                 raise ContractError(f"{where}: contract obs term '{t.name}' has {len(t.scale)} scales for dim {t.dim}")
+        names = [t.name for t in self.obs_terms]
+        twice = sorted({m for m in names if names.count(m) > 1})
+        missing = [m for m in TERM_DIMS if m not in names]
+        if twice or missing:  # the observer (and the trainer) fill each term once, in the contract's order
+            raise ContractError(f"{where}: contract obs_terms must name each of {', '.join(TERM_DIMS)} once: "
+                                + "; ".join(([f"repeated {', '.join(twice)}"] if twice else [])
+                                            + ([f"missing {', '.join(missing)}"] if missing else [])))
         want_inputs = ("obs_history", "heights") if self.heights is not None else ("obs_history",)
         if tuple(self.input_names) != want_inputs:
             raise ContractError(f"{where}: contract input_names {list(self.input_names)} should be {list(want_inputs)}")

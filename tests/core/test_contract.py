@@ -89,6 +89,11 @@ def test_malformed_contract_json(robots):
     (lambda d: d["obs_terms"][0].__setitem__("scale", [float("nan")]), "has a scale that is not finite"),
     (lambda d: d.__setitem__("dt", float("nan")), "history_length/decimation/dt must be positive"),
     (lambda d: d["heights"].__setitem__("nx", 0), "field 'heights.nx': 0 is not an integer >= 1"),
+    # the observer fills each term once: a repeated joint_pos instead of joint_vel was exported, then a KeyError
+    (lambda d: d["obs_terms"].__setitem__(4, dict(d["obs_terms"][3])),
+     "must name each of commands, base_ang_vel, projected_gravity, joint_pos, joint_vel, last_action once: "
+     "repeated joint_pos; missing joint_vel"),
+    (lambda d: d["obs_terms"].pop(0), "missing commands"),
 ])
 def test_gains_and_scales_without_meaning_are_refused(robots, edit, says):
     """These go to the motors and the observation: a policy carrying them must not load."""
