@@ -128,6 +128,10 @@ def export_policy(path: str | Path, out_stem: str | Path | None = None, *, robot
     else:
         kind = "him"  # a TorchScript module without a contract: HIMLoco's blind export
     contract = resolve_contract(src.contract, str(path), kind=kind, robot=cfg, contract_file=contract_file)
+    if src.contract is None and contract_file is None:  # a HIMLoco checkpoint: nothing says how it was trained
+        print(f"note: {path.name} carries no contract: its default pose, gains, action and observation scales, history "
+              f"and height grid are the {contract.robot} robot config's; check them against the training config, or "
+              f"give --contract FILE.yaml")
     module = network_for(src, contract)
     return finish(module, contract, out, checks=checks, seed=seed, robot=cfg,
                   recorded=Path(recorded) if recorded is not None else None,

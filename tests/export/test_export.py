@@ -52,12 +52,15 @@ def test_pimd_checkpoint_exports_for_each_robot_kind_and_history_order(kit, robo
     assert max(o.version for o in m.opset_import if o.domain in ("", "ai.onnx")) >= 17
 
 
-def test_himloco_runner_checkpoint_with_robot_defaults(kit):
+def test_himloco_runner_checkpoint_with_robot_defaults(kit, capsys):
     contract = kit.contract("h1", "pim")
     model = kit.model(contract, seed=3)
     ckpt = kit.himloco_checkpoint("model_1500.pt", model)
     assert main([str(ckpt), "--robot", "h1", "--check", "2"]) == 0  # default OUT: beside the input
     check_artifacts(kit.tmp / "model_1500_policy", contract, model, kit)
+    # nothing in the checkpoint says how it was trained: the user is told whose figures it now carries
+    assert "note: model_1500.pt carries no contract: its default pose, gains, action and observation scales, " \
+           "history and height grid are the h1 robot config's" in capsys.readouterr().out
 
 
 def _facts_state_dict(one_step: int, n: int, heights: int = 0, history: int = 6, critic_obs: int = 238):
