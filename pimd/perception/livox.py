@@ -35,6 +35,9 @@ POINT_DTYPES = {
 }
 IMU_PAYLOAD = struct.Struct("<6f")  # gyro x, y, z (rad/s), acc x, y, z (g)
 MAX_DATAGRAM = 65507
+# the u64 timestamp must fit int64 with the packet's span added (u16 time_interval x 100 ns): point
+# times are int64 arrays; a larger stamp (292 years of ns) is garbage, not a time
+MAX_TIMESTAMP = 2 ** 63 - 1 - 0xFFFF * 100
 G = 9.80665
 
 
@@ -204,6 +207,8 @@ def _check(buf: bytes | memoryview) -> DataHeader:
     h = parse_header(buf)
     if h.crc32 != 0 and zlib.crc32(memoryview(buf)[CRC_FROM:]) != h.crc32:
         raise LivoxDecodeError("crc", f"crc32 mismatch (udp_cnt {h.udp_cnt})")
+    if h.timestamp > MAX_TIMESTAMP:
+        raise LivoxDecodeError("bad_timestamp", f"timestamp {h.timestamp} ns does not fit int64")
     if h.data_type != TYPE_IMU:
         dt = POINT_DTYPES.get(h.data_type)
         if dt is None:

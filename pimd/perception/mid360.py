@@ -64,9 +64,16 @@ class Mid360Config:
 
 @dataclass
 class StreamStats:
+    """Loss from udp_cnt. The protocol clears udp_cnt to 0 at each frame's start (and a rebooted
+    sensor starts again at 0), so a step back is a late packet only within REORDER_WINDOW; a
+    longer one, or to 0, starts counting afresh (`restarts`) instead of calling every later
+    packet of the frame reordered and its losses unseen."""
+
+    REORDER_WINDOW = 32
     packets: int = 0
     lost: int = 0
     reordered: int = 0
+    restarts: int = 0
     last_cnt: int | None = None
     last_arrival: float | None = None
 
@@ -80,9 +87,11 @@ class StreamStats:
             if d < 0x8000:
                 gap = d
                 self.lost += d
-            else:
+            elif udp_cnt != 0 and (self.last_cnt - udp_cnt) & 0xFFFF <= self.REORDER_WINDOW:
                 self.reordered += 1
                 return 0
+            else:
+                self.restarts += 1
         self.last_cnt = udp_cnt
         return gap
 
@@ -100,7 +109,7 @@ class DriverStats:
 
     def as_dict(self) -> dict:
         return {"point_packets": self.points.packets, "point_lost": self.points.lost,
-                "point_reordered": self.points.reordered, "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
+                "point_reordered": self.points.reordered, "point_restarts": self.points.restarts, "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
                 "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
                 "dropped_points": self.dropped_points, "overflow_points": self.overflow_points,
                 "time_resyncs": self.time_resyncs}
@@ -110,6 +119,8 @@ class Mid360Driver:
     def __init__(self, cfg: Mid360Config = Mid360Config()):
         self.cfg = cfg
         self.cmd = self._socket(cfg.host_cmd_port)
+        # discovery goes to the broadcast address: Linux refuses that sendto (EACCES) without it
+        self.cmd.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         self.point = self._socket(cfg.host_point_port)
         self.imu = self._socket(cfg.host_imu_port)
         self.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
@@ -118,6 +129,7 @@ class Mid360Driver:
         self.lidar_addr: tuple[str, int] | None = None
         self._seq = 0
         self._offset: dict[str, int] = {}
+        self._newest: int | None = None  # newest point packet stamp (sensor time)
         self._logged: Counter = Counter()
 
     def _socket(self, port: int) -> socket.socket:
@@ -137,7 +149,11 @@ class Mid360Driver:
         c = self.cfg
         for _ in range(c.control_retries):
             self._seq += 1
-            self.cmd.sendto(livox.ControlFrame(cmd_id, livox.CMD_TYPE_CMD, self._seq, data).encode(), addr)
+            try:
+                self.cmd.sendto(livox.ControlFrame(cmd_id, livox.CMD_TYPE_CMD, self._seq, data).encode(), addr)
+            except OSError as e:  # no route (cable out, interface down), bad address: not connected, try later
+                self._bad(livox.LivoxDecodeError("socket", f"sending to {addr[0]}:{addr[1]}: {e}"))
+                return None
             deadline = time.monotonic() + c.control_timeout_s
             while (left := deadline - time.monotonic()) > 0:
                 self.cmd.settimeout(left)
@@ -243,12 +259,27 @@ class Mid360Driver:
             self._bad(livox.LivoxDecodeError("wrong_port", f"{len(batch.headers)} point packets on the IMU port"))
             return [], imu
         lost = sum(self.stats.points.count(h.udp_cnt, arrival) for h in batch.headers)
-        off = self._host_ns("points", max(h.timestamp for h in batch.headers), arrival_ns)
+        newest = max(h.timestamp for h in batch.headers)
+        done: list[tuple[LidarFrame, int]] = []
+        went_back = self._newest is not None and newest < self._newest - RESYNC_NS
+        if went_back:
+            # the sensor clock went back (a reboot restarts unsynced time near 0, a sync source
+            # lost): every new point is behind the assembler's window, which would drop them as
+            # late for ever. The partial frame goes out in the old time, frames start again.
+            last = self.assembler.flush()
+            if last is not None:
+                done.append((last, self._offset["points"]))
+            self.assembler = FrameAssembler(self.assembler.period_ns, self.assembler.max_points)
+        self._newest = newest if went_back or self._newest is None else max(self._newest, newest)
+        off = self._host_ns("points", newest, arrival_ns)
         # frames are cut in sensor time (exact, whatever the offset does), then moved to host time
-        frames = self.assembler.add(batch.xyz, batch.t_ns, lost)
-        self.stats.overflow_points = self.assembler.overflow_points
-        for f in frames:
-            f.t_ns, f.t0_ns, f.t1_ns = f.t_ns + off, f.t0_ns + off, f.t1_ns + off
+        overflow = self.assembler.overflow_points
+        done += [(f, off) for f in self.assembler.add(batch.xyz, batch.t_ns, lost)]
+        self.stats.overflow_points += self.assembler.overflow_points - overflow
+        frames = [f for f, _ in done]
+        for f, o in done:
+            f.t_ns, f.t0_ns, f.t1_ns = f.t_ns + o, f.t0_ns + o, f.t1_ns + o
+            f.seq = self.stats.frames  # numbered by the driver: a restarted assembler counts from 0
             self.stats.frames += 1
             self.stats.dropped_points += f.dropped_points
             if len(f.points) == 0:
