@@ -109,7 +109,8 @@ class DriverStats:
 
     def as_dict(self) -> dict:
         return {"point_packets": self.points.packets, "point_lost": self.points.lost,
-                "point_reordered": self.points.reordered, "point_restarts": self.points.restarts, "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
+                "point_reordered": self.points.reordered, "point_restarts": self.points.restarts,
+                "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
                 "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
                 "dropped_points": self.dropped_points, "overflow_points": self.overflow_points,
                 "time_resyncs": self.time_resyncs}

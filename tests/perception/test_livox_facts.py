@@ -95,7 +95,8 @@ def test_frames_go_on_after_the_sensor_clock_goes_back(driver):
     def burst(t0: int, n: int, cnt0: int) -> list[bytes]:
         return [packet(1, high((3000 + k, 0, 0)), 1, t0 + k * 10_000_000, udp_cnt=cnt0 + k) for k in range(n)]
 
-    before = sum(len(driver.handle([b], "points", 10 ** 12 + k * 10_000_000)[0]) for k, b in enumerate(burst(600 * 10 ** 9, 25, 0)))
+    before = sum(len(driver.handle([b], "points", 10 ** 12 + k * 10_000_000)[0])
+                 for k, b in enumerate(burst(600 * 10 ** 9, 25, 0)))
     after = []
     for k, b in enumerate(burst(2 * 10 ** 9, 40, 0)):
         after += driver.handle([b], "points", 10 ** 12 + 5 * 10 ** 9 + k * 10_000_000)[0]
