@@ -36,6 +36,10 @@ class Mid360Config:
     imu: bool = True
     frame_period_s: float = 0.1
     stale_after_s: float = 0.3
+    # silent this long after a connect or its last packet: configure it again (a rebooted sensor streams only
+    # once it is configured)
+    reconnect_after_s: float = 2.0
+    retry_s: float = 1.0  # between discovery attempts
     control_timeout_s: float = 0.5
     control_retries: int = 3
     rcvbuf_bytes: int = 4 << 20
@@ -58,7 +62,8 @@ class Mid360Config:
                 raise fail(name, f"port {port} is not in 1..65535")
         if self.data_type not in (livox.TYPE_CART_HIGH, livox.TYPE_CART_LOW, livox.TYPE_SPHERICAL):
             raise fail("data_type", f"{self.data_type} is not a point data type (1, 2 or 3)")
-        check_fields(self, where, path, positive=("frame_period_s", "stale_after_s", "control_timeout_s"),
+        check_fields(self, where, path, positive=("frame_period_s", "stale_after_s", "reconnect_after_s", "retry_s",
+                                                        "control_timeout_s"),
                      count=("control_retries", "rcvbuf_bytes"))
 
 
@@ -106,6 +111,7 @@ class DriverStats:
     dropped_points: int = 0
     overflow_points: int = 0  # past the assembler's per-frame bound
     time_resyncs: int = 0
+    reconnects: int = 0  # connects again after the sensor fell silent
 
     def as_dict(self) -> dict:
         return {"point_packets": self.points.packets, "point_lost": self.points.lost,
@@ -113,7 +119,7 @@ class DriverStats:
                 "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
                 "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
                 "dropped_points": self.dropped_points, "overflow_points": self.overflow_points,
-                "time_resyncs": self.time_resyncs}
+                "time_resyncs": self.time_resyncs, "reconnects": self.reconnects}
 
 
 class Mid360Driver:
@@ -132,6 +138,9 @@ class Mid360Driver:
         self._offset: dict[str, int] = {}
         self._newest: int | None = None  # newest point packet stamp (sensor time)
         self._logged: Counter = Counter()
+        self.connected = False
+        self._connected_at = 0.0
+        self._next_try = 0.0
 
     def _socket(self, port: int) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -220,6 +229,23 @@ class Mid360Driver:
 
     def connect(self) -> bool:
         return self.discover() is not None and self.configure()
+
+    def keep_connected(self, now: float | None = None) -> bool:
+        """Discover and configure the sensor when not connected (every retry_s), and again once it has
+        been silent reconnect_after_s since the connect or its last point packet. Never raises."""
+        now = time.monotonic() if now is None else now
+        if self.connected:
+            last = max(self._connected_at, self.stats.points.last_arrival or 0.0)
+            if now - last <= self.cfg.reconnect_after_s:
+                return True
+            self.connected = False
+            self.stats.reconnects += 1
+            log.warning("Mid-360 silent for %.1f s: discovering and configuring it again", now - last)
+        if now >= self._next_try:
+            self._next_try = now + self.cfg.retry_s
+            self.connected = self.connect()
+            self._connected_at = now
+        return self.connected
 
     # --- streaming --------------------------------------------------------------------
     def _bad(self, e: livox.LivoxDecodeError) -> None:

@@ -244,14 +244,12 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
     driver = Mid360Driver(driver_cfg)
     odometry = OdometryProcess(cfg.odometry)
     core = PerceptionCore(cfg, MountKinematics(robot, joint_names), odometry)
-    connected, next_try, next_stats, joints_seq = False, 0.0, 0.0, 0
+    next_stats, joints_seq = 0.0, 0
     parent = os.getppid()
     try:
         while not stop.is_set() and os.getppid() == parent:
             now = time.monotonic()
-            if not connected and now >= next_try:
-                connected = driver.connect()
-                next_try = now + 1.0
+            connected = driver.keep_connected(now)
             wait([driver.point, driver.imu, odometry.conn], timeout=0.02)
             frames, imu = driver.receive()
             got = joints.read(joints_seq)

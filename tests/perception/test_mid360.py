@@ -136,3 +136,42 @@ def test_a_sensor_that_stops_is_stale(link):
     assert not driver.stale()
     time.sleep(0.25)
     assert driver.stale()
+
+
+def test_a_sensor_that_reboots_is_configured_again(caplog):
+    """A rebooted Mid-360 streams only once configured: silence after a connect means configure it again."""
+    sensor = Mid360Emulator(EmulatorPorts("127.0.0.1", 0, 0, 0, 0))
+    driver = Mid360Driver(Mid360Config(discovery_addr=("127.0.0.1", sensor.bound_ports.discovery), host_cmd_port=0,
+                                       host_point_port=0, host_imu_port=0, reconnect_after_s=0.5, retry_s=0.2))
+    stop = threading.Event()
+    server = threading.Thread(target=lambda: [sensor.poll_control() or time.sleep(0.001) for _ in iter(stop.is_set, True)])
+    server.start()
+    try:
+        assert driver.keep_connected() and sensor.streaming
+        sensor.send(scan(0))
+        drain(driver, 0.05)
+        last = driver.stats.points.last_arrival
+        assert driver.keep_connected(last + 0.4) and driver.stats.reconnects == 0  # not silent long enough
+        sensor.streaming, sensor.point_dst, sensor.imu_dst = False, None, None  # the reboot forgot the host
+        assert driver.keep_connected(last + 0.6)
+        assert driver.stats.reconnects == 1 and sensor.streaming and sensor.point_dst == ("127.0.0.1", driver.ports[1])
+        assert any("Mid-360 silent for 0.6 s: discovering and configuring it again" in r.getMessage()
+                   for r in caplog.records)
+    finally:
+        stop.set()
+        server.join()
+        sensor.close()
+        driver.close()
+
+
+def test_an_absent_sensor_is_looked_for_every_retry_period():
+    driver = Mid360Driver(Mid360Config(discovery_addr=("127.0.0.1", 9), host_cmd_port=0, host_point_port=0,
+                                       host_imu_port=0, control_timeout_s=0.01, control_retries=1, retry_s=1.0))
+    tries = []
+    connect = driver.connect
+    driver.connect = lambda: tries.append(1) or connect()
+    try:
+        assert [driver.keep_connected(t) for t in (10.0, 10.5, 11.01, 11.5)] == [False] * 4
+        assert len(tries) == 2  # at 10.0 and 11.01
+    finally:
+        driver.close()
