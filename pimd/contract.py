@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from pimd.errors import ContractError
+from pimd.errors import ConfigError, ContractError
 from pimd.robot_config import HeightGridConfig, RobotConfig
 from pimd.typed_config import KINDS, check_fields, from_dict, to_dict
 
@@ -47,6 +47,10 @@ class ObsTerm:
 
 @dataclass(frozen=True)
 class HeightGrid:
+    """Value of a sample: clip(z_terrain - z_base - offset, +-clip) * scale. A negative scale is
+    base minus terrain: legged_gym/HIMLoco's clip(z_base - 0.5 - z_terrain, +-1) * 5 is offset
+    -0.5, scale -5."""
+
     nx: int
     ny: int
     length_x: float
@@ -56,8 +60,10 @@ class HeightGrid:
     clip: float
 
     def validate(self, where: str, path: str) -> None:
-        check_fields(self, where, path, count=("nx", "ny"), positive=("length_x", "length_y", "scale", "clip"),
-                     finite=("offset",))
+        check_fields(self, where, path, count=("nx", "ny"), positive=("length_x", "length_y", "clip"),
+                     finite=("offset", "scale"))
+        if self.scale == 0.0:  # every height would read 0: no terrain at all
+            raise ConfigError(f"{where}: field '{path + '.' if path else ''}scale': 0.0 is not a finite number != 0")
 
     @property
     def size(self) -> int:

@@ -2,10 +2,12 @@
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from pimd.contract import HeightGrid, PolicyContract
 from pimd.errors import ContractError, PimdError
+from pimd.heights import HeightEncoder
 from pimd.robot_config import load_robot_config
 
 
@@ -38,6 +40,25 @@ def test_height_grid_points():
     # terrain 1.0 m below a base at 1.0 m: z - base - offset = 0
     assert g.encode([0.0, 0.15, -3.0], 1.0).tolist() == pytest.approx([0.0, 0.15, -1.0])
 
+
+
+def test_himloco_height_convention_is_expressible(robots):
+    """legged_gym/HIMLoco sample clip(base_z - 0.5 - h, -1, 1) * 5 (base minus terrain) on a lattice
+    x -0.8..0.8 (17) by y -0.5..0.5 (11), x-major: offset -0.5 and scale -5 on a 1.7 x 1.1 m grid
+    give exactly that, in the contract and in the daemon's compiled encoder."""
+    d = json.loads(PolicyContract.for_robot(robots[0], "pim").to_json())
+    d["heights"].update(nx=17, ny=11, length_x=1.7, length_y=1.1, offset=-0.5, scale=-5.0, clip=1.0)
+    g = PolicyContract.from_json(json.dumps(d), "himloco.onnx").heights
+    xs, ys = np.meshgrid(np.linspace(-0.8, 0.8, 17), np.linspace(-0.5, 0.5, 11), indexing="ij")  # torch.meshgrid(x, y)
+    assert np.allclose(g.points(), np.stack([xs.ravel(), ys.ravel()], axis=1), atol=1e-9)
+    terrain = np.linspace(-1.0, 1.5, g.size)
+    base_z = 0.98
+    legged_gym = (np.clip(base_z - 0.5 - terrain, -1.0, 1.0) * 5.0).astype(np.float32)
+    assert np.array_equal(g.encode(terrain, base_z), legged_gym)
+    assert np.array_equal(HeightEncoder(g)(terrain, base_z), legged_gym)
+    d["heights"]["scale"] = 0.0  # every height 0: no terrain
+    with pytest.raises(PimdError, match="field 'heights.scale': 0.0 is not a finite number != 0"):
+        PolicyContract.from_json(json.dumps(d), "himloco.onnx")
 
 def test_wrong_robot(robots):
     h1, gr1 = robots

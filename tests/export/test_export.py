@@ -123,6 +123,20 @@ def test_contract_yaml_over_robot_defaults_and_alone(kit):
     check_artifacts(kit.tmp / "b", contract, model, kit)
 
 
+
+def test_himloco_height_sign_via_contract_yaml(kit):
+    """A perceptive policy trained on legged_gym's clip(base_z - 0.5 - h, -1, 1) * 5 (base minus
+    terrain) is exported with offset -0.5, scale -5; the daemon then feeds it that convention."""
+    contract = kit.contract("h1", "pim")
+    ckpt = kit.himloco_checkpoint("p.pt", kit.model(contract, seed=5))
+    over = kit.tmp / "heights.yaml"
+    over.write_text("heights: {offset: -0.5, scale: -5.0}\n")
+    assert main([str(ckpt), "--robot", "h1", "--contract", str(over), "-o", str(kit.tmp / "h"), "--check", "2"]) == 0
+    g = load_policy(kit.tmp / "h.onnx").contract.heights
+    assert (g.offset, g.scale, g.clip) == (-0.5, -5.0, 1.0)
+    # flat ground 1 m under the base: legged_gym's clip(1.0 - 0.5, -1, 1) * 5 = 2.5
+    assert g.encode(np.zeros(g.size), 1.0).tolist() == [2.5] * g.size
+
 def test_torchscript_module_is_reexported_with_metadata(kit):
     contract = kit.contract("h1", "him")
     model = kit.model(contract, seed=6)
