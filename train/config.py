@@ -62,7 +62,8 @@ class ObsNoiseConfig:
 class HeightNoiseConfig:
     """Elevation-map errors: a per-episode z offset and xy drift of the map, per-step jitter,
     edge dilation (the max over a random radius, as map inflation does at steps) and holes
-    (cells the map misses, filled with the mean of the rest)."""
+    (cells the map misses, filled as the daemon's sampler fills them: the lowest measured height
+    within its fill square, else the nearest)."""
 
     z_offset: float = 0.03
     xy_offset: float = 0.03

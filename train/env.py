@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pimd.errors import ConfigError
+from pimd.perception.sampler import FillConfig
 from pimd.train import rewards as R
 from pimd.train.config import EnvConfig
 from pimd.train.mirror import LIN_SIGNS, Mirror
@@ -79,6 +80,9 @@ class TrainEnv:
         self.H = c.history_length
         self.grid = c.heights
         self.points = self.grid.points()
+        d = self.points[:, None, :2] - self.points[None, :, :2]
+        self._grid_dist = np.hypot(d[..., 0], d[..., 1])
+        self._grid_near = (np.abs(d) <= FillConfig().neighbourhood_m + 1e-9).all(-1)  # the daemon's fill square
         self.critic_dim = self.one_step + N_PRIV_EXTRA + self.grid.size
         self.mirror.with_critic(*self._critic_mirror())
         names = c.joint_names
@@ -387,13 +391,22 @@ class TrainEnv:
         hn = self.cfg.height_noise
         z = z + self.h_z_offset[:, None] + self.rng.uniform(-hn.jitter, hn.jitter, z.shape)
         holes = self.rng.random(z.shape) < hn.hole_probability
-        if holes.any():
-            # a hole takes the mean of its row's other cells (np.nanmean's sum and count); in a row of
-            # holes, the mean of all its cells
-            kept = ~holes | holes.all(1, keepdims=True)
-            mean = np.where(kept, z, 0.0).sum(1, keepdims=True) / kept.sum(1, keepdims=True)
-            z = np.where(holes, mean, z)
-        return z
+        return self._fill_holes(z, holes) if holes.any() else z
+
+    def _fill_holes(self, z: np.ndarray, holes: np.ndarray) -> np.ndarray:
+        """Holes filled as the daemon's sampler fills unmeasured cells (FillConfig's min rule): the lowest
+        measured height in the square neighbourhood, else the nearest measured one; an env whose heights
+        are all holes reads their mean."""
+        env, cell = np.nonzero(holes & ~holes.all(1, keepdims=True))
+        measured = ~holes[env]  # (k, cells)
+        dist = self._grid_dist[cell]
+        near = np.where(measured & self._grid_near[cell], z[env], np.inf).min(1)
+        nearest = z[env, np.where(measured, dist, np.inf).argmin(1)]
+        out = z.copy()
+        out[env, cell] = np.where(np.isfinite(near), near, nearest)
+        lost = holes.all(1)
+        out[lost] = z[lost].mean(1, keepdims=True)
+        return out
 
     def _encode(self, z: np.ndarray, base_z: np.ndarray) -> np.ndarray:
         g = self.grid

@@ -143,11 +143,13 @@ def test_stand_gains_go_into_the_world_and_the_contract():
 
 
 @pytest.mark.parametrize("p_hole", [0.0, 0.3, 1.0])
-def test_height_holes_take_the_mean_of_their_row(p_hole):
-    """With every other noise term off, a hole reads the mean of its row's measured cells (a row of
-    holes: the mean of all its cells) and every other cell reads the terrain."""
+def test_height_holes_are_filled_as_the_daemon_fills_the_map(p_hole):
+    """With every other noise term off, a hole reads the lowest measured height within the daemon's fill
+    square (FillConfig.neighbourhood_m), else the nearest measured one (all holes: their mean), and every
+    other cell reads the terrain."""
     import dataclasses
 
+    from pimd.perception.sampler import FillConfig
     from pimd.train.config import HeightNoiseConfig
     w = build_train_world(load_robot_config("h1"), build_terrain_world("curriculum", levels=3))
     hn = HeightNoiseConfig(z_offset=0.0, xy_offset=0.0, jitter=0.0, dilation_radius=0.0, hole_probability=p_hole)
@@ -155,17 +157,26 @@ def test_height_holes_take_the_mean_of_their_row(p_hole):
     env.level[:] = 2
     env._reset(np.arange(14), curriculum=False)
     kin = env._kinematics()
-    clean, noisy = env.terrain_heights(kin, noisy=False), env.terrain_heights(kin, noisy=True)
+    clean = env.terrain_heights(kin, noisy=False)
+    state = env.rng.bit_generator.state
+    noisy = env.terrain_heights(kin, noisy=True)
+    env.rng.bit_generator.state = state  # the same draws again (the jitter's, then the holes'): which cells were holes
+    env.rng.uniform(-hn.jitter, hn.jitter, clean.shape)
+    holes = env.rng.random(clean.shape) < p_hole
     env.close()
     assert clean.std(axis=1).max() > 0.02  # tile edges under some of the robots: rows are not flat
-    for c, z in zip(clean, noisy):
-        kept = np.isclose(z, c, atol=1e-12)
-        if p_hole == 0.0:
-            assert kept.all()
-        elif p_hole == 1.0:
-            assert np.allclose(z, c.mean(), atol=1e-12)
-        elif not kept.all():
-            assert np.allclose(z[~kept], c[kept].mean(), atol=1e-12)
+    assert np.allclose(noisy[~holes], clean[~holes], atol=1e-6)  # the noisy path samples in float64
+    if p_hole == 1.0:
+        assert np.allclose(noisy, clean.mean(1, keepdims=True), atol=1e-12)
+        return
+    xy = env.grid.points()
+    r = FillConfig().neighbourhood_m
+    for e, i in zip(*np.nonzero(holes)):
+        kept = ~holes[e]
+        near = kept & (np.abs(xy - xy[i]) <= r + 1e-9).all(1)
+        want = clean[e, near].min() if near.any() else clean[e, kept][np.argmin(np.hypot(*(xy[kept] - xy[i]).T))]
+        assert noisy[e, i] == pytest.approx(want, abs=1e-6)
+    assert holes.sum() > 20 or p_hole == 0.0
 
 
 def test_first_episodes_time_out_at_spread_steps_then_at_the_full_length():
