@@ -178,6 +178,8 @@ class ControlLoop:
             return None, 0.0
         safety, ticks = self.safety, self.ticks
         command = self.command if safety.reaction is None else self._no_command
+        if mode != Mode.WALK:  # hold commands the default pose, action 0: a walk after it must not see the old one
+            self.observer.last_action[:] = 0.0
         obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q, s.dq)
         obs_ok = self.observer.finite or safety.check_finite("observation", obs, ticks)
         heights = None

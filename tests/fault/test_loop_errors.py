@@ -127,3 +127,27 @@ def test_an_error_before_the_first_state_commands_nothing(robot, standing, stand
     assert driver.written is None
     assert loop.modes.mode == Mode.DAMP and [t.monitor for t in loop.safety.trips] == ["tick_exception:RuntimeError"]
     assert any(r.getMessage() == "after-tick work failed" and r.exc_info for r in caplog.records)
+
+
+def test_walk_after_hold_sees_the_held_pose_as_action_zero(robot, standing, stand_policy):
+    """Training starts every episode at the default pose with last action 0: so must a walk after a hold."""
+    h = Harness(robot, standing, stand_policy, Mode.WALK, seed=5)
+    h.policy.action_fault = lambda raw: np.full_like(raw, 0.05)
+    seen = []
+    inner_act = h.policy.act
+
+    def act(obs, heights=None):
+        seen.append(obs.copy())
+        return inner_act(obs, heights)
+
+    h.policy.act = act
+    c = stand_policy.contract
+    start = sum(t.dim for t in c.obs_terms[:[t.name for t in c.obs_terms].index("last_action")])
+    last_action = slice(start, start + c.n_actions)  # of the newest step (newest first)
+    h.run(10)
+    assert np.allclose(seen[-1][last_action], 0.05)
+    assert h.loop.request("hold")
+    h.run(5)
+    assert h.loop.request("walk")
+    h.run(1)
+    assert np.allclose(seen[-1][last_action], 0.0)
