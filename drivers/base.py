@@ -38,6 +38,11 @@ class RobotState:
     seq: int = 0  # source sequence number (tick counter), 0 when unknown
 
 
+# No joint command value (rad, rad/s, N m, gains) is near this large; past it the wire formats overflow
+# (float32 fields, positions in degrees), so a driver sends damping instead, as for NaN
+COMMAND_VALUE_MAX = 1e6
+
+
 @dataclass(slots=True)
 class JointCommand:
     """Per-joint PD targets, applied by the motor as tau = kp(q-q_m) + kd(dq-dq_m) + tau_ff

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from pimd.drivers.base import Driver, Fault, ImuState, JointCommand, RobotState
+from pimd.drivers.base import COMMAND_VALUE_MAX, Driver, Fault, ImuState, JointCommand, RobotState
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.can_transport import BusFactory, CanTransport
 from pimd.drivers.gr1.config import load_can_config, load_fsa_config
@@ -192,14 +192,14 @@ class GR1Driver(Driver):
         parts = (cmd.q, cmd.dq, cmd.kp, cmd.kd, cmd.tau_ff)
         try:
             rows = np.array(parts, dtype=np.float64)
-            ok = rows.shape == (5, n) and bool(np.isfinite(rows).all())
+            ok = rows.shape == (5, n) and bool((np.abs(rows) <= COMMAND_VALUE_MAX).all())  # False for NaN too
         except (ValueError, TypeError):
             ok = False
         if not ok:
             shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
             self.counts["bad_commands"] += 1
-            self.faults.note("gr1:command", "bad_command", f"GR-1: q, dq, kp, kd, tau_ff must be finite numbers of shape "
-                             f"({n},), got shapes {shapes}: sent damping")
+            self.faults.note("gr1:command", "bad_command", f"GR-1: q, dq, kp, kd, tau_ff must be finite numbers "
+                             f"within ±{COMMAND_VALUE_MAX:g} of shape ({n},), got shapes {shapes}: sent damping")
             d = self._damping
             rows = np.array((d.q, d.dq, d.kp, d.kd, d.tau_ff))
         m = self.space.command_to_motors(*rows)

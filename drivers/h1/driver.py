@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import zenoh
 
-from pimd.drivers.base import Driver, Fault, ImuState, JointCommand, RobotState
+from pimd.drivers.base import COMMAND_VALUE_MAX, Driver, Fault, ImuState, JointCommand, RobotState
 from pimd.drivers.h1.cdr import (
     NUM_MOTORS, CodecError, DecodeError, LowCmd, LowCmdEncoder, LowState, LowStateCore, LowStateCoreReader, decode_lowstate,
 )
@@ -51,7 +51,6 @@ STATE_SOURCE = "h1:lowstate"
 CMD_SOURCE = "h1:lowcmd"
 
 _ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
-_F32_MAX = float(np.finfo(np.float32).max)
 
 
 class H1TransportError(PimdError):
@@ -361,13 +360,13 @@ class H1Driver(Driver):
         parts = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
         try:
             rows = np.array(parts, dtype=np.float64)
-            # the wire fields are float32: a finite float64 beyond its range would go out as inf
-            ok = rows.shape == (5, n) and bool((np.abs(rows) <= _F32_MAX).all())  # False for NaN too
+            ok = rows.shape == (5, n) and bool((np.abs(rows) <= COMMAND_VALUE_MAX).all())  # False for NaN too
         except (ValueError, TypeError):  # ragged or not numbers
             ok = False
         if not ok:
             shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
-            self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite float32 numbers of shape ({n},), got shapes {shapes}: sent damping")
+            self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite numbers within "
+                       f"±{COMMAND_VALUE_MAX:g} of shape ({n},), got shapes {shapes}: sent damping")
             with self._lock:
                 self._counts["bad_commands"] += 1
             rows = self._damping_rows

@@ -114,7 +114,7 @@ def test_targets_outside_the_ankle_workspace_are_clamped_and_reported(fsa_face, 
         d.stop()
 
 
-@pytest.mark.parametrize("bad", ["nan", "shape"])
+@pytest.mark.parametrize("bad", ["nan", "shape", "huge"])
 def test_a_bad_command_is_reported_and_damping_sent(fsa_face, gr1, bad):
     face = fsa_face()
     d = make_fsa_driver(gr1, merge(face.endpoints, QUICK))
@@ -127,6 +127,8 @@ def test_a_bad_command_is_reported_and_damping_sent(fsa_face, gr1, bad):
         cmd = stand_command(gr1)
         if bad == "nan":
             cmd.q[3] = math.nan
+        elif bad == "huge":  # finite, but past the float32 fields (in degrees): struct.pack raised out of write
+            cmd.kp[2] = 1e39
         else:
             cmd.kd = cmd.kd[:5]
         d.write(cmd)
