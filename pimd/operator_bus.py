@@ -25,10 +25,13 @@ from typing import Any, Callable, Protocol
 import numpy as np
 import zenoh
 
+from pimd.drivers.base import JointCommand
 from pimd.errors import PimdError
+from pimd.modes import Mode
 from pimd.operator_commands import (EStop, Heartbeat, ModeRequest, OperatorCommand, Record, Rejected, Reset,
                                     Velocity, parse_command)
 from pimd.operator_config import Keys, OperatorBusConfig, daemon_zenoh_config
+from pimd.safety import Reaction
 
 log = logging.getLogger("pimd.operator")
 LOG_EVERY_S = 1.0  # at most one log line per rejection reason per second: a flood must not flood the journal
@@ -116,8 +119,9 @@ class OperatorBus:
             return
         now = self.clock()
         if isinstance(cmd, Heartbeat):
-            self._count("heartbeats")
-            self._last_heartbeat = None if cmd.end else now
+            with self._lock:
+                self.counts["heartbeats"] += 1
+                self._last_heartbeat = None if cmd.end else now
             return
         if not isinstance(cmd, EStop) and not self._bucket(topic).take():
             self._count("rate_limited")
@@ -184,6 +188,18 @@ class OperatorBus:
         t = self._last_heartbeat
         return None if t is None else self.clock() - t
 
+    def forget_lost_console(self, timeout_s: float) -> float | None:
+        """An operator reset acknowledges a console whose heartbeats stopped more than `timeout_s`
+        ago: it is no longer waited for (else `heartbeat_lost` trips again on the tick after every
+        reset, and only a console left running could ever clear it). A live console's next
+        heartbeat is watched again. Returns the forgotten heartbeat's age, None if none was."""
+        with self._lock:
+            t = self._last_heartbeat
+            if t is None or self.clock() - t <= timeout_s:
+                return None
+            self._last_heartbeat = None
+            return self.clock() - t
+
     def publish_state(self, name: str, data: dict[str, Any]) -> bool:
         """Publish `state/<name>` as JSON; drops (False) rather than waits on a slow network."""
         if self._session is None:
@@ -249,13 +265,31 @@ class OperatorLink:
         elif isinstance(cmd, EStop):
             log.error("e-stop from the operator%s", f": {cmd.reason}" if cmd.reason else "")
             loop.safety.estop("operator", loop.ticks)
+            if loop.safety.reaction == Reaction.DAMP:
+                damp_now(loop)
         elif isinstance(cmd, Reset):
+            age = self.bus.forget_lost_console(loop.safety.cfg.heartbeat_timeout_s)
+            if age is not None:
+                log.warning("reset: the operator console silent for %.1f s is no longer waited for "
+                            "(heartbeat_lost); the next console's heartbeats are watched", age)
             loop.request("reset")
         elif isinstance(cmd, Record):
             if self.recorder is None:
                 log.warning("record %s ignored: no recorder configured", "on" if cmd.on else "off")
             else:
                 self.recorder.set_recording(cmd.on)
+
+
+def damp_now(loop) -> None:
+    """Damp on the spot, between ticks: the next tick would damp as well, but the command it
+    writes first may still be the walk's (an e-stop that arrived during the tick's wait is polled
+    only after the following tick), and an e-stop must not wait two periods."""
+    loop.modes.enter(Mode.DAMP, loop.clock.now(), str(loop.safety.latched))
+    if loop.state is None:  # no robot heard yet: nothing is commanded (the take-over rule)
+        return
+    cmd = JointCommand.damping(len(loop.driver.joint_names), loop.robot.stand.damping_kd)
+    loop.driver.write(cmd)
+    loop.last_command = cmd
 
 
 def status_payload(loop, bus: OperatorBus, recorder: RecorderSwitch | None) -> dict[str, Any]:

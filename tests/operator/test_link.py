@@ -103,3 +103,65 @@ def test_state_is_published_for_consoles(loop, bus, console, wait_for):
     st = seen["status"]
     assert st["robot"] == "h1" and st["mode"] == "passive" and st["latched"] is None and st["recording"] is None
     assert len(seen["robot"]["q"]) == len(loop.driver.joint_names) == len(seen["robot"]["joints"])
+
+
+def _stand_to_hold(loop):
+    assert loop.request("stand") is False  # no state yet
+    _ticks(loop, 1)
+    assert loop.request("stand")
+    _ticks(loop, int(loop.robot.stand.standup_s / loop.clock.period) + 2)
+    assert loop.modes.mode == Mode.HOLD
+
+
+def test_estop_damps_on_the_spot_not_one_tick_later(loop, bus_config):
+    """An e-stop polled after a tick is written at once: the tick that follows would otherwise
+    be the first damped one, and an e-stop that came during the wait would take two periods."""
+    bus = OperatorBus(bus_config, "h1")
+    link = OperatorLink(bus)
+    _stand_to_hold(loop)
+    emu = loop.driver.emulator
+    loop.tick()  # a tick of its own: the end of a run (loop.run) damps
+    assert emu.cmd.kp.max() > 0.0
+    bus.receive("estop", b'{"reason": "test"}')
+    ticks = loop.ticks
+    link.service(loop)
+    assert loop.ticks == ticks and loop.modes.mode == Mode.DAMP
+    assert emu.cmd.kp.max() == 0.0 and emu.cmd.kd.min() > 0.0  # what the robot now executes
+    assert loop.last_command is emu.cmd
+
+
+def test_estop_configured_as_stop_does_not_damp(policy, bus_config):
+    import dataclasses
+    robot = load_robot_config("h1")
+    robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions={"estop": "stop"}))
+    lp, _ = build_emulated_loop(robot, make_terrain("flat"), policy)
+    bus = OperatorBus(bus_config, "h1")
+    _stand_to_hold(lp)
+    bus.receive("estop", b"{}")
+    OperatorLink(bus).service(lp)
+    assert lp.safety.reaction == Reaction.STOP and lp.modes.mode == Mode.HOLD
+
+
+def test_reset_forgets_a_console_that_died_and_watches_the_next(loop, bus_config):
+    clock = [0.0]
+    bus = OperatorBus(bus_config, "h1", clock=lambda: clock[0])
+    link = OperatorLink(bus)
+    bus.receive("heartbeat", b'{"seq": 1}')  # a teleop that is then killed (no closing heartbeat)
+    clock[0] = 0.6
+    _ticks(loop, 1, link.service)
+    assert loop.safety.latched.monitor == "heartbeat_lost"
+
+    clock[0] = 5.0  # the operator resets (pimd-ctl reset sends no heartbeat)
+    bus.receive("reset", b"{}")
+    _ticks(loop, 2, link.service)
+    assert loop.safety.latched is None, loop.safety.latched  # not heartbeat_lost again at 5 s
+    assert loop.request("stand")
+
+    bus.receive("heartbeat", b'{"seq": 1}')  # a new console: watched again
+    clock[0] = 5.1
+    bus.receive("reset", b"{}")  # a reset while it is alive does not forget it
+    _ticks(loop, 1, link.service)
+    assert bus.heartbeat_age() == pytest.approx(0.1)
+    clock[0] = 5.7
+    _ticks(loop, 1, link.service)
+    assert loop.safety.latched.monitor == "heartbeat_lost"
