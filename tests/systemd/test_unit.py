@@ -23,7 +23,10 @@ def test_unit_has_the_settings_the_daemon_relies_on():
     s = _service()
     expected = {"Type": "notify", "NotifyAccess": "main", "Restart": "on-failure", "CPUSchedulingPolicy": "fifo",
                 "LimitMEMLOCK": "infinity", "EnvironmentFile": "/etc/pimd/%i.env", "StandardOutput": "journal",
-                "StandardError": "journal", "KillSignal": "SIGINT"}
+                "StandardError": "journal", "KillSignal": "SIGINT",
+                # the daemon alone gets the stop signal (it closes its perception processes), and a
+                # watchdog timeout ends through the same damping exit, not SIGABRT
+                "KillMode": "mixed", "WatchdogSignal": "SIGINT"}
     assert {k: s.get(k) for k in expected} == expected
     assert s["WatchdogSec"].endswith("s") and 1 <= int(s["CPUSchedulingPriority"]) <= 99
     assert int(s["LimitRTPRIO"]) >= int(s["CPUSchedulingPriority"])
