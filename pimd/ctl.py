@@ -8,7 +8,8 @@
     pimd-ctl reset
     pimd-ctl record on|off
 
-Exit status: 0 done, 1 no daemon reached (or it refuses this identity), 2 bad usage.
+Exit status: 0 done, 1 no daemon reached (or it refuses this identity, or its status does not
+show a mode request or reset taken), 2 bad usage.
 """
 from __future__ import annotations
 
@@ -31,6 +32,8 @@ from pimd.operator_config import Keys, TlsFiles, console_zenoh_config
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7448"
 HEARTBEAT_HZ = 5.0
+# a mode request is taken once the daemon's status shows one of these modes
+TAKEN = {"stand": ("standup", "hold"), "walk": ("walk",), "hold": ("hold",), "damp": ("damp",)}
 
 
 class Unreachable(PimdError):
@@ -266,6 +269,27 @@ def teleop(console: Console, in_fd: int, rate_hz: float, step: float, turn_step:
             console.send(Heartbeat(seq + 1, end=True), pubs)
 
 
+def confirm(console: Console, cmd: ModeRequest | Reset) -> str:
+    """Waits for the daemon's status to show `cmd` taken: the daemon refuses a stand or walk while
+    a trip is latched (or before the robot or the terrain heights are there), and says why only in
+    its own log. Unreachable (exit 1) names the mode and trip the status shows instead."""
+    if isinstance(cmd, ModeRequest):
+        what, taken = f"mode {cmd.name}", lambda st: st.get("mode") in TAKEN[cmd.name]
+    else:
+        what, taken = "reset", lambda st: st.get("latched") is None
+    seen: list[dict] = []
+    try:
+        st = console.status(lambda st: seen.append(st) or taken(st), f"did not show the {what} taken")
+    except Unreachable:
+        if not seen:
+            raise
+        last = seen[-1]
+        latched = f", latched: {last['latched']}" if last.get("latched") else ""
+        raise Unreachable(f"{what} not taken: the daemon reports mode {last.get('mode')}{latched} "
+                          "(its log says why)") from None
+    return f"{what}: the daemon reports mode {st.get('mode')}"
+
+
 def _show_status(st: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(st))
@@ -293,10 +317,12 @@ def run(args, in_fd: int | None, out: Callable[[str], None]) -> int:
             # exit 0 means the robot damps: the daemon's own status says so, not only the bus
             st = console.status(lambda st: st.get("mode") == "damp", "did not report mode damp after the e-stop")
             out(f"e-stop applied: mode damp ({st.get('latched')})")
-        else:
-            cmd = {"mode": lambda: ModeRequest(args.name), "reset": Reset,
-                   "record": lambda: Record(args.state == "on")}[args.command]()
+        elif args.command in ("mode", "reset"):
+            cmd = ModeRequest(args.name) if args.command == "mode" else Reset()
             console.send(cmd)
+            out(confirm(console, cmd))
+        else:
+            console.send(Record(args.state == "on"))
         return 0
     finally:
         console.session.close()

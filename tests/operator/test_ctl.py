@@ -29,9 +29,52 @@ def _drain(bus, wait_for, n):
 
 
 def test_one_shot_commands_arrive(bus, ctl_args, wait_for):
-    for argv in (["mode", "stand"], ["reset"], ["record", "on"], ["record", "off"]):
+    for argv in (["record", "on"], ["record", "off"]):
         assert ctl.main(ctl_args("operator", *argv)) == 0, argv
-    assert _drain(bus, wait_for, 4) == [ModeRequest("stand"), Reset(), Record(True), Record(False)]
+    assert _drain(bus, wait_for, 2) == [Record(True), Record(False)]
+
+
+def _fake_daemon(bus, done: threading.Event, latched: str | None, got: list) -> None:
+    """A daemon in passive that takes a reset, and a stand only while nothing is latched;
+    publishes its status at its state rate. Keeps what it received in `got`."""
+    mode = "passive"
+    for _ in range(200):  # bounded: at most 10 s
+        if done.wait(0.05):
+            return
+        for c in bus.poll():
+            got.append(c)
+            if isinstance(c, Reset):
+                latched = None
+            elif c == ModeRequest("stand") and latched is None:
+                mode = "standup"
+        bus.publish_state("status", {"robot": "h1", "mode": mode, "latched": latched})
+
+
+def _with_daemon(bus, latched, argv_list, ctl_args):
+    done, got = threading.Event(), []
+    t = threading.Thread(target=_fake_daemon, args=(bus, done, latched, got))
+    t.start()
+    try:
+        return [ctl.main(ctl_args("operator", *argv, timeout=1.0)) for argv in argv_list], got
+    finally:
+        done.set()
+        t.join()
+
+
+def test_mode_and_reset_are_done_when_the_status_shows_them(bus, ctl_args, capsys):
+    rcs, got = _with_daemon(bus, "safety trip 'estop:operator'", (["reset"], ["mode", "stand"]), ctl_args)
+    assert rcs == [0, 0] and got == [Reset(), ModeRequest("stand")]
+    assert capsys.readouterr().err.splitlines() == ["reset: the daemon reports mode passive",
+                                                    "mode stand: the daemon reports mode standup"]
+
+
+def test_a_refused_mode_request_is_exit_1_and_says_what_the_daemon_shows(bus, ctl_args, capsys):
+    """The daemon refuses a stand while a trip is latched; the console must not say done."""
+    trip = "safety trip 'heartbeat_lost': value 5.1 vs threshold 0.5 -> stop (tick 1131)"
+    rcs, got = _with_daemon(bus, trip, (["mode", "stand"],), ctl_args)
+    assert rcs == [1] and got == [ModeRequest("stand")]
+    assert capsys.readouterr().err.splitlines() == [
+        f"pimd-ctl: mode stand not taken: the daemon reports mode passive, latched: {trip} (its log says why)"]
 
 
 def _daemon_status(bus, done: threading.Event) -> None:
