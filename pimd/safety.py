@@ -61,7 +61,9 @@ class Safety:
         self.trips: list[Trip] = []  # every cause, in order, for the summary
         self._tripped: set[str] = set()  # causes seen since the last reset
         self._warned: dict[str, int] = {}  # WARN monitor -> tick last logged
-        self._fault_log: dict[tuple[str, str], list[int]] = {}  # (source, kind) -> [tick logged, not logged since]
+        # kind -> [tick logged, faults not logged since, their sources]: a robot that drops off the network
+        # faults on every actuator at once, and that is one line a second, not one per actuator
+        self._fault_log: dict[str, list] = {}
 
     # --- checks -----------------------------------------------------------------
     def check_state_age(self, now: float, stamp: float | None, tick: int) -> None:
@@ -150,17 +152,24 @@ class Safety:
         return REACTIONS[self.cfg.reaction(monitor)]
 
     def driver_fault(self, fault: Fault, tick: int) -> None:
-        """A fault the driver reported: damp for UNCONTROLLED_FAULT_KINDS, else a warning."""
-        if fault.kind in UNCONTROLLED_FAULT_KINDS:
-            self.trip(f"driver_{fault.kind}:{fault.source}", fault.value, 0, self.reaction_of("driver_fault"), tick)
-        entry = self._fault_log.setdefault((fault.source, fault.kind), [tick - FAULT_WARN_EVERY_TICKS, 0])
+        """A fault the driver reported: damp for UNCONTROLLED_FAULT_KINDS (one trip per kind, naming the first
+        source), else a warning; each kind is logged at most once every FAULT_WARN_EVERY_TICKS."""
+        kind = fault.kind
+        if kind in UNCONTROLLED_FAULT_KINDS and not any(m.startswith(f"driver_{kind}:") for m in self._tripped):
+            self.trip(f"driver_{kind}:{fault.source}", fault.value, 0, self.reaction_of("driver_fault"), tick)
+        entry = self._fault_log.setdefault(kind, [tick - FAULT_WARN_EVERY_TICKS, 0, set()])
         if tick - entry[0] < FAULT_WARN_EVERY_TICKS:
             entry[1] += 1
+            entry[2].add(fault.source)
             return
-        more = f" ({entry[1]} more since tick {entry[0]})" if entry[1] else ""
-        log.warning("driver fault %s/%s value %.4g at tick %d: %s%s", fault.source, fault.kind, fault.value, tick,
+        more = ""
+        if entry[1]:
+            others = sorted(entry[2])
+            named = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+            more = f" ({entry[1]} more since tick {entry[0]}" + (f", from {named})" if others != [fault.source] else ")")
+        log.warning("driver fault %s/%s value %.4g at tick %d: %s%s", fault.source, kind, fault.value, tick,
                     fault.message, more)
-        entry[0], entry[1] = tick, 0
+        entry[0], entry[1], entry[2] = tick, 0, set()
 
     # --- latching ---------------------------------------------------------------
     def trip(self, monitor: str, value: float, threshold: float, reaction: Reaction, tick: int) -> None:

@@ -5,6 +5,8 @@ consecutive losses from a misbehaving robot, over FSA-UDP and over CAN."""
 from __future__ import annotations
 
 import asyncio
+import collections
+import logging
 import math
 import time
 
@@ -279,6 +281,29 @@ def test_an_ankle_measured_past_its_limits_damps_the_robot(fsa_face, gr1, make_s
         assert not loop.last_command.kp.any()
     else:
         assert monitors == [] and loop.modes.mode != Mode.DAMP
+
+
+def test_a_robot_that_drops_off_the_network_is_one_trip_and_few_lines(fsa_face, gr1, policy, caplog):
+    """Every actuator falls silent at once (a cable out): one trip, one line a second per fault kind, not one
+    per actuator (34 error lines and ~33 warnings a second before)."""
+    face = fsa_face()
+    d = make_fsa_driver(gr1, merge(face.endpoints, QUICK))
+
+    def hook(lp):
+        if lp.ticks == 20:
+            for j in gr1.joint_names:
+                face.silence(j)
+
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        loop = run_loop(gr1, d, policy, 100, "stand@0.1", hook)
+    assert sorted(t.monitor.split(":")[0] for t in loop.safety.trips) == ["driver_timeout_streak", "state_stale"]
+    assert loop.modes.mode == Mode.DAMP
+    safety_lines = [r for r in caplog.records if r.name == "pimd.safety"]
+    assert sum(r.levelno >= logging.ERROR for r in safety_lines) == 2  # one line per trip
+    warnings = [r.getMessage() for r in safety_lines if r.levelno == logging.WARNING]
+    by_kind = collections.Counter(m.split()[2].split("/")[1] for m in warnings if m.startswith("driver fault"))
+    assert by_kind and max(by_kind.values()) <= 2, by_kind  # 80 ticks: one line, then one with the tally
+    assert any("more since tick" in m and "and " in m for m in warnings), warnings
 
 
 def test_loop_damps_after_consecutive_losses_over_can(gr1, policy, can_motors, imu_thread):
