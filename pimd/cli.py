@@ -75,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     except PimdError as e:
         print(f"pimd: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before the loop's own handlers (loading, connecting): nothing was commanded yet
+        print("pimd: interrupted while starting", file=sys.stderr)
+        return 130
 
 
 def services_config(path: str | None, record_dir: str | None):

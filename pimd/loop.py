@@ -251,8 +251,10 @@ class ControlLoop:
                     self._failed("clock", e)
                     break
         finally:
-            stop_signals()
-            self.driver.stop()  # damping kept up by the driver, whatever ended the run
+            try:
+                self.driver.stop()  # damping kept up by the driver, whatever ended the run
+            finally:
+                stop_signals()  # after: a second Ctrl-C must not cut the exit damping short
 
     def _failed(self, what: str, e: Exception) -> None:
         """An unexpected error: damp, trip once, and log the traceback once per error type (then one

@@ -199,6 +199,8 @@ class CanTransport:
                                     f"after {self.cfg.discovery_tries} tries: {', '.join(names[:6])}{' ...' if len(names) > 6 else ''}")
 
     def close(self, exit_mode: bool = True) -> None:
+        if not self.workers:  # never opened, or closed already
+            return
         if exit_mode:
             for _ in range(2):
                 for i in range(self.n):

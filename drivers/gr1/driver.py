@@ -94,7 +94,8 @@ class GR1Driver(Driver):
         try:
             self.transport.open()
             self._first_imu()
-        except BaseException:
+        except BaseException:  # a failure or a Ctrl-C part way: actuators already enabled are disabled again
+            self.transport.close()
             self.imu.close()
             raise
         self._started = True
@@ -110,7 +111,6 @@ class GR1Driver(Driver):
                     return
                 if not wait_readable([self.imu.fileno()], deadline) and time.monotonic() >= deadline:
                     break
-        self.transport.close()
         raise GR1ImuError(f"GR-1 IMU: no reply from {self.imu.address[0]}:{self.imu.address[1]} "
                           f"after {self._imu_tries} tries")
 

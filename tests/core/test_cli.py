@@ -212,3 +212,14 @@ def test_pimd_emulate_closes_its_servers_when_it_cannot_start(tmp_path, monkeypa
     assert err == [f"pimd-emulate: --write-endpoints {out}: No space left on device"]
     left = [t for t in set(threading.enumerate()) - before if t.is_alive() and not t.daemon]
     assert left == [], left
+
+
+def test_ctrl_c_while_starting_is_one_line_and_exit_130(monkeypatch, capsys):
+    from pimd import cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt  # Ctrl-C while the policy loads or the driver connects
+
+    monkeypatch.setattr(cli, "run", interrupted)
+    assert cli.main(["--robot", "gr1", "--emulate"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["pimd: interrupted while starting"]

@@ -7,6 +7,7 @@ import asyncio
 import logging
 import os
 import signal
+import time
 
 import numpy as np
 
@@ -151,3 +152,20 @@ def test_walk_after_hold_sees_the_held_pose_as_action_zero(robot, standing, stan
     assert h.loop.request("walk")
     h.run(1)
     assert np.allclose(seen[-1][last_action], 0.0)
+
+
+def test_a_second_interrupt_does_not_cut_the_exit_damping_short(robot, standing, stand_policy):
+    h = Harness(robot, standing, stand_policy, Mode.WALK, seed=6)
+    stopped = []
+    inner_stop = h.driver.inner.stop
+
+    def stop():
+        os.kill(os.getpid(), signal.SIGINT)  # the operator presses Ctrl-C again while the driver damps
+        time.sleep(0.01)
+        inner_stop()
+        stopped.append(True)
+
+    h.driver.inner.stop = stop
+    h.at(5, lambda h: os.kill(os.getpid(), signal.SIGINT))
+    h.run(50)
+    assert stopped == [True] and h.loop.modes.mode == Mode.DAMP

@@ -20,7 +20,7 @@ from pimd.drivers.base import JointCommand
 from pimd.drivers.emulator import EmulatorConfig
 from pimd.drivers.gr1.closed_chain import closed_chain_emulator
 from pimd.drivers.gr1.config import merge
-from pimd.drivers.gr1.driver import make_can_driver, make_fsa_driver
+from pimd.drivers.gr1.driver import GR1ImuError, make_can_driver, make_fsa_driver
 from pimd.drivers.gr1.fsa_face import FsaFace
 from pimd.drivers.gr1.fsa_protocol import FsaCommand
 from pimd.drivers.gr1.motor_space import MotorSpace
@@ -138,6 +138,27 @@ def test_a_bad_command_is_reported_and_damping_sent(fsa_face, gr1, bad):
         assert wait_for(lambda: all(m is FsaCommand.CURRENT_MODE for m in face.mode))  # kp 0: host damping (v1)
     finally:
         d.stop()
+
+
+@pytest.mark.parametrize("fails", ["interrupt", "imu"])
+def test_a_start_cut_short_disables_the_actuators_it_enabled(fsa_face, gr1, fails):
+    """Ctrl-C (or the IMU failing) after the actuators were enabled: they are disabled again, not left on."""
+    face = fsa_face()
+    d = make_fsa_driver(gr1, merge(face.endpoints, QUICK))
+
+    def first_imu():
+        assert wait_for(lambda: face.enabled.all())  # the transport enabled every actuator
+        if fails == "interrupt":
+            raise KeyboardInterrupt
+        d.imu.address = ("127.0.0.1", 9)  # nobody answers there
+        real_first_imu()
+
+    real_first_imu = d._first_imu
+    d._first_imu = first_imu
+    with pytest.raises(KeyboardInterrupt if fails == "interrupt" else GR1ImuError):
+        d.start()
+    assert wait_for(lambda: not face.enabled.any())
+    d.stop()  # nothing started: nothing to do, no error
 
 
 def test_imu_silence_becomes_timeout_streak(gr1, can_motors, imu_thread):
