@@ -224,9 +224,7 @@ def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotCon
         path = configs_dir() / "robots" / f"{robot}.yaml"
     elif path.suffix not in (".yaml", ".yml"):
         raise ConfigError(f"unknown robot '{robot}' (known: {', '.join(ROBOTS)}, or a path to a .yaml config)")
-    if not path.is_file():
-        raise ConfigError(f"{path}: robot config not found")
-    text = read_text(path, "robot config")
+    text = read_text(path, "robot config")  # missing, a folder, unreadable, not text: one line each
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
