@@ -3,6 +3,7 @@ would follow (stand up on the hoist, lower, walk), with a summary from ground tr
 from __future__ import annotations
 
 import asyncio
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +82,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
         raise PimdError("--realtime with in-process perception would run KISS-ICP inside the tick's wait: "
                         "use --heights ground-truth")
     # LiDAR odometry needs walls to see motion along a floor plane and a few boxes
-    emu = Emulator(robot, hall(terrain) if perceive else terrain, emulator_cfg)
+    emu = Emulator(robot, hall(terrain) if perceive else terrain, _paced_like_training(policy, emulator_cfg))
     driver = EmulatedDriver(emu)
     period = policy.contract.dt
     source = None
@@ -100,6 +101,19 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
     loop = ControlLoop(robot, driver, policy, clock, source)
     return loop, emu
+
+
+def _paced_like_training(policy: Policy, cfg: EmulatorConfig | None) -> EmulatorConfig:
+    """A tick is the policy's dt of robot time, as on the robot; by default in the contract's
+    decimation physics steps of dt / decimation, the split training used."""
+    c = policy.contract
+    if cfg is None:
+        return EmulatorConfig(physics_dt=c.dt / c.decimation, decimation=c.decimation)
+    period = cfg.physics_dt * cfg.decimation
+    if not math.isclose(period, c.dt, rel_tol=1e-9):
+        raise PimdError(f"emulator: {cfg.decimation} physics steps of {cfg.physics_dt:g} s make a {period:g} s tick, "
+                        f"the policy's period (contract dt) is {c.dt:g} s")
+    return cfg
 
 
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
