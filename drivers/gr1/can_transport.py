@@ -99,7 +99,7 @@ class BusWorker:
                 msg = self.outbox.popleft()
                 try:
                     self.bus.send(msg)
-                except (can.CanError, OSError, ValueError) as e:
+                except Exception as e:  # noqa: BLE001 - see _receive
                     self._put(("send", e))
             self._receive(0.0)
             if self.outbox or self._stop:
@@ -123,7 +123,9 @@ class BusWorker:
         while True:
             try:
                 msg = self.bus.recv(timeout)
-            except (can.CanError, OSError, ValueError) as e:  # ValueError: a garbled slcan line
+            except Exception as e:  # noqa: BLE001 - anything escaping ends this thread and with it the bus
+                # python-can's parsers raise more than CanError on garbled input (slcan: ValueError on bad
+                # hex, IndexError on a cut line): a bus_error for safety, and the worker carries on
                 self._put(("receive", e))
                 return
             if msg is None:
