@@ -281,9 +281,10 @@ class CanTransport:
                              f"data {bytes(msg.data).hex()})")
             return
         data = bytes(msg.data)
-        if msg.is_remote_frame or not data:
+        if msg.is_remote_frame or msg.is_extended_id or not data:  # the protocol's frames have 11-bit ids
             self.counts["unknown_id"] += 1
-            self.faults.note(f"can:{bus}", "unknown_id", f"CAN {bus}: remote or empty frame id 0x{msg.arbitration_id:X}")
+            what = "remote" if msg.is_remote_frame else "extended-id" if msg.is_extended_id else "empty"
+            self.faults.note(f"can:{bus}", "unknown_id", f"CAN {bus}: {what} frame id 0x{msg.arbitration_id:X}, not a reply")
             return
         i = self._index.get((b, data[0]))
         if i is None:

@@ -218,3 +218,19 @@ def test_any_frames_are_counted_and_leave_readings_in_range(vrig, msgs):
     assert readings.fresh.all()
     assert (np.abs(readings.q) <= 12.5).all() and (np.abs(readings.dq) <= 65.0).all() and (np.abs(readings.tau) <= 18.0).all()
     vrig.faults.drain()
+
+
+def test_an_extended_id_frame_is_not_a_motor_reply(vrig):
+    """The protocol runs on standard 11-bit ids: a 29-bit frame from another device whose first byte
+    happens to be a motor id is not that motor's state."""
+    t = vrig.t
+    t.request_state()
+    vrig.motor_side.send(can.Message(arbitration_id=0x18FF0001, is_extended_id=True, data=reply(1, 0xFFFF, 0xFFF, 0xFFF)))
+    unknown = t.counts["unknown_id"]
+    for motor_id in IDS.values():
+        vrig.motor_side.send(can.Message(arbitration_id=0, data=reply(motor_id, 0x8000, 0x800, 0x800), is_extended_id=False))
+    assert t.wait(time.monotonic() + 2.0)
+    readings = t.finish()
+    assert abs(readings.q[0]) < 1e-3  # the real answer, not the foreign frame's 12.5 rad
+    assert t.counts["unknown_id"] == unknown + 1
+    assert any(f.kind == "unknown_id" for f in vrig.faults.drain())
