@@ -1,5 +1,5 @@
-"""The MuJoCo robot that stands in for the real one: motors' PD law and torque limits at the
-physics rate, IMU with noise, a virtual hoist, and ground truth for tests.
+"""The MuJoCo robot that stands in for the real one: motors' PD law, torque limits and rated
+speeds at the physics rate, IMU with noise, a virtual hoist, and ground truth for tests.
 
 Both emulator faces use it: the in-process driver (lockstep) and the wire emulators."""
 from __future__ import annotations
@@ -113,6 +113,8 @@ class Emulator:
         # joints the config does not list (e.g. ankle motors) are clipped at the model's own limit
         self.effort = np.array([robot.limits[j].effort if j in robot.limits else float(m.actuator_ctrlrange[a, 1])
                                 for j, a in zip(names, aids)])
+        # rated speed: past it a motor has no drive left in the direction of motion (back-EMF), only braking
+        self.speed = np.array([robot.limits[j].velocity if j in robot.limits else np.inf for j in names])
         self.base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
         self.pose = {**robot.default_pose, **(default_q or {})}
         unposed = [j for j in names if j not in self.pose]
@@ -172,7 +174,9 @@ class Emulator:
         q = d.qpos[self.qadr]
         dq = d.qvel[self.vadr]
         tau = c.kp * (c.q - q) + c.kd * (c.dq - dq) + c.tau_ff
-        np.clip(tau, -self.effort, self.effort, out=self.tau)
+        lo = np.where(dq <= -self.speed, 0.0, -self.effort)
+        hi = np.where(dq >= self.speed, 0.0, self.effort)
+        np.clip(tau, lo, hi, out=self.tau)
         d.ctrl[self.act] = self.tau
 
     def step_tick(self) -> None:

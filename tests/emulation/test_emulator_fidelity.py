@@ -72,7 +72,7 @@ def test_a_motor_cannot_drive_its_joint_past_its_rated_speed():
     for _ in range(150):  # 0.3 s
         emu.step(1)
         top = max(top, abs(float(emu.data.qvel[emu.vadr[i]])))
-    assert top <= robot.limits[joint].velocity * 1.05, top
+    assert top <= robot.limits[joint].velocity * 1.1, top  # one physics step of full torque past it (~1 rad/s)
 
 
 def test_past_its_speed_a_motor_still_brakes():
