@@ -293,6 +293,7 @@ class PerceptionPipeline:
         self.now = now
         self.sampler = HeightSampler(grid, cfg.sampler, cfg.fill)
         self.last: HeightSample | None = None
+        self._last_now = 0.0  # the `now` self.last was sampled for
         self.samples = 0
         # lockstep face
         self.core: PerceptionCore | None = None
@@ -387,15 +388,16 @@ class PerceptionPipeline:
                 if self._shared.consistent(seq):
                     h = got
                     break
-            if h is None:  # the worker kept writing: the previous heights, a tick older
-                h = self.last if self.last is not None else self.sampler.sample(None, now)
+            if h is None:  # the worker kept writing (or died in a write): the previous heights, aged to now
+                h = (dataclasses.replace(self.last, age_s=self.last.age_s + (now - self._last_now), pose_jump_m=0.0)
+                     if self.last is not None else self.sampler.sample(None, now))
             if self.samples % WORKER_CHECK_SAMPLES == 0 and not self._worker_gone and not self._proc.is_alive():
                 self._worker_gone = True  # the heights age from here: perception_stale says what that does
                 log.error("perception worker (pid %s) exited with code %s: no new terrain heights",
                           self._proc.pid, self._proc.exitcode)
         else:
             h = self.sampler.sample(None, now)
-        self.last = h
+        self.last, self._last_now = h, now
         self.samples += 1
         return h
 

@@ -1,0 +1,54 @@
+"""Audit references for the height pipeline: hand-built maps and poses, expectations computed
+here, not by the code under test."""
+import multiprocessing as mp
+
+import numpy as np
+import pytest
+
+from pimd.contract import HeightGrid
+from pimd.perception.pipeline import PerceptionConfig, PerceptionPipeline
+from pimd.perception.sampler import FillConfig, raster_capacity, rasterize
+from pimd.perception.snapshot import MapSnapshot, SharedSnapshot
+from pimd.robot_config import load_robot_config
+from pimd.safety import Safety
+
+GRID = HeightGrid(nx=12, ny=8, length_x=1.2, length_y=0.8, offset=-1.0, scale=1.0, clip=1.0)
+N, RES = 100, 0.04
+
+
+def flat_snapshot(t: float) -> MapSnapshot:
+    s = MapSnapshot(np.zeros((N, N), dtype=np.float32), np.ones((N, N), dtype=bool), np.array([-2.0, -2.0]), RES,
+                    t, t, np.eye(3), np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1)
+    s.raster = rasterize(s, FillConfig(), (slice(20, 80), slice(20, 80)))
+    return s
+
+
+def _exit() -> None:
+    pass
+
+
+def test_heights_age_when_the_worker_died_in_the_middle_of_a_write():
+    """A worker killed (OOM, SIGKILL on close) while it wrote leaves the seqlock odd for good:
+    every read is torn. The loop then gets the previous heights, which must keep ageing so that
+    safety sees them go stale; they read 0 s old for ever before."""
+    shared = SharedSnapshot(N, raster_capacity(N, FillConfig(), RES), create=True)
+    dead = mp.get_context("fork").Process(target=_exit)
+    dead.start()
+    dead.join()
+    clock = [1.0]
+    pipe = PerceptionPipeline(GRID, PerceptionConfig(), lambda: clock[0])
+    pipe._shared, pipe._proc = shared, dead
+    try:
+        shared.write_map(flat_snapshot(1.0))
+        assert pipe.sample().age_s == 0.0
+        shared._begin()  # the write the worker never finished
+        for k in range(1, 51):
+            clock[0] = 1.0 + 0.02 * k
+            h = pipe.sample()
+        assert h.age_s == pytest.approx(1.0)
+        safety = Safety(load_robot_config("h1"))
+        safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, 0)
+        assert safety.latched is not None and safety.latched.monitor == "perception_stale"
+    finally:
+        pipe._shared = None
+        shared.close(unlink=True)
