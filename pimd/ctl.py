@@ -3,7 +3,7 @@
     pimd-ctl status            the daemon's mode, latched trip, velocity, counters
     pimd-ctl teleop            keyboard: W/S or up/down forward, A/D or left/right turn,
                                Q/E sideways, space stop, ! e-stop, Esc or Ctrl-C quit
-    pimd-ctl mode stand|walk|hold|damp
+    pimd-ctl mode stand|walk|hold|damp   (walk: taken only while a teleop console is watching)
     pimd-ctl estop [--reason TEXT]
     pimd-ctl reset
     pimd-ctl record on|off
@@ -19,7 +19,8 @@ import select
 import sys
 import threading
 import time
-from dataclasses import dataclass
+import uuid
+from dataclasses import dataclass, field
 from typing import Callable
 
 import zenoh
@@ -76,6 +77,8 @@ class Console:
     session: zenoh.Session
     keys: Keys
     timeout: float
+    # the name its heartbeats carry: the daemon watches each console on its own
+    name: str = field(default_factory=lambda: f"pimd-ctl-{uuid.uuid4().hex[:12]}")
 
     def ensure_alive(self) -> None:
         replies = self.session.liveliness().get(self.keys.alive, timeout=self.timeout)
@@ -231,7 +234,7 @@ def teleop(console: Console, in_fd: int, rate_hz: float, step: float, turn_step:
     pubs: dict[str, zenoh.Publisher] = {}
     state = TeleopState(step, turn_step)
     seq = 0
-    console.send(Heartbeat(seq), pubs)
+    console.send(Heartbeat(seq, console=console.name), pubs)
     console.send(state.velocity, pubs)
     next_vel = next_beat = time.monotonic()
     with RawTerminal(in_fd):
@@ -241,7 +244,7 @@ def teleop(console: Console, in_fd: int, rate_hz: float, step: float, turn_step:
                 now = time.monotonic()
                 if now >= next_beat:
                     seq += 1
-                    console.send(Heartbeat(seq), pubs)
+                    console.send(Heartbeat(seq, console=console.name), pubs)
                     next_beat = now + 1.0 / HEARTBEAT_HZ
                 if now >= next_vel:
                     console.send(state.velocity, pubs)
@@ -266,7 +269,7 @@ def teleop(console: Console, in_fd: int, rate_hz: float, step: float, turn_step:
                         show(f"vx={state.vx:+.2f} m/s  vy={state.vy:+.2f} m/s  wz={state.wz:+.2f} rad/s")
         finally:
             console.send(Velocity(0.0, 0.0, 0.0), pubs)
-            console.send(Heartbeat(seq + 1, end=True), pubs)
+            console.send(Heartbeat(seq + 1, end=True, console=console.name), pubs)
 
 
 def confirm(console: Console, cmd: ModeRequest | Reset) -> str:
@@ -285,8 +288,10 @@ def confirm(console: Console, cmd: ModeRequest | Reset) -> str:
             raise
         last = seen[-1]
         latched = f", latched: {last['latched']}" if last.get("latched") else ""
-        raise Unreachable(f"{what} not taken: the daemon reports mode {last.get('mode')}{latched} "
-                          "(its log says why)") from None
+        why = "(its log says why)"
+        if cmd == ModeRequest("walk") and last.get("mode") == "hold" and not last.get("latched") and not last.get("consoles"):
+            why = "(no operator console is watching: walk only with a pimd-ctl teleop running)"
+        raise Unreachable(f"{what} not taken: the daemon reports mode {last.get('mode')}{latched} {why}") from None
     return f"{what}: the daemon reports mode {st.get('mode')}"
 
 
@@ -294,7 +299,7 @@ def _show_status(st: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(st))
         return
-    for k in ("robot", "mode", "latched", "velocity", "tick", "overruns", "heartbeat_age", "recording"):
+    for k in ("robot", "mode", "latched", "velocity", "tick", "overruns", "heartbeat_age", "consoles", "recording"):
         print(f"{k:>14}: {st.get(k)}")
     bus = st.get("bus") or {}
     print(f"{'bus':>14}: " + (", ".join(f"{k}={v}" for k, v in sorted(bus.items())) or "-"))

@@ -5,13 +5,20 @@
     cmd/estop      {} or {"reason": "..."}                 latched damp
     cmd/reset      {}                                      the only way out of a latched trip
     cmd/record     {"on": true | false}
-    cmd/heartbeat  {"seq": n} or {"seq": n, "end": true}   the operator console is alive
+    cmd/heartbeat  {"seq": n, "console": id}, "end": true   an operator console is alive (or closing)
     state/status, state/robot                              JSON, a few times a second
     alive                                                  liveliness token while the daemon runs
 
 Samples arrive on zenoh's threads; they are validated there and queued, and the control
 loop drains the queue once per tick with `poll()`, which never blocks and never raises.
 Who may publish commands is decided by zenoh's access rules (config/zenoh/), not here.
+
+Each console is watched on its own (by the id in its heartbeats): one that stops without its
+closing heartbeat trips `heartbeat_lost` even while another is alive, and one closing cleanly
+ends only its own watch. Walking and moving need a watching console: a walk request, or a
+non-zero velocity, while no console is watched (or one is lost) is refused, so a one-shot
+`pimd-ctl mode walk` or a script on cmd/vel alone cannot set the robot walking with nobody at a
+console that could stop it.
 """
 from __future__ import annotations
 
@@ -35,6 +42,7 @@ from pimd.safety import Reaction
 
 log = logging.getLogger("pimd.operator")
 LOG_EVERY_S = 1.0  # at most one log line per rejection reason per second: a flood must not flood the journal
+MAX_CONSOLES = 8  # consoles watched at once; a heartbeat from one more is refused (counted consoles_full)
 
 
 class TokenBucket:
@@ -66,7 +74,7 @@ class OperatorBus:
         self._queue: deque[OperatorCommand] = deque()
         self._estop_overflow: EStop | None = None  # an e-stop is never dropped, even from a full queue
         self._buckets: dict[str, TokenBucket] = {}
-        self._last_heartbeat: float | None = None
+        self._consoles: dict[str, float] = {}  # console id -> its last heartbeat
         self._velocity_at: tuple[float, bool] | None = None  # (arrival, non-zero)
         self._last_log: dict[str, float] = {}
         self._session: zenoh.Session | None = None
@@ -121,7 +129,17 @@ class OperatorBus:
         if isinstance(cmd, Heartbeat):
             with self._lock:
                 self.counts["heartbeats"] += 1
-                self._last_heartbeat = None if cmd.end else now
+                full = False
+                if cmd.end:
+                    self._consoles.pop(cmd.console, None)
+                elif cmd.console in self._consoles or len(self._consoles) < MAX_CONSOLES:
+                    self._consoles[cmd.console] = now
+                else:
+                    self.counts["consoles_full"] += 1
+                    full = True
+            if full:
+                self._log_throttled("consoles", "heartbeat from console %r refused: %d consoles are watched already",
+                                    cmd.console, MAX_CONSOLES)
             return
         if not isinstance(cmd, EStop) and not self._bucket(topic).take():
             self._count("rate_limited")
@@ -183,22 +201,34 @@ class OperatorBus:
         return out
 
     def heartbeat_age(self) -> float | None:
-        """Seconds since the operator's last heartbeat; None if no console is watching
-        (none has sent one yet, or the last one said it was closing)."""
-        t = self._last_heartbeat
-        return None if t is None else self.clock() - t
+        """Seconds since the last heartbeat of the console heard from longest ago: a console that
+        died is not hidden by one still alive. None if no console is watched (none has sent a
+        heartbeat yet, or each said it was closing)."""
+        with self._lock:
+            oldest = min(self._consoles.values(), default=None)
+        return None if oldest is None else self.clock() - oldest
+
+    @property
+    def consoles(self) -> int:
+        with self._lock:
+            return len(self._consoles)
+
+    def watched(self, timeout_s: float) -> bool:
+        """A console is watching and none is lost: what walking and moving need."""
+        age = self.heartbeat_age()
+        return age is not None and age <= timeout_s
 
     def forget_lost_console(self, timeout_s: float) -> float | None:
-        """An operator reset acknowledges a console whose heartbeats stopped more than `timeout_s`
-        ago: it is no longer waited for (else `heartbeat_lost` trips again on the tick after every
-        reset, and only a console left running could ever clear it). A live console's next
-        heartbeat is watched again. Returns the forgotten heartbeat's age, None if none was."""
+        """An operator reset acknowledges the consoles whose heartbeats stopped more than `timeout_s`
+        ago: they are no longer waited for (else `heartbeat_lost` trips again on the tick after every
+        reset, and only a console left running could ever clear it). Live consoles stay watched.
+        Returns the age of the longest-silent one forgotten, None if none was."""
         with self._lock:
-            t = self._last_heartbeat
-            if t is None or self.clock() - t <= timeout_s:
-                return None
-            self._last_heartbeat = None
-            return self.clock() - t
+            now = self.clock()
+            lost = {c: now - t for c, t in self._consoles.items() if now - t > timeout_s}
+            for c in lost:
+                del self._consoles[c]
+        return max(lost.values(), default=None)
 
     def publish_state(self, name: str, data: dict[str, Any]) -> bool:
         """Publish `state/<name>` as JSON; drops (False) rather than waits on a slow network."""
@@ -258,6 +288,14 @@ class OperatorLink:
                 self.bus.publish_state("robot", robot)
 
     def apply(self, loop, cmd: OperatorCommand) -> None:
+        moving = (isinstance(cmd, Velocity) and (cmd.vx, cmd.vy, cmd.wz) != (0.0, 0.0, 0.0)
+                  or isinstance(cmd, ModeRequest) and cmd.name == "walk")
+        if moving and not self.bus.watched(loop.safety.cfg.heartbeat_timeout_s):
+            what = "walk" if isinstance(cmd, ModeRequest) else "velocity"
+            self.bus._count(f"unwatched_{what}")
+            self.bus._log_throttled(f"unwatched_{what}", "operator %s refused: no operator console is watching "
+                                    "(heartbeats; pimd-ctl teleop sends them), so nobody could stop the robot", what)
+            return
         if isinstance(cmd, Velocity):
             loop.set_velocity(cmd.vx, cmd.vy, cmd.wz)
         elif isinstance(cmd, ModeRequest):
@@ -270,8 +308,8 @@ class OperatorLink:
         elif isinstance(cmd, Reset):
             age = self.bus.forget_lost_console(loop.safety.cfg.heartbeat_timeout_s)
             if age is not None:
-                log.warning("reset: the operator console silent for %.1f s is no longer waited for "
-                            "(heartbeat_lost); the next console's heartbeats are watched", age)
+                log.warning("reset: the operator consoles silent for up to %.1f s are no longer waited for "
+                            "(heartbeat_lost); a new console's heartbeats are watched", age)
             loop.request("reset")
         elif isinstance(cmd, Record):
             if self.recorder is None:
@@ -305,6 +343,7 @@ def status_payload(loop, bus: OperatorBus, recorder: RecorderSwitch | None) -> d
         "velocity": [float(x) for x in loop.command],
         "overruns": loop.clock.overruns,
         "heartbeat_age": None if age is None else round(age, 3),
+        "consoles": bus.consoles,
         "recording": None if recorder is None else recorder.recording,
         "bus": bus.stats(),
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -60,10 +61,14 @@ class Record:
     on: bool
 
 
+CONSOLE_ID = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
+
+
 @dataclass(frozen=True)
 class Heartbeat:
     seq: int = 0
-    end: bool = False  # the operator console is closing cleanly: stop watching for heartbeats
+    end: bool = False  # the operator console is closing cleanly: stop watching it
+    console: str = ""  # which console: each is watched on its own ("" for one that does not say)
 
 
 OperatorCommand = Velocity | ModeRequest | EStop | Reset | Record
@@ -95,7 +100,8 @@ _FIELDS: dict[str, dict[str, tuple[Callable[[Any], bool], bool]]] = {
     "estop": {"reason": (lambda v: isinstance(v, str), False)},
     "reset": {},
     "heartbeat": {"seq": (lambda v: isinstance(v, int) and not isinstance(v, bool), False),
-                  "end": (lambda v: isinstance(v, bool), False)},
+                  "end": (lambda v: isinstance(v, bool), False),
+                  "console": (lambda v: isinstance(v, str) and CONSOLE_ID.fullmatch(v) is not None, False)},
     "record": {"on": (lambda v: isinstance(v, bool), True)},
 }
 
@@ -157,7 +163,7 @@ def parse_command(topic: str, payload: bytes, limits: VelocityLimits) -> Operato
         return Reset()
     if topic == "record":
         return Record(d["on"])
-    return Heartbeat(d.get("seq", 0), d.get("end", False))
+    return Heartbeat(d.get("seq", 0), d.get("end", False), d.get("console", ""))
 
 
 def encode_command(cmd: OperatorCommand | Heartbeat) -> tuple[str, bytes]:
@@ -175,4 +181,6 @@ def encode_command(cmd: OperatorCommand | Heartbeat) -> tuple[str, bytes]:
     body: dict[str, Any] = {"seq": cmd.seq}
     if cmd.end:
         body["end"] = True
+    if cmd.console:
+        body["console"] = cmd.console
     return "heartbeat", json.dumps(body).encode()

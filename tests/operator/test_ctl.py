@@ -77,6 +77,41 @@ def test_a_refused_mode_request_is_exit_1_and_says_what_the_daemon_shows(bus, ct
         f"pimd-ctl: mode stand not taken: the daemon reports mode passive, latched: {trip} (its log says why)"]
 
 
+def test_a_walk_with_no_console_watching_says_to_run_teleop(bus, ctl_args, capsys):
+    """A one-shot `mode walk` is refused by a daemon that no console watches: the console says so."""
+    from pimd.operator_bus import OperatorLink
+
+    class Loop:  # what OperatorLink.apply uses of the control loop
+        class safety:
+            class cfg:
+                heartbeat_timeout_s = 0.5
+
+        def request(self, name):
+            raise AssertionError(f"request {name!r} reached the loop")
+
+    done = threading.Event()
+
+    def daemon():
+        link = OperatorLink(bus)
+        for _ in range(200):  # bounded: at most 10 s
+            if done.wait(0.05):
+                return
+            for c in bus.poll():
+                link.apply(Loop(), c)
+            bus.publish_state("status", {"robot": "h1", "mode": "hold", "latched": None, "consoles": bus.consoles})
+
+    t = threading.Thread(target=daemon)
+    t.start()
+    try:
+        assert ctl.main(ctl_args("operator", "mode", "walk", timeout=1.0)) == 1
+    finally:
+        done.set()
+        t.join()
+    assert capsys.readouterr().err.splitlines() == [
+        "pimd-ctl: mode walk not taken: the daemon reports mode hold (no operator console is watching: walk only "
+        "with a pimd-ctl teleop running)"]
+
+
 def _daemon_status(bus, done: threading.Event) -> None:
     """What the daemon publishes at its state rate: mode hold until an e-stop arrives, then damp."""
     mode = "hold"

@@ -39,15 +39,19 @@ def _until_received(bus, wait_for, n):
 def test_commands_drive_the_loop_and_estop_damps_within_two_ticks(loop, bus, console, wait_for):
     link = OperatorLink(bus)
     op = console("operator")
-    pubs = {t: op.declare_publisher(bus.keys.cmd(t)) for t in ("vel", "mode", "estop", "reset")}
+    pubs = {t: op.declare_publisher(bus.keys.cmd(t)) for t in ("vel", "mode", "estop", "reset", "heartbeat")}
     assert wait_for(lambda: all(p.matching_status.matching for p in pubs.values()))
 
+    pubs["heartbeat"].put('{"seq": 1, "console": "test"}')  # a velocity is taken only from a watched bus
+    assert wait_for(lambda: bus.consoles == 1)
     pubs["mode"].put('{"mode": "stand"}')
     pubs["vel"].put('{"vx": 3.0, "vy": 0.1, "wz": -0.2}')
     _until_received(bus, wait_for, 2)
     _ticks(loop, 2, link.service)
     assert loop.modes.mode == Mode.STANDUP
     np.testing.assert_allclose(loop.command, [1.0, 0.1, -0.2], rtol=1e-6)  # vx clamped to the default limit
+    pubs["heartbeat"].put('{"seq": 2, "console": "test", "end": true}')
+    assert wait_for(lambda: bus.consoles == 0)
 
     _ticks(loop, 130, link.service)
     assert loop.modes.mode == Mode.HOLD
