@@ -14,7 +14,9 @@ class RealtimeClock:
         self.advance = advance  # in-process emulator: physics for this period, then wait
         self.overruns = 0
         self.late_streak = 0  # consecutive ticks that missed their deadline, skipped slots included
-        self._deadline = time.monotonic() + period
+        # set by the first wait: the schedule starts with the first tick, not when the clock was built (the
+        # driver's start in between, a GR-1 enabling actuators and waiting for its IMU, would count as a stall)
+        self._deadline: float | None = None
 
     def now(self) -> float:
         return time.monotonic()
@@ -23,6 +25,8 @@ class RealtimeClock:
         if self.advance is not None:
             self.advance()
         now = time.monotonic()
+        if self._deadline is None:
+            self._deadline = now + self.period
         if now > self._deadline:
             self.overruns += 1
             missed = int((now - self._deadline) / self.period)
