@@ -253,6 +253,8 @@ class ControlLoop:
         finally:
             try:
                 self.driver.stop()  # damping kept up by the driver, whatever ended the run
+            except Exception as e:  # its exit damping may not have gone out: one damping command of our own
+                self._failed("driver stop", e)
             finally:
                 stop_signals()  # after: a second Ctrl-C must not cut the exit damping short
 

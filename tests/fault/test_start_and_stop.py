@@ -30,3 +30,24 @@ def test_a_slow_driver_start_is_not_an_overrun(robot, standing, stand_policy):
     asyncio.run(loop.run(3))
     assert loop.safety.trips == [] and loop.clock.late_streak < robot.safety.overrun_streak_ticks
     assert loop.modes.mode == Mode.PASSIVE
+
+
+def test_a_driver_that_fails_to_stop_still_gets_a_damping_command(robot, standing, stand_policy, caplog):
+    """driver.stop() sends the exit damping; when it raises (the network went, the bus is off), the
+    error escaped loop.run and the robot kept the stiff hold command it last got."""
+    import logging
+
+    from fault_harness import Harness
+
+    h = Harness(robot, standing, stand_policy, Mode.HOLD, seed=4)
+
+    def stop():
+        raise OSError(101, "Network is unreachable")
+
+    h.driver.stop = stop
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        h.run(5)  # returns
+    cmd = h.driver.written
+    assert not cmd.kp.any() and (cmd.kd > 0).all() and h.loop.modes.mode == Mode.DAMP
+    assert [t.monitor for t in h.loop.safety.trips] == ["tick_exception:OSError"]
+    assert any(r.getMessage() == "driver stop failed" for r in caplog.records)
