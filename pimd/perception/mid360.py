@@ -313,20 +313,34 @@ class Mid360Driver:
                 self.stats.empty_frames += 1
         return frames, imu
 
+    @property
+    def sensor_ip(self) -> str | None:
+        """Where the sensor's data comes from: the configured lidar_ip, else the discovery ack's
+        source; None before either is known."""
+        return self.cfg.lidar_ip or (self.lidar_addr[0] if self.lidar_addr is not None else None)
+
     def receive(self, max_datagrams: int = 4096) -> tuple[list[LidarFrame], list[ImuSample]]:
-        """Drain both data sockets (non-blocking) and decode what came, in one batch each."""
+        """Drain both data sockets (non-blocking) and decode what came, in one batch each. Once the
+        sensor is known, datagrams from any other address are dropped (counted 'wrong_source'):
+        another device on the network must not put points into the height map."""
         frames: list[LidarFrame] = []
         imu: list[ImuSample] = []
+        sensor = self.sensor_ip
         for sock, stream in ((self.imu, "imu"), (self.point, "points")):
             bufs = []
             for _ in range(max_datagrams):
                 try:
-                    bufs.append(sock.recv(livox.MAX_DATAGRAM))
+                    buf, src = sock.recvfrom(livox.MAX_DATAGRAM)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError as e:
                     self._bad(livox.LivoxDecodeError("socket", str(e)))
                     break
+                if sensor is not None and src[0] != sensor:
+                    self._bad(livox.LivoxDecodeError("wrong_source", f"{len(buf)}-byte datagram on the {stream} port "
+                                                     f"from {src[0]}:{src[1]}, not the sensor ({sensor})"))
+                    continue
+                bufs.append(buf)
             if bufs:
                 f, s = self.handle(bufs, stream, time.monotonic_ns())
                 frames += f
