@@ -16,6 +16,7 @@ from pimd.perception.pipeline import PerceptionPipeline
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.summary import summarize
+from pimd.takeover import TakeoverGuard
 from pimd.typed_config import from_dict
 
 # robot -> transport -> "module:factory"; factory(robot_cfg, endpoints: dict | None) -> Driver.
@@ -86,8 +87,11 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
                   if grid is not None else None)
     loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
     loop.set_velocity(*velocity)
+    takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
+    takeover.apply(loop)
 
     def on_tick(lp: ControlLoop) -> None:
+        takeover.track(lp.modes.mode)
         if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
             perception.set_joints(lp.state.q)
         if sequence is not None:

@@ -51,3 +51,40 @@ def test_a_driver_that_fails_to_stop_still_gets_a_damping_command(robot, standin
     assert not cmd.kp.any() and (cmd.kd > 0).all() and h.loop.modes.mode == Mode.DAMP
     assert [t.monitor for t in h.loop.safety.trips] == ["tick_exception:OSError"]
     assert any(r.getMessage() == "driver stop failed" for r in caplog.records)
+
+
+def test_a_restart_after_the_robot_was_up_starts_in_damp_not_limp(robot, standing, stand_policy, tmp_path):
+    """systemd restarts pimd after a watchdog timeout or a crash (Restart=on-failure); the new
+    process began in passive, zero torque, and dropped a robot still standing on its last command.
+    Now the run that stood it up leaves a mark in $STATE_DIRECTORY, and the next start damps from
+    the first state on, until an operator reset brings it to passive (and clears the mark)."""
+    from fault_harness import Harness
+
+    from pimd.takeover import TakeoverGuard
+
+    env = {"STATE_DIRECTORY": str(tmp_path)}
+
+    def run(h: Harness, ticks: int) -> TakeoverGuard:
+        guard = TakeoverGuard("h1", env)
+        h.loop.modes.enter(Mode.PASSIVE, 0.0, "a fresh process")  # the harness starts from hold
+        guard.apply(h.loop)
+        h.every_tick.append(lambda h: guard.track(h.loop.modes.mode))
+        h.run(ticks)
+        return guard
+
+    first = Harness(robot, standing, stand_policy, Mode.HOLD, seed=5)
+    first.at(2, lambda h: h.loop.request("stand"))
+    assert run(first, 6).previous is None and first.loop.modes.mode == Mode.STANDUP  # then killed
+    assert (tmp_path / "h1.robot-up").read_text().startswith("standup since ")
+
+    second = Harness(robot, standing, stand_policy, Mode.HOLD, seed=6)
+    guard = run(second, 4)
+    assert guard.previous.startswith("standup since ")
+    assert all(r.mode == Mode.DAMP and not r.kp.any() and (r.kd > 0).all() for r in second.records)
+    assert not second.loop.request("stand")
+    assert second.loop.request("reset") and second.loop.modes.mode == Mode.PASSIVE
+    second.run(1)
+    assert not (tmp_path / "h1.robot-up").exists()
+    assert TakeoverGuard("h1", env).previous is None
+
+    assert TakeoverGuard("h1", {}).path is None  # not under systemd: nothing marked
