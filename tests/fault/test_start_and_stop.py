@@ -88,3 +88,26 @@ def test_a_restart_after_the_robot_was_up_starts_in_damp_not_limp(robot, standin
     assert TakeoverGuard("h1", env).previous is None
 
     assert TakeoverGuard("h1", {}).path is None  # not under systemd: nothing marked
+
+
+def test_an_estop_that_only_warns_is_refused_before_anything_moves(robot, standing, stand_policy):
+    """`safety.reactions: {estop: warn}` turned the operator's e-stop into a log line: the robot
+    walked on and pimd-ctl estop timed out. Stop and damp stay configurable."""
+    import copy
+    import dataclasses
+
+    import pytest
+
+    from pimd.clock import LockstepClock
+    from pimd.errors import ConfigError
+
+    emu = copy.deepcopy(standing)
+
+    def loop_with(reaction: str) -> ControlLoop:
+        cfg = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions={"estop": reaction}))
+        return ControlLoop(cfg, EmulatedDriver(emu), stand_policy, LockstepClock(stand_policy.contract.dt, emu.step_tick))
+
+    with pytest.raises(ConfigError, match=r"h1.yaml: field 'safety.reactions.estop': 'warn' would make an operator's "
+                                          r"e-stop a log line that stops nothing \(use stop or damp\)$"):
+        loop_with("warn")
+    assert loop_with("stop").safety.reaction_of("estop").name == "STOP"
