@@ -28,6 +28,9 @@ from pimd.errors import PimdError
 
 _DEG = math.pi / 180.0
 _ERROR_LENGTH = 5
+# Datagrams one take() handles at most: far above a tick's two per actuator, so a flood (a stranger,
+# a babbling actuator) ends the tick at its deadline instead of keeping the control loop reading
+DRAIN_BASE, DRAIN_PER_ACTUATOR = 64, 8
 # Beyond these a reply that decoded to finite numbers is still garbage (random bytes read as float32).
 PLAUSIBLE = {"position_deg": 1e4, "velocity_dps": 1e5, "current_a": 1e3, "torque_nm": 1e4}
 
@@ -76,6 +79,7 @@ class FsaTransport:
         self.v2 = cfg.firmware == "v2"
         self._read = encode_request(FsaCommand.READ_PVCT if self.v2 else FsaCommand.READ_PVC)
         self._state_length = 17 if self.v2 else 13
+        self._drain_limit = DRAIN_BASE + DRAIN_PER_ACTUATOR * n
         self._layout = _PVCT if self.v2 else _PVC
         self.sock: socket.socket | None = None
         self.q, self.dq, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -168,7 +172,7 @@ class FsaTransport:
 
     def _receive_all(self, stale: bool) -> None:
         sock = self.sock
-        while True:
+        for _ in range(self._drain_limit):
             try:
                 data, addr = sock.recvfrom(128)
             except (BlockingIOError, InterruptedError):

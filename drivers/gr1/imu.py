@@ -52,6 +52,8 @@ _HEAD = struct.Struct(">BI")  # status, token
 _SAMPLE = struct.Struct(">I10f")  # sample counter, quat wxyz, gyro rad/s, acc m/s^2 (base frame)
 REQUEST_LENGTH = _REQUEST.size
 REPLY_LENGTH = _HEAD.size + _SAMPLE.size
+# Datagrams the client reads per call at most (a tick needs one): a flood must not hold the tick
+DRAIN_LIMIT = 64
 
 
 def encode_imu_request(token: int) -> bytes:
@@ -164,7 +166,9 @@ class ImuUdpClient:
 
     def request(self) -> None:
         """Drop what came after the last deadline (too old now), then ask again with a new token."""
-        while self._receive() is not None:
+        for _ in range(DRAIN_LIMIT):
+            if self._receive() is None:
+                break
             self.counts["late"] += 1
         self._token = (self._token + 1) & 0xFFFFFFFF
         try:
@@ -182,7 +186,9 @@ class ImuUdpClient:
 
     def take(self) -> ImuState | None:
         """The reply to this tick's request if it has arrived (non-blocking)."""
-        while self._pending:
+        for _ in range(DRAIN_LIMIT):
+            if not self._pending:
+                break
             data = self._receive()
             if data is None:
                 return None
@@ -211,7 +217,8 @@ class ImuUdpClient:
             self.faults.note(IMU_SOURCE, "timeout", f"IMU: no reply from {self.address[0]}:{self.address[1]} by the tick deadline")
 
     def _receive(self) -> bytes | None:
-        while True:
+        """The next datagram from the IMU; None when there is none (or only strangers' so far)."""
+        for _ in range(DRAIN_LIMIT):
             try:
                 data, addr = self.sock.recvfrom(256)
             except (BlockingIOError, InterruptedError):
@@ -224,6 +231,7 @@ class ImuUdpClient:
                 self.faults.note(IMU_SOURCE, "unknown_source", f"IMU: datagram from {addr[0]}:{addr[1]}, not the IMU")
                 continue
             return data
+        return None
 
 
 def make_imu(cfg: ImuLinkConfig, faults: FaultLog, where: str) -> ImuUdpClient:

@@ -203,3 +203,55 @@ def test_imu_client_takes_only_finite_unit_quaternion_replies(replies, from_stra
         client.close()
         server.close()
         other.close()
+
+
+# ------------------------------------------------------------------------------------- floods
+
+FLOOD = 3000
+
+
+def flood(sock: socket.socket, addr, n: int = FLOOD) -> int:
+    """Send n small datagrams (as many as the receiver's buffer holds arrive); how many were sent."""
+    for _ in range(n):
+        sock.sendto(b"\x00" * 13, addr)
+    return n
+
+
+def test_a_flood_from_the_network_cannot_hold_one_take_for_ever(rig):
+    """One take() handles a bounded number of datagrams, so a flood (a stranger, or an actuator
+    babbling) ends the tick at its deadline instead of keeping the control loop reading; the
+    rest is handled by the next calls."""
+    r = rig("v1")
+    r.t.request_state()
+    flood(r.stranger, r.addr)
+    r.t.take()
+    first = r.t.counts["unknown_source"]
+    assert 0 < first <= 64 + 8 * len(JOINTS)
+    while r.t.counts["unknown_source"] < FLOOD and r.t.counts["unknown_source"] > first:
+        first = r.t.counts["unknown_source"]
+        r.t.take()
+    r.t.finish()
+
+
+@pytest.mark.parametrize("who", ["stranger", "imu"])
+def test_the_imu_link_handles_a_flood_in_bounded_batches(who):
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    client = ImuUdpClient(*server.getsockname(), FaultLog())
+    client.open()
+    try:
+        client.request()
+        _, addr = server.recvfrom(64)
+        flood(other if who == "stranger" else server, addr)
+        if who == "stranger":
+            assert client.take() is None
+            assert 0 < client.counts["rejected"] <= 64
+        else:
+            client.request()  # drops what came after the last deadline: a bounded batch of it
+            assert 0 < client.counts["late"] <= 64
+    finally:
+        client.close()
+        server.close()
+        other.close()
