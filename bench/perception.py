@@ -21,11 +21,12 @@
    to 127.0.0.1, the perception worker and the KISS-ICP process running, and a light 50 Hz
    loop on a RealtimeClock in this process calling sample() every tick: its period jitter
    p99, with the same loop without perception as the baseline; frame -> heights end-to-end
-   p50/p95 (KISS-ICP included) over the last 100 frames, from the worker.
+   p50/p95 (KISS-ICP included) over the last 100 frames, from the worker. Perception and the
+   emulated sensor are pinned to the last CPU, the loop's left to the others (--no-pin: no pinning).
 The machine is shared: its load average and a fixed reference workload are printed first.
 
     python bench/perception.py [--seconds-wire 12] [--fill min|nearest|max] [--bare] [--truth-poses] [--no-joints]
-        [--seeds N] [--start-x X] [--stand-s S] [--skip-wire] [--json]
+        [--seeds N] [--start-x X] [--stand-s S] [--skip-wire] [--no-pin] [--json]
 """
 from __future__ import annotations
 
