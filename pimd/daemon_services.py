@@ -18,6 +18,7 @@ from pimd.input_files import read_text
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.recorder import Recorder, RecorderConfig, metadata_of
+from pimd.safety import FAULT_WARN_EVERY_TICKS
 from pimd.sdnotify import Notifier, Watchdog
 from pimd.typed_config import from_dict
 
@@ -54,6 +55,7 @@ class DaemonServices:
         self.ready_sent = False
         self._overruns: int | None = None
         self._status = ""
+        self._link_errors: dict[str, int] = {}  # error type -> times: one traceback each, not one per tick
 
     def start(self) -> "DaemonServices":
         """Opens the operator bus (if enabled). Raises PimdError before anything moves."""
@@ -70,8 +72,13 @@ class DaemonServices:
         if self.link is not None:
             try:
                 self.link.service(loop)
-            except Exception:  # the operator may have lost control: stop walking
-                log.exception("operator link failed")
+            except Exception as e:  # the operator may have lost control: stop walking
+                name = type(e).__name__
+                n = self._link_errors[name] = self._link_errors.get(name, 0) + 1
+                if n == 1:
+                    log.exception("operator link failed")
+                elif n % FAULT_WARN_EVERY_TICKS == 0:
+                    log.error("operator link failed again (%d times): %s: %s", n, name, e)
                 loop.safety.trip("operator_link_error", 1, 0, loop.safety.reaction_of("heartbeat_lost"), loop.ticks)
         try:
             self.recorder.record_tick(loop)
