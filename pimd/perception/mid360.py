@@ -21,6 +21,9 @@ from pimd.typed_config import check_fields
 
 log = logging.getLogger("pimd.perception.mid360")
 RESYNC_NS = 1_000_000_000  # an offset this much above the tracked one means the sensor clock jumped
+# point packets in a row stamped RESYNC_NS behind the stream: the sensor clock went back (a reboot, a
+# sync source lost); fewer are delayed or replayed ones, late
+CLOCK_BACK_PACKETS = 4
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,7 @@ class Mid360Driver:
         self._seq = 0
         self._offset: dict[str, int] = {}
         self._newest: int | None = None  # newest point packet stamp (sensor time)
+        self._behind: list[tuple] = []  # (xyz, t_ns, lost, packets) behind the stream, until CLOCK_BACK_PACKETS
         self._logged: Counter = Counter()
         self.connected = False
         self._connected_at = 0.0
@@ -288,20 +292,30 @@ class Mid360Driver:
         lost = sum(self.stats.points.count(h.udp_cnt, arrival) for h in batch.headers)
         newest = max(h.timestamp for h in batch.headers)
         done: list[tuple[LidarFrame, int]] = []
+        chunks = [(batch.xyz, batch.t_ns, lost)]
         went_back = self._newest is not None and newest < self._newest - RESYNC_NS
         if went_back:
+            self._behind.append((batch.xyz, batch.t_ns, lost, len(batch.headers)))
+            if sum(b[3] for b in self._behind) < CLOCK_BACK_PACKETS:
+                return [], imu  # held: late packets, unless the ones after them are behind too
             # the sensor clock went back (a reboot restarts unsynced time near 0, a sync source
             # lost): every new point is behind the assembler's window, which would drop them as
-            # late for ever. The partial frame goes out in the old time, frames start again.
+            # late for ever. The partial frame goes out in the old time, frames start again with
+            # the packets held since the clock went back.
+            chunks, self._behind = [b[:3] for b in self._behind], []
             last = self.assembler.flush()
             if last is not None:
                 done.append((last, self._offset["points"]))
             self.assembler = FrameAssembler(self.assembler.period_ns, self.assembler.max_points)
+        elif self._behind:  # the stream went on in its own time: what was held was late
+            self.stats.dropped_points += sum(len(b[0]) for b in self._behind)
+            self._behind = []
         self._newest = newest if went_back or self._newest is None else max(self._newest, newest)
         off = self._host_ns("points", newest, arrival_ns)
         # frames are cut in sensor time (exact, whatever the offset does), then moved to host time
         overflow = self.assembler.overflow_points
-        done += [(f, off) for f in self.assembler.add(batch.xyz, batch.t_ns, lost)]
+        for xyz, t_ns, chunk_lost in chunks:
+            done += [(f, off) for f in self.assembler.add(xyz, t_ns, chunk_lost)]
         self.stats.overflow_points += self.assembler.overflow_points - overflow
         frames = [f for f, _ in done]
         for f, o in done:

@@ -202,3 +202,21 @@ def test_points_from_an_address_that_is_not_the_sensor_are_dropped_and_counted(d
     finally:
         sensor.close()
         stranger.close()
+
+
+@pytest.mark.parametrize("age_s", [5, 600])
+def test_one_old_packet_in_the_stream_is_late_not_a_clock_reset(driver, age_s):
+    """A single packet stamped far behind the stream (delayed, replayed, or a stamp garbled under a
+    good crc) is dropped as late: it used to restart frame assembly, cutting the frame in progress
+    in two (both with the same window) and sending its stale points out as a frame of their own."""
+    t0, arrival, cnt, frames = 10**12, 10**15, 0, []
+    for k in range(40):  # 10 ms packets of 50 points: 4 frames of 500
+        frames += driver.handle([bytes(points_packet(50, t0 + k * 10**7, udp_cnt=cnt))], "points", arrival + k * 10**7)[0]
+        cnt += 1
+        if k == 15:
+            old = bytes(points_packet(50, t0 + k * 10**7 - age_s * 10**9, udp_cnt=cnt))
+            frames += driver.handle([old], "points", arrival + k * 10**7 + 10**6)[0]
+            cnt += 1
+    assert [len(f.points) for f in frames] == [500, 500, 500]
+    assert np.all(np.diff([f.t0_ns for f in frames]) == 10**8)
+    assert driver.stats.time_resyncs == 0 and driver.stats.dropped_points == 50
