@@ -279,7 +279,8 @@ def confirm(console: Console, cmd: ModeRequest | Reset) -> str:
     if isinstance(cmd, ModeRequest):
         what, taken = f"mode {cmd.name}", lambda st: st.get("mode") in TAKEN[cmd.name]
     else:
-        what, taken = "reset", lambda st: st.get("latched") is None
+        # damp without a latched trip (a start after a run that left the robot up) is not yet reset either
+        what, taken = "reset", lambda st: st.get("latched") is None and st.get("mode") != "damp"
     seen: list[dict] = []
     try:
         st = console.status(lambda st: seen.append(st) or taken(st), f"did not show the {what} taken")

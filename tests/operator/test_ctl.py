@@ -112,6 +112,32 @@ def test_a_walk_with_no_console_watching_says_to_run_teleop(bus, ctl_args, capsy
         "with a pimd-ctl teleop running)"]
 
 
+def test_a_reset_is_not_done_while_the_daemon_still_damps(bus, ctl_args, capsys):
+    """A daemon that started in damp (the last run left the robot up) has nothing latched: a reset
+    is done once it reports passive, not on the status that still shows damp."""
+    done = threading.Event()
+
+    def daemon():
+        mode, statuses = "damp", 0
+        for _ in range(200):  # bounded: at most 10 s
+            if done.wait(0.05):
+                return
+            got = bus.poll()
+            statuses = statuses + 1 if mode == "damp" and any(isinstance(c, Reset) for c in got) or statuses else 0
+            if statuses > 3:  # the reset applied a few statuses after it came
+                mode = "passive"
+            bus.publish_state("status", {"robot": "h1", "mode": mode, "latched": None})
+
+    t = threading.Thread(target=daemon)
+    t.start()
+    try:
+        assert ctl.main(ctl_args("operator", "reset", timeout=2.0)) == 0
+    finally:
+        done.set()
+        t.join()
+    assert capsys.readouterr().err.splitlines() == ["reset: the daemon reports mode passive"]
+
+
 def _daemon_status(bus, done: threading.Event) -> None:
     """What the daemon publishes at its state rate: mode hold until an e-stop arrives, then damp."""
     mode = "hold"
