@@ -14,6 +14,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from pimd.errors import ConfigError
 from pimd.perception import livox
 from pimd.perception.frames import FrameAssembler, ImuSample, LidarFrame
@@ -21,9 +23,9 @@ from pimd.typed_config import check_fields
 
 log = logging.getLogger("pimd.perception.mid360")
 RESYNC_NS = 1_000_000_000  # an offset this much above the tracked one means the sensor clock jumped
-# point packets in a row stamped RESYNC_NS behind the stream: the sensor clock went back (a reboot, a
-# sync source lost); fewer are delayed or replayed ones, late
-CLOCK_BACK_PACKETS = 4
+# point packets in a row stamped over RESYNC_NS off the stream: the sensor clock jumped (a reboot, a
+# sync source lost or found, a silence); fewer are delayed, replayed or garbled ones, dropped
+CLOCK_JUMP_PACKETS = 4
 
 
 @dataclass(frozen=True)
@@ -140,7 +142,7 @@ class Mid360Driver:
         self._seq = 0
         self._offset: dict[str, int] = {}
         self._newest: int | None = None  # newest point packet stamp (sensor time)
-        self._behind: list[tuple] = []  # (xyz, t_ns, lost, packets) behind the stream, until CLOCK_BACK_PACKETS
+        self._jumped: list[tuple] = []  # (xyz, t_ns, lost, packets) off the stream's time, until CLOCK_JUMP_PACKETS
         self._logged: Counter = Counter()
         self.connected = False
         self._connected_at = 0.0
@@ -290,27 +292,37 @@ class Mid360Driver:
             self._bad(livox.LivoxDecodeError("wrong_port", f"{len(batch.headers)} point packets on the IMU port"))
             return [], imu
         lost = sum(self.stats.points.count(h.udp_cnt, arrival) for h in batch.headers)
-        newest = max(h.timestamp for h in batch.headers)
+        stamps = np.array([h.timestamp for h in batch.headers], dtype=np.int64)
+        xyz, t_ns = batch.xyz, batch.t_ns
         done: list[tuple[LidarFrame, int]] = []
-        chunks = [(batch.xyz, batch.t_ns, lost)]
-        went_back = self._newest is not None and newest < self._newest - RESYNC_NS
-        if went_back:
-            self._behind.append((batch.xyz, batch.t_ns, lost, len(batch.headers)))
-            if sum(b[3] for b in self._behind) < CLOCK_BACK_PACKETS:
-                return [], imu  # held: late packets, unless the ones after them are behind too
-            # the sensor clock went back (a reboot restarts unsynced time near 0, a sync source
-            # lost): every new point is behind the assembler's window, which would drop them as
-            # late for ever. The partial frame goes out in the old time, frames start again with
-            # the packets held since the clock went back.
-            chunks, self._behind = [b[:3] for b in self._behind], []
+        # packets stamped over RESYNC_NS off the stream's time: strays, or the first of a jumped clock
+        stray = np.abs(stamps - self._newest) > RESYNC_NS if self._newest is not None else np.zeros(len(stamps), bool)
+        jumped = bool(stray.all())
+        if jumped:
+            self._jumped.append((xyz, t_ns, lost, len(stamps)))
+            if sum(b[3] for b in self._jumped) < CLOCK_JUMP_PACKETS:
+                return [], imu  # held: strays, unless the packets after them are off the same way
+            # the sensor clock jumped (a reboot restarts unsynced time near 0, a sync source lost or
+            # found): after a jump back every new point is behind the assembler's window, which would
+            # drop them as late for ever. The partial frame goes out in the old time, frames start
+            # again with the packets held since the jump.
+            chunks, self._jumped = [b[:3] for b in self._jumped], []
             last = self.assembler.flush()
             if last is not None:
                 done.append((last, self._offset["points"]))
             self.assembler = FrameAssembler(self.assembler.period_ns, self.assembler.max_points)
-        elif self._behind:  # the stream went on in its own time: what was held was late
-            self.stats.dropped_points += sum(len(b[0]) for b in self._behind)
-            self._behind = []
-        self._newest = newest if went_back or self._newest is None else max(self._newest, newest)
+        else:
+            # the stream goes on in its own time: what was held, and strays among its packets, are dropped
+            dropped = sum(len(b[0]) for b in self._jumped)
+            self._jumped = []
+            if stray.any():
+                keep = np.repeat(~stray, [h.dot_num for h in batch.headers])
+                xyz, t_ns, stamps = xyz[keep], t_ns[keep], stamps[~stray]
+                dropped += int(np.count_nonzero(~keep))
+            self.stats.dropped_points += dropped
+            chunks = [(xyz, t_ns, lost)]
+        newest = int(stamps.max())
+        self._newest = newest if jumped or self._newest is None else max(self._newest, newest)
         off = self._host_ns("points", newest, arrival_ns)
         # frames are cut in sensor time (exact, whatever the offset does), then moved to host time
         overflow = self.assembler.overflow_points

@@ -204,11 +204,12 @@ def test_points_from_an_address_that_is_not_the_sensor_are_dropped_and_counted(d
         stranger.close()
 
 
-@pytest.mark.parametrize("age_s", [5, 600])
+@pytest.mark.parametrize("age_s", [5, 600, -3600])
 def test_one_old_packet_in_the_stream_is_late_not_a_clock_reset(driver, age_s):
     """A single packet stamped far behind the stream (delayed, replayed, or a stamp garbled under a
     good crc) is dropped as late: it used to restart frame assembly, cutting the frame in progress
-    in two (both with the same window) and sending its stale points out as a frame of their own."""
+    in two (both with the same window) and sending its stale points out as a frame of their own.
+    The same for one stamped far ahead (age < 0), which also dragged the clock offset with it."""
     t0, arrival, cnt, frames = 10**12, 10**15, 0, []
     for k in range(40):  # 10 ms packets of 50 points: 4 frames of 500
         frames += driver.handle([bytes(points_packet(50, t0 + k * 10**7, udp_cnt=cnt))], "points", arrival + k * 10**7)[0]
@@ -220,3 +221,29 @@ def test_one_old_packet_in_the_stream_is_late_not_a_clock_reset(driver, age_s):
     assert [len(f.points) for f in frames] == [500, 500, 500]
     assert np.all(np.diff([f.t0_ns for f in frames]) == 10**8)
     assert driver.stats.time_resyncs == 0 and driver.stats.dropped_points == 50
+
+
+def test_a_stream_that_resumes_after_a_silence_goes_on_in_its_new_time(driver):
+    """A jump ahead that lasts (the sensor silent for seconds, a sync source acquired) is the new time."""
+    t0, arrival, frames = 10**12, 10**15, []
+    for k in range(40):
+        jump = 0 if k < 15 else 7 * 10**9
+        frames += driver.handle([bytes(points_packet(50, t0 + k * 10**7 + jump, udp_cnt=k))], "points",
+                                arrival + k * 10**7 + jump)[0]
+    # the frame in progress ends at the silence; the new time's first window is entered half-way
+    assert [len(f.points) for f in frames] == [500, 250, 250, 500]
+    assert all(np.isfinite(f.points).all() for f in frames) and driver.stats.dropped_points == 0
+
+
+def test_a_stray_packet_among_the_streams_own_in_one_batch_is_dropped(driver):
+    """The receive path drains many datagrams per batch: one stamped an hour ahead among them is a
+    stray, not a clock jump of the whole batch."""
+    t0, arrival, frames = 10**12, 10**15, []
+    for b in range(4):  # batches of 10 packets: 10 ms each, 50 points
+        bufs = [bytes(points_packet(50, t0 + (10 * b + k) * 10**7, udp_cnt=10 * b + k)) for k in range(10)]
+        if b == 1:
+            bufs.insert(4, bytes(points_packet(50, t0 + 3600 * 10**9, udp_cnt=0)))
+        frames += driver.handle(bufs, "points", arrival + (10 * b + 9) * 10**7)[0]
+    assert [len(f.points) for f in frames] == [500, 500, 500]
+    assert np.all(np.diff([f.t0_ns for f in frames]) == 10**8) and driver.stats.time_resyncs == 0
+    assert driver.stats.dropped_points == 50
