@@ -52,3 +52,34 @@ def test_heights_age_when_the_worker_died_in_the_middle_of_a_write():
     finally:
         pipe._shared = None
         shared.close(unlink=True)
+
+
+
+@pytest.mark.parametrize("reads_g", [0.97, 1.03])
+def test_gravity_aligns_on_an_accelerometer_a_few_percent_off_1_g(reads_g):
+    """At rest a MEMS accelerometer reads 1 g give or take its zero-g offset and scale error
+    (tens of mg, and more with temperature); FAST-LIO rescales by the mean's norm for that.
+    Calm is steadiness, not exactly 1 g: a unit reading 1.03 g at rest never aligned, so the map
+    never started."""
+    from pimd.perception.frames import ImuSample
+    from pimd.perception.odometry import GravityAligner
+
+    rng = np.random.default_rng(0)
+    al = GravityAligner(100)
+    for k in range(150):
+        al.add(ImuSample(k * 5_000_000, rng.normal(0, 0.003, 3), np.array([0.0, 0.0, -reads_g]) + rng.normal(0, 0.002, 3)))
+    assert al.done
+    np.testing.assert_allclose(al.mean_acc, [0.0, 0.0, -reads_g], atol=0.002)
+
+
+def test_a_swinging_accelerometer_is_still_not_calm():
+    """A sensor swinging slowly (rate under the limit) whose specific force rises and falls by
+    5 % around 1.03 g is not averaged."""
+    from pimd.perception.frames import ImuSample
+    from pimd.perception.odometry import GravityAligner
+
+    al = GravityAligner(100)
+    for k in range(400):
+        g = 1.03 + 0.05 * np.sin(2 * np.pi * k * 0.005)
+        al.add(ImuSample(k * 5_000_000, np.array([0.0, 0.3, 0.0]), np.array([0.0, 0.0, -g])))
+    assert not al.done
