@@ -55,7 +55,7 @@ class ModeMachine:
         self.mode = Mode.PASSIVE
         self.time_in_mode = 0.0
         self.history: list[tuple[float, str, str]] = []  # (time, mode, why)
-        self._start_q = self.default.copy()
+        self._start_q: np.ndarray | None = None  # the stand-up ramp's start: the pose measured in its first tick
         self._zero = np.zeros(self.n)
         self._zero.flags.writeable = False  # shared by every command's dq and tau_ff: nobody may write it
 
@@ -73,6 +73,7 @@ class ModeMachine:
         log.info("mode %s -> %s (%s)", self.mode.value, mode.value, why)
         self.mode = mode
         self.time_in_mode = 0.0
+        self._start_q = None
         self.history.append((now, mode.value, why))
 
     def command(self, q_measured: np.ndarray, now: float, dt: float, policy_q: np.ndarray | None) -> JointCommand:
@@ -80,11 +81,12 @@ class ModeMachine:
         self.time_in_mode += dt
         z = self._zero
         if self.mode == Mode.PASSIVE:
-            self._start_q = q_measured.copy()
             return JointCommand(q=q_measured.copy(), dq=z, kp=z, kd=z, tau_ff=z)
         if self.mode == Mode.DAMP:
             return JointCommand.damping(self.n, self.damp_kd)
         if self.mode == Mode.STANDUP:
+            if self._start_q is None:  # not the last passive tick's pose: a reset and a stand may come together
+                self._start_q = q_measured.copy()
             s = min(1.0, self.time_in_mode / self.standup_s)
             s = s * s * (3.0 - 2.0 * s)  # smoothstep: no velocity jump at either end
             g = min(1.0, 2.0 * self.time_in_mode / self.standup_s)  # gains reach full at half time
