@@ -432,4 +432,7 @@ class PoseTracker:
         t_ms_now = pose(self._r_prop, p_s)
         t_mb = t_ms_now @ self.t_sb
         omega_b = self.r_bs @ self._omega_s
-        return PoseEstimate(self._t_prop, t_mb[:3, :3], t_mb[:3, 3], omega_b, self.v_m.copy())
+        # the filter tracks the sensor; the base, a lever arm away, moves by omega x arm besides
+        # (turning on the spot the base stands while a sensor 0.3 m ahead runs at 0.3 m/s)
+        v_b = self.v_m + self._r_prop @ np.cross(self._omega_s, self.t_sb[:3, 3])
+        return PoseEstimate(self._t_prop, t_mb[:3, :3], t_mb[:3, 3], omega_b, v_b)

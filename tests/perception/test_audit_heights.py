@@ -83,3 +83,32 @@ def test_a_swinging_accelerometer_is_still_not_calm():
         g = 1.03 + 0.05 * np.sin(2 * np.pi * k * 0.005)
         al.add(ImuSample(k * 5_000_000, np.array([0.0, 0.3, 0.0]), np.array([0.0, 0.0, -g])))
     assert not al.done
+
+
+def test_the_base_velocity_is_the_base_s_not_the_sensor_s():
+    """A robot turning on the spot at 1 rad/s with its sensor 0.3 m ahead of the base: the base
+    stands, the sensor runs a circle at 0.3 m/s. The estimate's v_m (the sampler moves the base
+    on by it to the tick) was the sensor's velocity."""
+    from pimd.perception.frames import ImuSample
+    from pimd.perception.geometry import inv_pose, pose, rot_rpy
+    from pimd.perception.odometry import PoseTracker, PositionFilter
+
+    t_bs = pose(np.eye(3), np.array([0.3, 0.0, 0.68]))
+    tr = PoseTracker(t_bs, 100, position=PositionFilter(), rotation_gain=0.05)
+    w, t_turn = 1.0, 1.0
+    s0 = None
+    for k in range(600):  # 3 s at 200 Hz: 1 s standing (alignment), then turning
+        t = k * 0.005
+        yaw = w * max(0.0, t - t_turn)
+        rate = w if t > t_turn else 0.0
+        t_ms = pose(rot_rpy(0, 0, yaw), np.zeros(3)) @ t_bs
+        acc_m = -rate ** 2 * (t_ms[:3, 3] * np.array([1.0, 1.0, 0.0]))  # centripetal
+        f_s = t_ms[:3, :3].T @ (acc_m / 9.80665 + np.array([0.0, 0.0, 1.0]))
+        tr.on_imu(ImuSample(k * 5_000_000, np.array([0.0, 0.0, rate]), f_s))
+        if k % 20 == 0 and tr.aligner.done:
+            s0 = t_ms if s0 is None else s0
+            tr.on_lidar(k * 5_000_000, inv_pose(s0) @ t_ms)
+    est = tr.estimate()
+    sensor_v = np.linalg.norm(tr.position.v)
+    assert sensor_v > 0.25  # the sensor does run
+    assert np.linalg.norm(est.v_m) < 0.05, est.v_m
