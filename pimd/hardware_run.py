@@ -85,24 +85,24 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
     # the perception process beside the loop (Mid-360 over UDP, KISS-ICP, elevation map)
     perception = (PerceptionPipeline.wire(robot, grid, driver_cfg=lidar_cfg, joint_names=driver.joint_names)
                   if grid is not None else None)
-    loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
-    loop.set_velocity(*velocity)
-    takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
-    takeover.apply(loop)
+    try:  # the perception process is closed whatever happens from here (a loop refusing its settings too)
+        loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
+        loop.set_velocity(*velocity)
+        takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
+        takeover.apply(loop)
 
-    def on_tick(lp: ControlLoop) -> None:
-        takeover.track(lp.modes.mode)
-        if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
-            perception.set_joints(lp.state.q)
-        if sequence is not None:
-            sequence(lp)
-        if services is not None:
-            services.on_tick(lp)
-        if status is not None:
-            status(lp)
+        def on_tick(lp: ControlLoop) -> None:
+            if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
+                perception.set_joints(lp.state.q)
+            if sequence is not None:
+                sequence(lp)
+            if services is not None:
+                services.on_tick(lp)
+            if status is not None:
+                status(lp)
+            takeover.track(lp.modes.mode)  # last: the requests this tick's services applied count too
 
-    ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
-    try:
+        ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
         asyncio.run(loop.run(ticks, on_tick))
         return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)
     finally:  # after the summary: the perception process's figures are read from it
