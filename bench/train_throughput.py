@@ -12,12 +12,16 @@ ratio_bound: the ratio if collecting cost nothing but the bare physics and every
 operation of the learning (counted on the last iteration's batch) ran at the training device's
 matmul rate (`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation
 of the same method, networks and batch that does the same arithmetic on this machine can exceed it.
+It is only as good as that rate: on a small batch or a loaded machine the measured rate is low and the
+bound comes out below the ratio actually reached (8 envs on a loaded 2-core machine: ratio 0.024,
+bound 0.017); read it at the default batch.
 
     python bench/train_throughput.py [--robot gr1] [--num-envs 128] [--iterations 3] [--terrain flat]
                                      [--set SECTION.FIELD=VALUE ...] [--json]
 `--set` changes the training config as pimd-train's does, e.g. `--set ppo.epochs=2 --set estimator.epochs=2`,
 or `--set env.physics=warp` for MuJoCo Warp (on a GPU; `--set env.warp_device=cpu` runs it, slowly, on
-the CPU, where the ratio says only that the physics is slow); `--set device=cuda` runs the networks on a GPU.
+the CPU, where the ratios mean nothing: the replay, each period's state set and then stepped, ran at half
+the rate of collection's own steps, collect_ratio 2.0 at 8 envs); `--set device=cuda` runs the networks on a GPU.
 """
 from __future__ import annotations
 
