@@ -127,10 +127,12 @@ class ElevationMap:
         if not d.any():
             return
         self.centre = c
-        if (np.abs(d) >= self.n).any():
+        if (np.abs(d) >= self.n).any():  # every cell left: all forgotten, as shifting would
             self.variance[:] = np.inf
-            self.face_n[:] = 0.0
+            self.time[:] = -np.inf
+            self.face_n[:] = self.face_x[:] = self.face_y[:] = 0.0
             self.bounds[:] = np.nan
+            self.prior[:] = 0.0
             return
         # each layer moved in place (slicing into a kept-clear copy costs three passes)
         n, a, b = self.n, int(d[0]), int(d[1])

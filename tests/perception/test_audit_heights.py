@@ -112,3 +112,29 @@ def test_the_base_velocity_is_the_base_s_not_the_sensor_s():
     sensor_v = np.linalg.norm(tr.position.v)
     assert sensor_v > 0.25  # the sensor does run
     assert np.linalg.norm(est.v_m) < 0.05, est.v_m
+
+
+def test_a_map_moved_past_its_extent_forgets_where_its_faces_were():
+    """A move of more than the map's width (an odometry jump, a long dropout) clears every cell;
+    the face layers' x/y sums stayed, so a riser seen next in a cell that had held one got an
+    edge line pulled toward the old riser's coordinates."""
+    from pimd.perception.elevation_map import ElevationMap
+
+    rng = np.random.default_rng(0)
+
+    def step_frame(x0):  # a 0.3 m step up at x = x0 + 1 and its riser
+        x, y = rng.uniform(x0 + 0.4, x0 + 1.8, 20000), rng.uniform(-0.8, 0.8, 20000)
+        tread = np.stack([x, y, np.where(x < x0 + 1.0, 0.0, 0.3)], axis=1)
+        riser = np.stack([x0 + 1.0 + rng.normal(0, 0.01, 5000), rng.uniform(-0.8, 0.8, 5000),
+                          rng.uniform(0, 0.3, 5000)], axis=1)
+        return np.vstack([tread, riser])
+
+    m = ElevationMap()
+    for k in range(5):
+        m.update(step_frame(0.0), np.array([0.0, 0.0, 1.7]), 0.1 * k)
+    m.move_to(np.array([10.0, 0.0]))  # 250 cells: the same cells now hold x + 10 m
+    m.update(step_frame(10.0), np.array([10.0, 0.0, 1.7]), 0.5)
+    m.update(step_frame(10.0), np.array([10.0, 0.0, 1.7]), 0.6)
+    face, fx, _ = m.faces()
+    assert face.sum() > 20
+    np.testing.assert_allclose(fx[face], 11.0, atol=0.03)

@@ -25,10 +25,12 @@ class NumpyMap(ElevationMap):
         if not d.any():
             return
         self.centre = c
-        if (np.abs(d) >= self.n).any():
+        if (np.abs(d) >= self.n).any():  # not a kernel: the map's own reset (all layers forgotten)
             self.variance[:] = np.inf
-            self.face_n[:] = 0.0
+            self.time[:] = -np.inf
+            self.face_n[:] = self.face_x[:] = self.face_y[:] = 0.0
             self.bounds[:] = np.nan
+            self.prior[:] = 0.0
             return
         n, (a, b) = self.n, (int(d[0]), int(d[1]))
         src = (slice(max(a, 0), n + min(a, 0)), slice(max(b, 0), n + min(b, 0)))
