@@ -143,6 +143,8 @@ class Mid360Driver:
         self._offset: dict[str, int] = {}
         self._newest: int | None = None  # newest point packet stamp (sensor time)
         self._jumped: list[tuple] = []  # (xyz, t_ns, lost, packets) off the stream's time, until CLOCK_JUMP_PACKETS
+        self._imu_newest: int | None = None  # newest IMU packet stamp (sensor time)
+        self._imu_off_run = 0  # IMU packets in a row off the stream's time
         self._logged: Counter = Counter()
         self.connected = False
         self._connected_at = 0.0
@@ -271,6 +273,21 @@ class Mid360Driver:
         self._offset[stream] = off
         return off
 
+    def _imu_stray(self, stamp: int) -> bool:
+        """An IMU packet stamped over RESYNC_NS off the stream (counted): it would set the batch's
+        clock offset. CLOCK_JUMP_PACKETS of them in a row are the sensor clock's new time."""
+        newest = self._imu_newest
+        if newest is not None and abs(stamp - newest) > RESYNC_NS:
+            self._imu_off_run += 1
+            if self._imu_off_run < CLOCK_JUMP_PACKETS:
+                self._bad(livox.LivoxDecodeError("stray_stamp", f"IMU packet stamped {(stamp - newest) * 1e-9:+.3f} s "
+                                                 "off the stream"))
+                return True
+            newest = None  # the clock jumped: follow it
+        self._imu_off_run = 0
+        self._imu_newest = stamp if newest is None else max(newest, stamp)
+        return False
+
     def handle(self, bufs: list[bytes], stream: str, arrival_ns: int) -> tuple[list[LidarFrame], list[ImuSample]]:
         """Decode datagrams of one stream ('points' or 'imu') read at arrival_ns. Never
         raises: bad input is counted."""
@@ -282,10 +299,15 @@ class Mid360Driver:
         if batch.imu and stream != "imu":
             self._bad(livox.LivoxDecodeError("wrong_port", f"{len(batch.imu)} IMU packets on the point port"))
         elif batch.imu:
-            off = self._host_ns("imu", min(p.header.timestamp for p in batch.imu), arrival_ns)
+            taken = []
             for p in batch.imu:
                 self.stats.imu.count(p.header.udp_cnt, arrival)
-                imu.append(ImuSample(p.header.timestamp + off, p.gyro, p.acc))
+                if self._imu_stray(p.header.timestamp):
+                    continue
+                taken.append(p)
+            if taken:
+                off = self._host_ns("imu", min(p.header.timestamp for p in taken), arrival_ns)
+                imu = [ImuSample(p.header.timestamp + off, p.gyro, p.acc) for p in taken]
         if not batch.headers:
             return [], imu
         if stream != "points":

@@ -247,3 +247,32 @@ def test_a_stray_packet_among_the_streams_own_in_one_batch_is_dropped(driver):
     assert [len(f.points) for f in frames] == [500, 500, 500]
     assert np.all(np.diff([f.t0_ns for f in frames]) == 10**8) and driver.stats.time_resyncs == 0
     assert driver.stats.dropped_points == 50
+
+
+@pytest.mark.parametrize("age_s", [5, -3600])
+def test_one_stray_imu_packet_does_not_shift_the_others_in_time(driver, age_s):
+    """IMU samples are mapped to host time by the batch's earliest stamp: one stamped seconds off
+    the stream moved every sample of its batch seconds into the future (the odometry's rotation
+    propagation then integrates over that gap and ignores the samples after it)."""
+    t0, arrival, out = 10**12, 10**15, []
+    acc = [0.0, 0.0, 1.0]
+    for b in range(5):  # batches of 10 samples, 5 ms apart
+        bufs = [bytes(imu_packet([0.0, 0.0, 0.0, *acc], t0 + (10 * b + k) * 5 * 10**6, udp_cnt=10 * b + k)) for k in range(10)]
+        if b == 2:
+            bufs.insert(3, bytes(imu_packet([0.0, 0.0, 0.0, *acc], t0 + 20 * 5 * 10**6 - age_s * 10**9, udp_cnt=0)))
+        out += driver.handle(bufs, "imu", arrival + (10 * b + 9) * 5 * 10**6 + 10**5)[1]
+    t = np.array([s.t_ns for s in out])
+    assert len(t) == 50 and np.all(np.diff(t) == 5 * 10**6)
+    assert t[-1] <= arrival + 49 * 5 * 10**6 + 10**5 + 45 * 10**6  # within a batch's span of its arrival
+    assert driver.stats.bad["stray_stamp"] == 1
+
+
+def test_an_imu_clock_that_jumps_for_good_is_followed(driver):
+    t0, arrival, out = 10**12, 10**15, []
+    for k in range(40):
+        jump = 0 if k < 20 else -10**12 + 10**9  # a reboot: unsynced time near 0 again
+        out += driver.handle([bytes(imu_packet([0.0] * 5 + [1.0], t0 + k * 5 * 10**6 + jump, udp_cnt=k))], "imu",
+                             arrival + k * 5 * 10**6 + 10**5)[1]
+    t = np.array([s.t_ns for s in out])
+    assert len(t) > 30 and np.all(np.diff(t) > 0)
+    assert abs(t[-1] - (arrival + 39 * 5 * 10**6)) < 10**6  # host time again after the jump
