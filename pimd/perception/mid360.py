@@ -306,7 +306,9 @@ class Mid360Driver:
                     continue
                 taken.append(p)
             if taken:
-                off = self._host_ns("imu", min(p.header.timestamp for p in taken), arrival_ns)
+                # the newest sample arrived by arrival_ns: the tightest bound (the oldest one mapped
+                # every sample of a batch later by the batch's span)
+                off = self._host_ns("imu", max(p.header.timestamp for p in taken), arrival_ns)
                 imu = [ImuSample(p.header.timestamp + off, p.gyro, p.acc) for p in taken]
         if not batch.headers:
             return [], imu

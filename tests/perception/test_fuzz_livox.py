@@ -263,7 +263,7 @@ def test_one_stray_imu_packet_does_not_shift_the_others_in_time(driver, age_s):
         out += driver.handle(bufs, "imu", arrival + (10 * b + 9) * 5 * 10**6 + 10**5)[1]
     t = np.array([s.t_ns for s in out])
     assert len(t) == 50 and np.all(np.diff(t) == 5 * 10**6)
-    assert t[-1] <= arrival + 49 * 5 * 10**6 + 10**5 + 45 * 10**6  # within a batch's span of its arrival
+    assert t[-1] <= arrival + 49 * 5 * 10**6 + 10**5  # never after its arrival
     assert driver.stats.bad["stray_stamp"] == 1
 
 
@@ -276,3 +276,15 @@ def test_an_imu_clock_that_jumps_for_good_is_followed(driver):
     t = np.array([s.t_ns for s in out])
     assert len(t) > 30 and np.all(np.diff(t) > 0)
     assert abs(t[-1] - (arrival + 39 * 5 * 10**6)) < 10**6  # host time again after the jump
+
+
+def test_imu_samples_drained_together_are_not_mapped_later_than_they_came(driver):
+    """A batch of IMU samples read at one arrival: the newest came by then, the oldest a batch span
+    earlier. Mapping by the oldest put every sample a batch span late (40 ms for 9 samples at 200 Hz),
+    out of step with the points, which are mapped by their newest packet."""
+    t0, arrival = 10**12, 10**15
+    bufs = [bytes(imu_packet([0.0] * 5 + [1.0], t0 + k * 5 * 10**6, udp_cnt=k)) for k in range(9)]
+    out = driver.handle(bufs, "imu", arrival)[1]
+    assert out[-1].t_ns == arrival and out[0].t_ns == arrival - 40 * 10**6
+    points = driver.handle([bytes(points_packet(10, t0 + 40 * 10**6))], "points", arrival)[0]
+    assert points == [] and driver._offset["points"] == driver._offset["imu"]  # one clock for both streams
