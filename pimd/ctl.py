@@ -292,6 +292,8 @@ def confirm(console: Console, cmd: ModeRequest | Reset) -> str:
         why = "(its log says why)"
         if cmd == ModeRequest("walk") and last.get("mode") == "hold" and not last.get("latched") and not last.get("consoles"):
             why = "(no operator console is watching: walk only with a pimd-ctl teleop running)"
+        elif last.get("mode") == "damp":
+            why = "(leaving damp needs pimd-ctl reset first)"
         raise Unreachable(f"{what} not taken: the daemon reports mode {last.get('mode')}{latched} {why}") from None
     return f"{what}: the daemon reports mode {st.get('mode')}"
 

@@ -62,7 +62,9 @@ class ModeMachine:
     def request(self, name: str, now: float, why: str = "operator") -> bool:
         allowed, target = TRANSITIONS[name]
         if self.mode not in allowed:
-            log.info("request '%s' ignored in mode %s", name, self.mode.value)
+            # a warning like the loop's other refusals: the operator's console points at this log
+            log.warning("request '%s' ignored in mode %s (accepted in: %s)", name, self.mode.value,
+                        ", ".join(m.value for m in allowed))
             return False
         self.enter(target, now, why)
         return True

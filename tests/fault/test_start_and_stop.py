@@ -53,11 +53,13 @@ def test_a_driver_that_fails_to_stop_still_gets_a_damping_command(robot, standin
     assert any(r.getMessage() == "driver stop failed" for r in caplog.records)
 
 
-def test_a_restart_after_the_robot_was_up_starts_in_damp_not_limp(robot, standing, stand_policy, tmp_path):
+def test_a_restart_after_the_robot_was_up_starts_in_damp_not_limp(robot, standing, stand_policy, tmp_path, caplog):
     """systemd restarts pimd after a watchdog timeout or a crash (Restart=on-failure); the new
     process began in passive, zero torque, and dropped a robot still standing on its last command.
     Now the run that stood it up leaves a mark in $STATE_DIRECTORY, and the next start damps from
     the first state on, until an operator reset brings it to passive (and clears the mark)."""
+    import logging
+
     from fault_harness import Harness
 
     from pimd.takeover import TakeoverGuard
@@ -81,7 +83,9 @@ def test_a_restart_after_the_robot_was_up_starts_in_damp_not_limp(robot, standin
     guard = run(second, 4)
     assert guard.previous.startswith("standup since ")
     assert all(r.mode == Mode.DAMP and not r.kp.any() and (r.kd > 0).all() for r in second.records)
-    assert not second.loop.request("stand")
+    with caplog.at_level(logging.WARNING, logger="pimd"):
+        assert not second.loop.request("stand")
+    assert "request 'stand' ignored in mode damp (accepted in: passive)" in caplog.text  # the default log level shows it
     assert second.loop.request("reset") and second.loop.modes.mode == Mode.PASSIVE
     second.run(1)
     assert not (tmp_path / "h1.robot-up").exists()

@@ -138,6 +138,27 @@ def test_a_reset_is_not_done_while_the_daemon_still_damps(bus, ctl_args, capsys)
     assert capsys.readouterr().err.splitlines() == ["reset: the daemon reports mode passive"]
 
 
+def test_a_stand_refused_in_damp_says_to_reset_first(bus, ctl_args, capsys):
+    done = threading.Event()
+
+    def daemon():  # in damp with nothing latched: a start after a run that left the robot up
+        for _ in range(200):  # bounded: at most 10 s
+            if done.wait(0.05):
+                return
+            bus.poll()
+            bus.publish_state("status", {"robot": "h1", "mode": "damp", "latched": None})
+
+    t = threading.Thread(target=daemon)
+    t.start()
+    try:
+        assert ctl.main(ctl_args("operator", "mode", "stand", timeout=1.0)) == 1
+    finally:
+        done.set()
+        t.join()
+    assert capsys.readouterr().err.splitlines() == [
+        "pimd-ctl: mode stand not taken: the daemon reports mode damp (leaving damp needs pimd-ctl reset first)"]
+
+
 def _daemon_status(bus, done: threading.Event) -> None:
     """What the daemon publishes at its state rate: mode hold until an e-stop arrives, then damp."""
     mode = "hold"
