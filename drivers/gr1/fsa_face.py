@@ -5,7 +5,8 @@ Actuator behaviour emulated (units and direction from the robot config, like the
 disabled -> no torque; enable / disable / clear fault; modes: position (v1: the actuator's own
 position loop, taken to be tuned like the robot's stand gains; setpoint, velocity and current
 feed-forward), velocity, current, PD (v2: gains set by PD_GAINS, in the config's units);
-entering a position or PD mode holds the present position. Reads answer with the newest
+entering a position or PD mode holds the present position. A v1 actuator knows no v2 command
+(PD mode, setpoint and gains, the 0x1D read): it is counted as rejected, not obeyed, not answered. Reads answer with the newest
 state, error reads with 0. A request that does not decode is counted and not answered.
 """
 from __future__ import annotations
@@ -33,12 +34,14 @@ _PVC = struct.Struct(">Bfff")
 _PVCT = struct.Struct(">Bffff")
 _MODES = (FsaCommand.POSITION_MODE, FsaCommand.VELOCITY_MODE, FsaCommand.TORQUE_MODE, FsaCommand.CURRENT_MODE,
           FsaCommand.PD_MODE)
+_V2_ONLY = frozenset((FsaCommand.PD_MODE, FsaCommand.PD_SETPOINT, FsaCommand.PD_GAINS, FsaCommand.READ_PVCT))
 
 
 class FsaFace(MotorFace):
     def __init__(self, robot, ip: str = "127.0.0.1", ankles: AnkleSpace = "joint", firmware: str | None = None):
         self.cfg = load_fsa_config(robot)
         self.firmware = firmware or self.cfg.firmware
+        self._v2 = self.firmware == "v2"
         self.ip = ip
         self.motors = EmulatedMotors(robot, ankles)
         joints = self.motors.joints
@@ -101,7 +104,7 @@ class FsaFace(MotorFace):
                 return
             with self.motors.lock:
                 self.counts["requests"] += 1
-                if data == _READ_PVC or data == _READ_PVCT:  # the tick's hot path: no request object
+                if data == _READ_PVC or (data == _READ_PVCT and self._v2):  # the tick's hot path: no request object
                     reply = self._read_reply(i, data == _READ_PVCT)
                 else:
                     try:
@@ -118,6 +121,10 @@ class FsaFace(MotorFace):
         """One request to actuator i (lock held); the reply, if the request has one."""
         c = req.command
         m = self.motors
+        if c in _V2_ONLY and not self._v2:  # v1 firmware does not know it: no effect, no answer
+            self.counts["rejected"] += 1
+            self.last_error = f"{m.joints[i]}: FSA 0x{int(c):02X} {c.name.lower()} is v2 firmware, this actuator runs v1"
+            return None
         if c is FsaCommand.READ_ERROR:
             return encode_error_reply(0)
         self._changed = True
