@@ -285,6 +285,9 @@ class PositionFilter:
         self.p = np.zeros(3)
         self.v = np.zeros(3)
         self.cov = np.zeros((3, 3))  # per axis: P00, P01, P11
+        # the latest measurement's distance from the position predicted for its time: the filter
+        # spreads a jump of the measurements over a second or so, this shows it whole
+        self.innovation_m = 0.0
         self._hist: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=history)
 
     @property
@@ -322,6 +325,7 @@ class PositionFilter:
         p00, p01, p11 = self.cov
         k0, k1 = p00 / (p00 + self.r), p01 / (p00 + self.r)
         innov = np.asarray(p_meas, dtype=float) - self.p
+        self.innovation_m = float(np.linalg.norm(innov))
         self.p = self.p + k0 * innov
         self.v = self.v + k1 * innov
         self.cov = np.array([p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01])

@@ -128,6 +128,10 @@ class PerceptionCore:
         self.t_fill = Percentiles(100)
         self.t_odometry = Percentiles(100)
         self.t_end_to_end = Percentiles(100)
+        # each LiDAR position's distance from the IMU-propagated prediction (m), last 100 frames:
+        # an odometry jump shows here whole, while the base pose (and pose_jump_m) takes it in
+        # over a second (a 0.5 m jump moved the base at most 9 cm a tick)
+        self.innovations: deque[float] = deque(maxlen=100)
 
     def on_imu(self, s: ImuSample) -> None:
         self.tracker.on_imu(s)
@@ -171,6 +175,7 @@ class PerceptionCore:
             t1_ns, pts, ready_wall = item
             self.t_odometry.add(took)
             self.tracker.on_lidar(t1_ns, t_s0_s)
+            self.innovations.append(self.tracker.position.innovation_m)
             self._map(t1_ns, pts, self.tracker.lidar[1])
             self.t_end_to_end.add(time.monotonic() - ready_wall)
             changed = True
@@ -227,6 +232,7 @@ class PerceptionCore:
         return {**self.counts, "map_update": self.t_map_update.summary(), "fill": self.t_fill.summary(),
                 "odometry": self.t_odometry.summary(), "end_to_end": self.t_end_to_end.summary(),
                 "odometry_dropped": self.odometry.dropped, "odometry_failed": self.odometry.failed,
+                "odometry_innovation_max_m": round(max(self.innovations, default=0.0), 4),
                 "drift_compensation_total_m": round(self.map.drift_total_m, 4),
                 "foot_anchor_offset_m": round(self.anchor.offset_m, 4), "foot_anchor_updates": self.anchor.updates,
                 "face_shift_offset_m": [round(float(v), 4) for v in self.xy_offset]}

@@ -138,3 +138,49 @@ def test_a_map_moved_past_its_extent_forgets_where_its_faces_were():
     face, fx, _ = m.faces()
     assert face.sum() > 20
     np.testing.assert_allclose(fx[face], 11.0, atol=0.03)
+
+
+class ScriptedOdometry:
+    """KISS-ICP's answers set by the test: each submitted frame registers at `pose`."""
+
+    def __init__(self):
+        self.pose = np.eye(4)
+        self._done = []
+        self.dropped = self.failed = 0
+
+    def submit(self, seq, points):
+        self._done.append((seq, self.pose.copy(), 0.0))
+        return True
+
+    def poll(self):
+        out, self._done = self._done, []
+        return out
+
+
+def test_an_odometry_jump_shows_whole_in_the_stats():
+    """KISS-ICP's position jumping 0.5 m while the IMU says the robot stands (a failed
+    registration, a relocalisation): the position filter takes it in over a second, so the
+    heights' pose_jump_m peaks near 9 cm (safety's odometry_jump is 0.25 m). The stats show the
+    LiDAR position's disagreement with the IMU's prediction whole."""
+    from pimd.perception.frames import ImuSample, LidarFrame
+    from pimd.perception.mount import MountKinematics
+    from pimd.perception.pipeline import PerceptionCore
+
+    h1 = load_robot_config("h1")
+    odo = ScriptedOdometry()
+    core = PerceptionCore(PerceptionConfig(standing_height_m=1.0), MountKinematics(h1), odo)
+    rng = np.random.default_rng(0)
+    ground = np.column_stack([rng.uniform(-3, 3, (2000, 2)), np.full(2000, 1.68)])  # upside down: ground at +z
+    seq = 0
+    for k in range(1, 1200):  # 6 s at 200 Hz, a frame every 0.1 s, heights at 50 Hz
+        t_ns = k * 5_000_000
+        core.on_imu(ImuSample(t_ns, np.zeros(3), np.array([0.0, 0.0, -1.0])))
+        if k % 20 == 0:
+            if t_ns == 3_000_000_000:
+                assert core.stats()["odometry_innovation_max_m"] < 0.01
+                odo.pose = np.eye(4)
+                odo.pose[0, 3] = 0.5
+            core.on_frame(LidarFrame(ground, np.full(2000, t_ns), t_ns - 100_000_000, t_ns, seq), 0.0)
+            seq += 1
+        core.poll()
+    assert core.stats()["odometry_innovation_max_m"] == pytest.approx(0.5, abs=0.02)
