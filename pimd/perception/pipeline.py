@@ -388,12 +388,14 @@ class PerceptionPipeline:
             h = self.sampler.sample(self.core.snapshot, now)
         elif self._shared is not None:
             h = None
+            ref = self.sampler.jump_ref
             for _ in range(3):  # sampled in place; redone if the worker wrote meanwhile
                 seq = self._shared.seq()
                 got = self.sampler.sample(self._shared.view(), now)
                 if self._shared.consistent(seq):
                     h = got
                     break
+                self.sampler.jump_ref = ref  # a torn pose is no reference for the next one's jump
             if h is None:  # the worker kept writing (or died in a write): the previous heights, aged to now
                 h = (dataclasses.replace(self.last, age_s=self.last.age_s + (now - self._last_now), pose_jump_m=0.0)
                      if self.last is not None else self.sampler.sample(None, now))

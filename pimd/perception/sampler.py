@@ -282,7 +282,9 @@ class HeightSampler:
         self.n = len(self.pts)
         self.nominal = np.zeros(self.n)
         self._rot = np.zeros((2, 2))  # per-call scratch: rotation / resolution
-        self._last: tuple[float, float, float, float] | None = None  # t, x, y, z of the previous sample
+        # t, x, y, z of the previous sample: the pose jump's reference (a caller that drops a
+        # sample, a torn read, puts the one before back)
+        self.jump_ref: tuple[float, float, float, float] | None = None
 
     def sample(self, s: MapSnapshot | None, now: float) -> HeightSample:
         # a tick-time path: one lookup per point in the raster, in one compiled call
@@ -315,10 +317,10 @@ class HeightSampler:
         # a jump: the pose moved more than its velocity explains since the previous sample
         # (a LiDAR correction, an odometry failure)
         jump = 0.0
-        if self._last is not None and now >= self._last[0]:
-            t0, x0, y0, z0 = self._last
+        if self.jump_ref is not None and now >= self.jump_ref[0]:
+            t0, x0, y0, z0 = self.jump_ref
             d = now - t0
             jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
-        self._last = (now, px, py, pz)
+        self.jump_ref = (now, px, py, pz)
         return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump,
                             assumed_fraction=assumed / self.n)

@@ -184,3 +184,40 @@ def test_an_odometry_jump_shows_whole_in_the_stats():
             seq += 1
         core.poll()
     assert core.stats()["odometry_innovation_max_m"] == pytest.approx(0.5, abs=0.02)
+
+
+def test_a_torn_read_is_not_the_next_pose_jump_s_reference():
+    """The loop read the pose while the worker wrote it (the first map: pose_t set, position
+    still zero); the read is torn and redone, but the sampler kept the torn position as its
+    reference, so the good read right after it showed a jump of the base height, ~1 m:
+    odometry_jump at start-up."""
+    from pimd.perception import snapshot as snap
+
+    shared = SharedSnapshot(N, raster_capacity(N, FillConfig(), RES), create=True)
+    dead = mp.get_context("fork").Process(target=_exit)
+    dead.start()
+    dead.join()
+    pipe = PerceptionPipeline(GRID, PerceptionConfig(), lambda: 1.0)
+    pipe._shared, pipe._proc = shared, dead
+    try:
+        shared.write_map(flat_snapshot(1.0))  # base at (0, 0, 1)
+        shared._begin()  # the worker is writing: the position half written
+        shared.header[snap._P] = 0.0
+        real = shared.consistent
+        calls = []
+
+        def consistent(seq):  # the writer finishes while the loop samples its first try
+            if not calls:
+                shared.header[snap._P] = (0.0, 0.0, 1.0)
+                shared._end()
+            calls.append(seq)
+            return real(seq)
+
+        shared.consistent = consistent
+        h = pipe.sample()
+        assert len(calls) == 2 and h.base_z == 1.0
+        assert h.pose_jump_m == 0.0
+    finally:
+        pipe._shared = None
+        del shared.consistent
+        shared.close(unlink=True)

@@ -256,11 +256,11 @@ class NumpySampler(HeightSampler):
         # a jump: the pose moved more than its velocity explains since the previous sample
         # (a LiDAR correction, an odometry failure)
         jump = 0.0
-        if self._last is not None and now >= self._last[0]:
-            t0, x0, y0, z0 = self._last
+        if self.jump_ref is not None and now >= self.jump_ref[0]:
+            t0, x0, y0, z0 = self.jump_ref
             d = now - t0
             jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
-        self._last = (now, px, py, pz)
+        self.jump_ref = (now, px, py, pz)
         return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump)
 
 
