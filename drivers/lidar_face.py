@@ -21,7 +21,9 @@ def free_udp_port(ip: str = "127.0.0.1") -> int:
 
 class LidarFace:
     def __init__(self, robot: RobotConfig, emulator: Emulator, cfg: SimulatedMid360Config | None = None):
-        self.sim = SimulatedMid360(emulator.model, emulator.data, robot.lidar, cfg, t0_ns=time.monotonic_ns())
+        # unsynced time (time_type 0): the sensor's own clock, from its power-on, not the host's
+        self._boot_ns = time.monotonic_ns()
+        self.sim = SimulatedMid360(emulator.model, emulator.data, robot.lidar, cfg, t0_ns=0)
         self.tx: Mid360Emulator | None = None
         self._next = 0.0
 
@@ -42,7 +44,7 @@ class LidarFace:
             self.tx.poll_control()
             return
         self._next = now + SEND_PERIOD_S
-        self.tx.send(self.sim.advance(time.monotonic_ns()))
+        self.tx.send(self.sim.advance(time.monotonic_ns() - self._boot_ns))
 
     def stats(self) -> dict:
         return {"lidar_packets_sent": self.tx.sent_packets, "lidar_streaming": self.tx.streaming}
