@@ -86,7 +86,8 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
     perception = (PerceptionPipeline.wire(robot, grid, driver_cfg=lidar_cfg, joint_names=driver.joint_names)
                   if grid is not None else None)
     try:  # the perception process is closed whatever happens from here (a loop refusing its settings too)
-        loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception)
+        limits = services.cfg.operator.limits if services is not None else None  # the bus's, for every source
+        loop = ControlLoop(robot, driver, policy, RealtimeClock(policy.contract.dt), perception, limits)
         loop.set_velocity(*velocity)
         takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
         takeover.apply(loop)

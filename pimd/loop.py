@@ -16,6 +16,7 @@ from pimd.heights import HeightEncoder, HeightSample
 from pimd.kinematics import BaseHeight
 from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer
+from pimd.operator_commands import VelocityLimits
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.safety import FAULT_WARN_EVERY_TICKS, Reaction, Safety
@@ -53,7 +54,7 @@ class TickTimes:
 
 class ControlLoop:
     def __init__(self, robot: RobotConfig, driver: Driver, policy: Policy, clock: Clock,
-                 heights: HeightSource | None = None):
+                 heights: HeightSource | None = None, velocity_limits: VelocityLimits | None = None):
         c = policy.contract
         c.check_against(robot, str(policy.path))
         if c.heights is not None and heights is None:
@@ -68,6 +69,12 @@ class ControlLoop:
         self.safety = Safety(robot, hw)
         self.base_height = BaseHeight(robot, hw)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
+        # every source's velocity within one envelope (the operator bus's limits): the robot's own remote
+        # maps full stick to its own scales, e.g. H1's 1 m/s backward where the policy was trained to 0.5
+        lim = velocity_limits or VelocityLimits()
+        self._velocity_low = np.array([lim.vx[0], lim.vy[0], lim.wz[0]], dtype=np.float32)
+        self._velocity_high = np.array([lim.vx[1], lim.vy[1], lim.wz[1]], dtype=np.float32)
+        self._clamp_logged = -FAULT_WARN_EVERY_TICKS
         self._no_command = np.zeros(3, dtype=np.float32)  # what the policy sees while safety stops it
         self._encode_heights = HeightEncoder(c.heights) if c.heights is not None else None
         self.state: RobotState | None = None
@@ -94,7 +101,15 @@ class ControlLoop:
 
     # --- operator inputs --------------------------------------------------------
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
+        """Clamped to the velocity limits (a NaN stays NaN: the observation check trips on it)."""
         self.command[:] = (vx, vy, wz)
+        low, high = self._velocity_low, self._velocity_high
+        if (self.command < low).any() or (self.command > high).any():
+            if self.ticks - self._clamp_logged >= FAULT_WARN_EVERY_TICKS:
+                self._clamp_logged = self.ticks
+                log.warning("velocity command (%.3g, %.3g, %.3g) clamped to the limits vx [%g, %g], vy [%g, %g], "
+                            "wz [%g, %g]", vx, vy, wz, low[0], high[0], low[1], high[1], low[2], high[2])
+            np.clip(self.command, low, high, out=self.command)
 
     def request(self, name: str) -> bool:
         if name == "reset":
