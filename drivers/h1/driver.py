@@ -52,6 +52,12 @@ CMD_SOURCE = "h1:lowcmd"
 
 _ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
 
+# Beyond these a finite value is garbage (LowState_'s CRC goes unchecked by default: a flipped exponent
+# bit arrives as a joint at 1e30 rad): rad, rad/s, N m, as the GR-1 driver's FSA bounds (1e4 deg, 1e5 deg/s)
+PLAUSIBLE_Q, PLAUSIBLE_DQ, PLAUSIBLE_TAU = 175.0, 1750.0, 1e4
+PLAUSIBLE_GYRO, PLAUSIBLE_ACC = 1e3, 1e3  # rad/s, m/s^2: the IMU reads far less (tens of rad/s, a few g)
+_PLAUSIBLE_MOTOR = np.array([[PLAUSIBLE_Q], [PLAUSIBLE_DQ], [PLAUSIBLE_TAU]], dtype=np.float32)
+
 
 class H1TransportError(PimdError):
     """The zenoh session could not be opened (bad endpoint, nothing to connect to)."""
@@ -283,13 +289,20 @@ class H1Driver(Driver):
             row, col = np.argwhere(~np.isfinite(block))[0]
             name, value = ("q", "dq", "tau_est")[row], block[row, col].item()
             raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {value}", f"motor.{name}", value)
+        beyond = np.abs(block) > _PLAUSIBLE_MOTOR
+        if beyond.any():
+            row, col = np.argwhere(beyond)[0]
+            name, value = ("q", "dq", "tau_est")[row], block[row, col].item()
+            raise DecodeError(f"LowState_: field motor_state[{self._idx[col]}].{name} is {value:.6g}, beyond "
+                              f"{_PLAUSIBLE_MOTOR[row, 0]:g}: garbled", f"motor.{name}", value)
         block = block.astype(np.float64)
         w, x, y, z, gx, gy, gz, ax, ay, az = core.imu
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if not abs(norm - 1.0) < 0.1:  # also catches NaN
             raise DecodeError(f"LowState_: field imu.quaternion has norm {norm} ({[w, x, y, z]})", "imu.quaternion", norm)
-        if not all(math.isfinite(v) for v in (gx, gy, gz, ax, ay, az)):
-            raise DecodeError(f"LowState_: field imu gyroscope/accelerometer not finite: {[gx, gy, gz, ax, ay, az]}", "imu", 0.0)
+        if not all(abs(v) <= PLAUSIBLE_GYRO for v in (gx, gy, gz)) or not all(abs(v) <= PLAUSIBLE_ACC for v in (ax, ay, az)):
+            raise DecodeError(f"LowState_: field imu gyroscope/accelerometer not finite or beyond {PLAUSIBLE_GYRO:g} rad/s / "
+                              f"{PLAUSIBLE_ACC:g} m/s^2 (garbled): {[gx, gy, gz, ax, ay, az]}", "imu", 0.0)
         w, x, y, z = w / norm, x / norm, y / norm, z / norm
         # Torso -> pelvis: R_pelvis = R_torso * Rz(q)^T, omega_p = Rz(q) omega_t - (0, 0, dq),
         # acc_p = Rz(q) acc_t (lever-arm terms of the IMU offset are left in: they need

@@ -191,3 +191,20 @@ def test_quaternion_norm_far_from_one_is_refused():
         d.ingest_lowstate(bytes(sample(tick=k + 1, quat=quat)), float(k))
         assert d.read() is None
     assert d.stats()["rejected"]["decode"] == 3
+
+
+@FUZZ
+@given(st.sampled_from(IMU_FIELDS[4:] + MOTOR_FIELDS), st.sampled_from([1e6, -1e9, 3.4e38, -2.0e30, 7.7e15]))
+def test_a_garbled_but_finite_value_is_refused_like_nan(offset, value):
+    """LowState_'s CRC is not checked by default (its layout is derived), so a flipped exponent bit
+    reaches the driver as an absurd but finite number (a joint at 1e30 rad, a gyro at 1e9 rad/s): it
+    was handed on as the state, where the loop's checks trip and damp a walking robot for one bad
+    sample; it is a bad sample (dropped, counted), as the GR-1 driver drops implausible replies."""
+    d = driver()
+    buf = sample(tick=1)
+    struct.pack_into("<f", buf, WIRE + offset, value)
+    d.ingest_lowstate(bytes(buf), 0.0)
+    assert d.read() is None and d.stats()["rejected"]["decode"] == 1
+    assert [f.kind for f in d.poll_faults() if f.kind != "stale"] == ["decode"]
+    d.ingest_lowstate(bytes(sample(tick=2)), 1.0)
+    assert d.read() is not None  # the next good sample is taken
