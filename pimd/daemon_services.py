@@ -7,6 +7,7 @@ systemd notifications. One settings file (`--services FILE`, YAML):
 `DaemonServices.on_tick(loop)` is called after every tick; it never raises."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +67,12 @@ class DaemonServices:
 
     def on_tick(self, loop) -> None:
         if self.recorder is None:  # the first tick: now the joint layout for the files is known
-            self.recorder = Recorder(self.cfg.recording, self.name, metadata_of(loop))
+            try:
+                self.recorder = Recorder(self.cfg.recording, self.name, metadata_of(loop))
+            except Exception:  # a recorder that cannot start (no thread, no disk) never touches the robot
+                log.exception("recorder not started; running without recording")
+                self.recorder = Recorder(dataclasses.replace(self.cfg.recording, enabled=False), self.name,
+                                         metadata_of(loop))
             if self.link is not None:
                 self.link.recorder = self.recorder
         if self.link is not None:
