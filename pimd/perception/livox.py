@@ -34,6 +34,8 @@ POINT_DTYPES = {
     TYPE_SPHERICAL: np.dtype([("depth", "<u4"), ("theta", "<u2"), ("phi", "<u2"), ("refl", "u1"), ("tag", "u1")]),
 }
 IMU_PAYLOAD = struct.Struct("<6f")  # gyro x, y, z (rad/s), acc x, y, z (g)
+# The ICM40609 reads at most 2000 deg/s and 32 g: far beyond is garbage (a crc32 of 0 goes unchecked)
+IMU_GYRO_MAX, IMU_ACC_MAX_G = 100.0, 64.0
 MAX_DATAGRAM = 65507
 # the u64 timestamp must fit int64 with the packet's span added (u16 time_interval x 100 ns): point
 # times are int64 arrays; a larger stamp (292 years of ns) is garbage, not a time
@@ -186,6 +188,9 @@ def parse_packet(buf: bytes | memoryview) -> PointPacket | ImuPacket:
         vals = np.array(IMU_PAYLOAD.unpack(payload))
         if not np.isfinite(vals).all():
             raise LivoxDecodeError("nan_imu", f"non-finite IMU values {vals.tolist()}")
+        if (np.abs(vals[:3]) > IMU_GYRO_MAX).any() or (np.abs(vals[3:]) > IMU_ACC_MAX_G).any():
+            raise LivoxDecodeError("implausible_imu", f"IMU values {vals.tolist()} beyond {IMU_GYRO_MAX:g} rad/s or "
+                                   f"{IMU_ACC_MAX_G:g} g: garbled")
         return ImuPacket(h, vals[:3], vals[3:])
     rec = np.frombuffer(payload, dtype=POINT_DTYPES[h.data_type])
     return PointPacket(h, _xyz(rec, h.data_type), rec["refl"].copy(), rec["tag"].copy(),

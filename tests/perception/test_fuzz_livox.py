@@ -108,9 +108,14 @@ def test_imu_packet_values_are_finite_or_refused(values):
     try:
         p = livox.parse_packet(bytes(imu_packet(values, 10**9)))
     except livox.LivoxDecodeError as e:
-        assert e.reason == "nan_imu" and not np.isfinite(values).all()
+        if e.reason == "nan_imu":
+            assert not np.isfinite(values).all()
+        else:
+            assert e.reason == "implausible_imu"
+            assert (np.abs(values[:3]) > livox.IMU_GYRO_MAX).any() or (np.abs(values[3:]) > livox.IMU_ACC_MAX_G).any()
         return
     assert np.isfinite(p.gyro).all() and np.isfinite(p.acc).all()
+    assert (np.abs(p.gyro) <= livox.IMU_GYRO_MAX).all() and (np.abs(p.acc) <= livox.IMU_ACC_MAX_G).all()
 
 
 def test_facts_units_of_every_point_type():
@@ -288,3 +293,16 @@ def test_imu_samples_drained_together_are_not_mapped_later_than_they_came(driver
     assert out[-1].t_ns == arrival and out[0].t_ns == arrival - 40 * 10**6
     points = driver.handle([bytes(points_packet(10, t0 + 40 * 10**6))], "points", arrival)[0]
     assert points == [] and driver._offset["points"] == driver._offset["imu"]  # one clock for both streams
+
+
+@pytest.mark.parametrize("values", [[1e6, 0, 0, 0, 0, 1], [0, 0, -3e38, 0, 0, 1], [0, 0, 0, 0, 0, 1e9], [0, 0, 0, -500, 0, 1]])
+def test_an_imu_packet_with_absurd_finite_values_is_refused(driver, values):
+    """The Mid-360's ICM40609 reads at most 2000 deg/s (35 rad/s) and 32 g: a finite value far beyond
+    (a crc32 left 0 is not checked) would be integrated by the odometry as a spin or a kick."""
+    with pytest.raises(livox.LivoxDecodeError) as e:
+        livox.parse_packet(bytes(imu_packet(values, 10**9)))
+    assert e.value.reason == "implausible_imu"
+    assert driver.handle([bytes(imu_packet(values, 10**9))], "imu", 10**15)[1] == []
+    assert driver.stats.bad["implausible_imu"] == 1
+    ok = livox.parse_packet(bytes(imu_packet([30.0, -30.0, 30.0, 31.0, -31.0, 31.0], 10**9)))  # full scale passes
+    assert np.allclose(ok.gyro, [30, -30, 30]) and np.allclose(ok.acc, [31, -31, 31])
