@@ -5,7 +5,7 @@
     cmd/estop      {} or {"reason": "..."}                 latched damp
     cmd/reset      {}                                      the only way out of a latched trip
     cmd/record     {"on": true | false}
-    cmd/heartbeat  {"seq": n, "console": id}, "end": true   an operator console is alive (or closing)
+    cmd/heartbeat  {"seq": n, "console": id[, "end": true]} a console is alive (end: it is closing)
     state/status, state/robot                              JSON, a few times a second
     alive                                                  liveliness token while the daemon runs
 
