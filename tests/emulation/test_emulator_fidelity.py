@@ -86,3 +86,36 @@ def test_past_its_speed_a_motor_still_brakes():
         emu.apply(cmd)
         emu.step(1)
         assert emu.tau[i] == pytest.approx(want), (target, emu.tau[i])
+
+
+@pytest.mark.parametrize("bad", ["nan", "huge", "short"])
+def test_a_bad_command_is_damping_and_a_fault_as_from_the_robots_drivers(bad):
+    """H1Driver and GR1Driver.write send damping for a non-finite, past-COMMAND_VALUE_MAX or
+    misshapen command and report a 'bad_command' fault (the safety trips on it). The in-process
+    driver applied it as it was: NaN torques MuJoCo silently zeroed (no trip), a short array
+    raised out of the physics step."""
+    import numpy as np
+
+    from pimd.drivers.base import COMMAND_VALUE_MAX, JointCommand
+    from pimd.drivers.emulated import EmulatedDriver
+
+    robot, emu = _h1_emulator()
+    driver = EmulatedDriver(emu)
+    driver.start()
+    n = emu.n
+    cmd = JointCommand(q=emu.default_q.copy(), dq=np.zeros(n), kp=np.full(n, 100.0), kd=np.full(n, 2.0),
+                       tau_ff=np.zeros(n))
+    if bad == "nan":
+        cmd.q[3] = np.nan
+    elif bad == "huge":
+        cmd.kp[0] = 2 * COMMAND_VALUE_MAX
+    else:
+        cmd.tau_ff = np.zeros(n - 1)
+    driver.write(cmd)
+    emu.step_tick()  # raised for the short command
+    applied = emu.cmd
+    assert not applied.kp.any() and np.all(applied.kd == robot.stand.damping_kd)
+    assert np.all(np.isfinite(emu.tau))
+    faults = driver.poll_faults()
+    assert [f.kind for f in faults] == ["bad_command"] and driver.poll_faults() == []
+    assert driver.stats()["bad_commands"] == 1
