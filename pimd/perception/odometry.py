@@ -207,12 +207,12 @@ class OdometryProcess:
 
 class GravityAligner:
     """Gravity in the sensor frame from the first calm window of accelerometer samples: `n`
-    samples in a row with no rate above `max_rate` and no specific force farther than
-    `max_acc_dev` from the run's mean (a limp head swinging on the hoist is not calm; the slow
-    stand-up ramp is). The mean itself need only be within `max_scale_dev` of 1 g: at rest a MEMS
-    accelerometer reads 1 g give or take its offset and scale error, which the tracker divides
-    out (FAST-LIO rescales by the mean's norm alike). Each sample's specific force is turned into
-    the frame of the window's last sample with the gyro, so the sensor may turn slowly meanwhile."""
+    samples in a row with no rate above `max_rate` and no specific force's norm farther than
+    `max_acc_dev` from the window's mean (a limp head swinging on the hoist is not calm; the slow
+    stand-up ramp is). Each sample's specific force is turned into the frame of the window's last
+    sample with the gyro, so the sensor may turn slowly meanwhile. The mean itself need only be
+    within `max_scale_dev` of 1 g: at rest a MEMS accelerometer reads 1 g give or take its offset
+    and scale error, which the tracker divides out (FAST-LIO rescales by the mean's norm alike)."""
 
     def __init__(self, n: int, max_rate: float = 0.5, max_acc_dev: float = 0.02, max_bias: float = 0.02,
                  max_scale_dev: float = 0.15):
@@ -220,8 +220,7 @@ class GravityAligner:
         self.max_rate, self.max_acc_dev, self.max_bias = max_rate, max_acc_dev, max_bias
         self.max_scale_dev = max_scale_dev
         self._window: deque[ImuSample] = deque(maxlen=self.n)
-        self._calm = 0
-        self._calm_norm = 0.0  # sum of the current calm run's specific force norms
+        self._calm = 0  # samples in a row within the rate and scale bounds
         self.t_ns: int | None = None  # time of the window's last sample: mean_acc is in that frame
         self.gyro_bias = np.zeros(3)
         self.mean_acc = np.array([0.0, 0.0, 1.0])
@@ -234,15 +233,17 @@ class GravityAligner:
         if self.done:
             return
         self._window.append(s)
-        norm = float(np.linalg.norm(s.acc))
-        if not (float(np.linalg.norm(s.gyro)) <= self.max_rate and abs(norm - 1.0) <= self.max_scale_dev):
-            self._calm, self._calm_norm = 0, 0.0
-        elif self._calm and not abs(norm - self._calm_norm / self._calm) <= self.max_acc_dev:
-            self._calm, self._calm_norm = 1, norm  # unsteady: a new run may start here
-        else:
-            self._calm, self._calm_norm = self._calm + 1, self._calm_norm + norm
-        if self._calm >= self.n:
+        calm = (float(np.linalg.norm(s.gyro)) <= self.max_rate
+                and abs(float(np.linalg.norm(s.acc)) - 1.0) <= self.max_scale_dev)
+        self._calm = self._calm + 1 if calm else 0
+        if self._calm >= self.n and self._steady():
             self._align()
+
+    def _steady(self) -> bool:
+        """Every specific force's norm in the window within max_acc_dev of the window's mean norm:
+        judged on the whole window, so one noisy sample ends no run that the next ones would keep."""
+        norms = np.linalg.norm([s.acc for s in self._window], axis=1)
+        return bool(np.abs(norms - norms.mean()).max() <= self.max_acc_dev)
 
     def _align(self) -> None:
         w = list(self._window)

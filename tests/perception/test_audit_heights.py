@@ -72,6 +72,20 @@ def test_gravity_aligns_on_an_accelerometer_a_few_percent_off_1_g(reads_g):
     np.testing.assert_allclose(al.mean_acc, [0.0, 0.0, -reads_g], atol=0.002)
 
 
+def test_a_steady_but_noisy_accelerometer_aligns():
+    """Readings alternating 1.015 g / 0.99 g (noise, every one within 0.0125 g of the window's mean)
+    are steady. The run was judged against a mean that started at its first sample: 0.99 was
+    0.025 g from it, so every run restarted and gravity never aligned."""
+    from pimd.perception.frames import ImuSample
+    from pimd.perception.odometry import GravityAligner
+
+    al = GravityAligner(100)
+    for k in range(300):
+        al.add(ImuSample(k * 5_000_000, np.zeros(3), np.array([0.0, 0.0, -(1.015 if k % 2 == 0 else 0.99)])))
+    assert al.done
+    np.testing.assert_allclose(al.mean_acc, [0.0, 0.0, -1.0025], atol=1e-3)
+
+
 def test_a_swinging_accelerometer_is_still_not_calm():
     """A sensor swinging slowly (rate under the limit) whose specific force rises and falls by
     5 % around 1.03 g is not averaged."""

@@ -2,7 +2,8 @@
 simulated Mid-360 over SDK2 on loopback beside the robot's own face (H1: zenoh; GR-1: FSA over
 UDP, the sensor on the head, moved by the measured neck joints): the daemon's Mid-360 driver,
 KISS-ICP process and elevation map feed the policy's heights through stand-up, hold and walk
-with no perception trip. The walk is asked twice: it is refused until the first usable map."""
+with no perception trip. The walk is asked until it is taken: it is refused until the first usable map (gravity aligns
+only once the standing robot is steady, seconds after the stand-up on a loaded machine)."""
 from __future__ import annotations
 
 import json
@@ -16,7 +17,7 @@ from pimd.export.quiet_policy import quiet_pim_artifacts
 from pimd.robot_config import load_robot_config
 
 DURATION_S = 18.0
-SEQUENCE = "stand@0.5,walk@8,walk@12"
+SEQUENCE = "stand@0.5,walk@8,walk@12,walk@15"
 
 
 @pytest.mark.timeout(180)
