@@ -2,8 +2,9 @@
 simulated Mid-360 over SDK2 on loopback beside the robot's own face (H1: zenoh; GR-1: FSA over
 UDP, the sensor on the head, moved by the measured neck joints): the daemon's Mid-360 driver,
 KISS-ICP process and elevation map feed the policy's heights through stand-up, hold and walk
-with no perception trip. The walk is asked until it is taken: it is refused until the first usable map (gravity aligns
-only once the standing robot is steady, seconds after the stand-up on a loaded machine)."""
+with no perception trip. The walk is asked until it is taken: it is refused until the first
+usable map (gravity aligns only once the standing robot is steady, seconds after the stand-up on
+a loaded machine)."""
 from __future__ import annotations
 
 import json
