@@ -14,6 +14,7 @@ from pimd.drivers.emulator import Emulator, EmulatorConfig
 from pimd.heights import GroundTruthHeights
 from pimd.loop import ControlLoop
 from pimd.modes import Mode
+from pimd.operator_commands import VelocityLimits
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
 from pimd.summary import summarize
@@ -69,8 +70,8 @@ class GroundTruthLog:
 
 
 def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *, realtime: bool = False,
-                        emulator_cfg: EmulatorConfig | None = None,
-                        heights: str = "perception") -> tuple[ControlLoop, Emulator]:
+                        emulator_cfg: EmulatorConfig | None = None, heights: str = "perception",
+                        velocity_limits: VelocityLimits | None = None) -> tuple[ControlLoop, Emulator]:
     """`heights` for a perceptive policy: "perception" (the default: simulated Mid-360,
     KISS-ICP, elevation map, in lockstep; exact heights when the robot config has no LiDAR)
     or "ground-truth" (exact terrain heights, an emulation option)."""
@@ -99,7 +100,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     elif grid is not None:
         source = GroundTruthHeights(terrain, grid, emu.base_pose_views)
     clock = RealtimeClock(period, advance) if realtime else LockstepClock(period, advance)
-    loop = ControlLoop(robot, driver, policy, clock, source)
+    loop = ControlLoop(robot, driver, policy, clock, source, velocity_limits)
     return loop, emu
 
 
@@ -122,8 +123,9 @@ def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_
                  heights: str = "perception") -> dict:
     """`sequence` (a pimd.sequence.Sequence) replaces the default operator script; `services`
     (pimd.daemon_services.DaemonServices) runs after each tick."""
+    limits = services.cfg.operator.limits if services is not None else None  # the bus's, as on the robot
     loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg,
-                                    heights=heights)
+                                    heights=heights, velocity_limits=limits)
     loop.set_velocity(*velocity)
     operator = Operator(emu, walk=sequence is None)
     truth = GroundTruthLog(emu, robot.safety.base_height_min, robot.safety.max_tilt_rad)

@@ -76,3 +76,28 @@ def test_pushed_robot_falls_and_ends_in_damp(robot):
     trip = loop.safety.latched
     assert trip is not None and trip.monitor == "fall_tilt" and trip.value > loop.robot.safety.max_tilt_rad
     assert np.all(loop.last_command.kp == 0) and np.all(loop.last_command.kd > 0)  # damp, not limp
+
+
+def test_the_emulated_run_clamps_to_the_services_velocity_limits():
+    """The emulated run takes the services config's operator.limits for every velocity source, as
+    the robot's run does (it clamped to the built-in limits, whatever the config said)."""
+    from pimd.daemon_services import DaemonServices, ServicesConfig
+    from pimd.operator_commands import VelocityLimits
+    from pimd.operator_config import OperatorBusConfig
+
+    cfg = load_robot_config("h1")
+    limits = VelocityLimits(vx=(-0.1, 0.2), vy=(-0.05, 0.05), wz=(-0.3, 0.3))
+    services = DaemonServices(cfg.robot, ServicesConfig(operator=OperatorBusConfig(limits=limits))).start()
+    seen = []
+
+    def script(lp):
+        if lp.ticks == 1:
+            lp.set_velocity(0.8, -0.4, 1.0)
+        seen.append(lp.command.copy())
+
+    try:
+        run_emulated(cfg, make_terrain("flat"), load_policy(default_policy("h1")), 0.1, services=services,
+                     sequence=script)
+    finally:
+        services.close()
+    np.testing.assert_allclose(seen[-1], [0.2, -0.05, 0.3], atol=1e-6)
