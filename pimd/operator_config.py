@@ -16,10 +16,10 @@ from pimd.input_files import read_text
 from pimd.operator_commands import VelocityLimits
 from pimd.robot_config import configs_dir
 from pimd.typed_config import check_fields
+from pimd.zenoh_endpoint import FORM as ENDPOINT_FORM, is_endpoint
 
 KEY_ROOT = "pimd"  # the shipped access rules match pimd/*/...
 OPERATOR_SUBJECT = "operator"  # the rules' subject whose identities come from `operators`
-_ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):\d+$")
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -79,8 +79,8 @@ class OperatorBusConfig:
             raise fail("name", f"{self.name!r} may hold only letters, digits, '_' and '-'")
         for name in ("listen", "connect"):
             for ep in getattr(self, name):
-                if not _ENDPOINT.match(ep):
-                    raise fail(name, f"endpoint {ep!r} is not '<tcp|tls|udp|quic>/<host>:<port>'")
+                if not is_endpoint(ep):
+                    raise fail(name, f"endpoint {ep!r} is not {ENDPOINT_FORM}")
                 if ep.startswith(("tls/", "quic/")) and self.tls is None:
                     raise fail(name, f"endpoint {ep!r} needs the tls settings")
                 if self.tls is not None and not ep.startswith(("tls/", "quic/")):

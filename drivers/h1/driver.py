@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import re
 import threading
 import time
 from collections.abc import Sequence
@@ -28,6 +27,7 @@ from pimd.drivers.h1.cdr import (
 from pimd.drivers.h1.remote import ModeRequest, RemoteMapping, RemoteState, decode_remote, mode_request, velocity
 from pimd.errors import ConfigError, PimdError
 from pimd.typed_config import from_dict
+from pimd.zenoh_endpoint import FORM as ENDPOINT_FORM, is_endpoint
 
 if TYPE_CHECKING:
     from pimd.robot_config import RobotConfig
@@ -49,8 +49,6 @@ REJECT_REASONS = ("truncated", "oversize", "header", "crc", "decode", "internal"
 RESYNC_AFTER = 10  # consecutive non-advancing ticks that mean the robot restarted its counter
 STATE_SOURCE = "h1:lowstate"
 CMD_SOURCE = "h1:lowcmd"
-
-_ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
 
 # Beyond these a finite value is garbage (LowState_'s CRC goes unchecked by default: a flipped exponent
 # bit arrives as a joint at 1e30 rad): rad, rad/s, N m, as the GR-1 driver's FSA bounds (1e4 deg, 1e5 deg/s)
@@ -85,8 +83,8 @@ class H1ZenohConfig:
 
         for name in ("connect", "listen"):
             for ep in getattr(self, name):
-                if not _ENDPOINT.match(ep):
-                    raise fail(name, f"endpoint {ep!r} is not '<protocol>/<address>' (e.g. 'tcp/127.0.0.1:7447')")
+                if not is_endpoint(ep):
+                    raise fail(name, f"endpoint {ep!r} is not {ENDPOINT_FORM} (e.g. 'tcp/127.0.0.1:7447')")
         if self.mode == "client" and self.listen:
             raise fail("listen", f"a client cannot listen, got {list(self.listen)!r}")
         if self.mode == "client" and not self.connect:

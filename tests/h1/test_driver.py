@@ -87,13 +87,19 @@ def crc_bitwise(words) -> int:
 def test_config_from_dict_and_errors():
     cfg = from_dict(H1ZenohConfig, {"mode": "client", "connect": ["tcp/127.0.0.1:7447"], "key_prefix": "h1/"}, "h1.yaml")
     assert (cfg.lowstate_key, cfg.lowcmd_key) == ("h1/rt/lowstate", "h1/rt/lowcmd")
+    for ep in ("tcp/[::1]:7447", "udp/192.168.123.161:7447#iface=eth0", "tls/robot-pc.local:7447"):
+        assert from_dict(H1ZenohConfig, {"connect": [ep]}, "h1.yaml").connect == (ep,)
     default = H1ZenohConfig()
     assert default.multicast_scouting is False and default.connect == ("tcp/127.0.0.1:7447",) and default.listen == ()
     bad = [
         ({"mode": "router"}, "field 'mode': value 'router' is not one of"),
         ({"key_prefix": "h1"}, "field 'key_prefix': 'h1' must be empty or 'scope/'"),
         ({"key_prefix": "h1/*/"}, "key_prefix"),
-        ({"connect": ["127.0.0.1:7447"]}, "endpoint '127.0.0.1:7447' is not '<protocol>/<address>'"),
+        ({"connect": ["127.0.0.1:7447"]}, "endpoint '127.0.0.1:7447' is not '<tcp|tls|udp|quic>/<host>:<port>'"),
+        # zenoh opens these and never connects: the daemon waited on stale state with no word of the typo
+        ({"connect": ["tcp/127.0.0.1"]}, "endpoint 'tcp/127.0.0.1' is not"),
+        ({"connect": ["tcp/127.0.0.1:notaport"]}, "endpoint 'tcp/127.0.0.1:notaport' is not"),
+        ({"connect": ["tcp/127.0.0.1:74470"]}, "endpoint 'tcp/127.0.0.1:74470' is not"),
         ({"mode": "client", "listen": ["tcp/127.0.0.1:0"]}, "a client cannot listen"),
         ({"connect": [], "listen": []}, "could never be reached"),
         ({"state_timeout_s": 0}, "field 'state_timeout_s': 0.0 must be a finite number > 0"),
