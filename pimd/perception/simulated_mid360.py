@@ -42,6 +42,10 @@ class SimulatedMid360Config:
     sub_scans: int = 8  # poses interpolated per advance() (a real sensor scans continuously)
     gyro_noise: float = 0.002  # rad/s, std
     acc_noise: float = 0.002  # g, std
+    # the ICM40609's full scale: a contact spike saturates there, as on the sensor (finite
+    # differences of a physics pose give hundreds of g on an impact)
+    gyro_range: float = math.radians(2000.0)  # rad/s
+    acc_range_g: float = 32.0
     seed: int = 0
 
 
@@ -153,8 +157,9 @@ class SimulatedMid360:
         out = []
         f_s = r.T @ (self._acc + (0.0, 0.0, GRAVITY)) / GRAVITY
         while self._imu_next <= t_ns:
-            out.append(ImuSample(self._imu_next, self._omega + self.rng.normal(0, c.gyro_noise, 3),
-                                 f_s + self.rng.normal(0, c.acc_noise, 3)))
+            gyro = np.clip(self._omega + self.rng.normal(0, c.gyro_noise, 3), -c.gyro_range, c.gyro_range)
+            acc = np.clip(f_s + self.rng.normal(0, c.acc_noise, 3), -c.acc_range_g, c.acc_range_g)
+            out.append(ImuSample(self._imu_next, gyro, acc))
             self._imu_next += step
         return out
 
