@@ -8,11 +8,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from pimd.errors import ConfigError
 from pimd.input_files import read_text
-from pimd.typed_config import check_fields, from_dict
+from pimd.typed_config import check_fields, from_dict, parse_yaml
 
 ROBOTS = ("h1", "gr1")
 Vec3 = tuple[float, float, float]
@@ -66,6 +64,12 @@ class PolicyConfig:
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, positive=("kp", "action_scale", "action_clip"), nonneg=("kd",),
                      count=("history_length",))
+        p = f"{path}.joints" if path else "joints"
+        if not self.joints:
+            raise ConfigError(f"{where}: field '{p}': empty (the policy needs at least one joint to command)")
+        dup = next((j for i, j in enumerate(self.joints) if j in self.joints[:i]), None)
+        if dup is not None:  # two actions would command one joint
+            raise ConfigError(f"{where}: field '{p}': joint '{dup}' listed twice")
 
 
 @dataclass(frozen=True)
@@ -201,6 +205,12 @@ class RobotConfig:
                 raise ConfigError(f"{where}: field 'policy.joints': '{j}' is not a hardware joint")
         need("policy.kp", self.policy.kp, self.policy.joints)
         need("policy.kd", self.policy.kd, self.policy.joints)
+        m = self.safety.soft_limit_margin
+        j = min(self.limits, key=lambda j: self.limits[j].upper - self.limits[j].lower)
+        lim = self.limits[j]
+        if not lim.lower + m < lim.upper - m:  # targets are clamped to [lower + m, upper - m]
+            raise ConfigError(f"{where}: field 'safety.soft_limit_margin': {m} leaves no room inside joint '{j}''s "
+                              f"limits [{lim.lower}, {lim.upper}] (it is taken off both ends, in rad)")
         for j, q in self.default_pose.items():
             lim = self.limits[j]
             if not lim.lower <= q <= lim.upper:
@@ -225,13 +235,7 @@ def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotCon
     elif path.suffix not in (".yaml", ".yml"):
         raise ConfigError(f"unknown robot '{robot}' (known: {', '.join(ROBOTS)}, or a path to a .yaml config)")
     text = read_text(path, "robot config")  # missing, a folder, unreadable, not text: one line each
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}: not valid YAML{at}: {getattr(e, 'problem', e)}") from None
-    cfg = from_dict(RobotConfig, data, str(path))
+    cfg = from_dict(RobotConfig, parse_yaml(text, str(path)), str(path))
     if variant is not None:
         if variant not in cfg.variants:
             raise ConfigError(f"{path}: field 'variant': unknown variant '{variant}' (known: {', '.join(cfg.variants) or 'none'})")

@@ -8,6 +8,8 @@ import types
 import typing
 from typing import Any, TypeVar
 
+import yaml
+
 from pimd.errors import ConfigError
 
 T = TypeVar("T")
@@ -31,6 +33,38 @@ KINDS = {
     "positive_range": ("[low, high], finite, 0 < low <= high", lambda r: 0 < r[0] <= r[1] < math.inf),
     "finite3": ("three finite numbers", lambda v: all(-math.inf < x < math.inf for x in v)),
 }
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """safe_load that refuses a key given twice in one mapping: plain YAML keeps the last, so a
+    joint's limits pasted twice (one of them edited) would silently lose the other edit."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # '<<: *base' then overrides: meant to repeat keys
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                if isinstance(key, (list, dict)):
+                    continue  # unhashable: the base constructor names it
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(None, None, f"key {key!r} given twice in one mapping",
+                                                            key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """YAML text -> plain data; bad YAML (syntax, a repeated key, absurd nesting) is one line."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{where}: not valid YAML{at}: {getattr(e, 'problem', None) or e}") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: not valid YAML: nested too deeply") from None
 
 
 def check_fields(obj: Any, where: str, path: str, **kinds: tuple[str, ...]) -> None:
