@@ -14,6 +14,8 @@ from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+MAX_CHECKS = 10_000
 
 
 def _parser() -> OneLineParser:
@@ -49,8 +51,15 @@ def run(args: argparse.Namespace) -> None:
     from pimd.export.describe import describe
     from pimd.export.pipeline import default_out, export_policy, export_stand
 
-    if args.check < 1:
-        raise PimdError(f"--check {args.check}: needs at least 1 batch")
+    if not 1 <= args.check <= MAX_CHECKS:  # the batches are built in memory before the first is run
+        raise PimdError(f"--check {args.check}: needs 1 to {MAX_CHECKS} batches")
+    if not 0 <= args.seed < 2**63:
+        raise PimdError(f"--seed {args.seed}: needs an integer from 0 to 2**63 - 1")
+    unused = (("-o", args.out), ("--robot", args.robot)) if args.inspect else ()
+    for flag, value in unused + ((("--contract", args.contract), ("--recorded", args.recorded))
+                                 if args.inspect or args.stand else ()):
+        if value is not None:  # it would be quietly ignored: the user meant something else
+            raise PimdError(f"{flag} {value}: means nothing with {'--inspect' if args.inspect else '--stand'}")
     if args.inspect:
         print(describe(args.inspect))
     elif args.stand:
@@ -70,12 +79,43 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if sum((args.checkpoint is not None, args.inspect is not None, args.stand)) != 1:
         parser.error("give exactly one of CHECKPOINT, --inspect PATH, --stand")
+    before: dict[Path, tuple[int, int] | None] = {}
     try:
+        before = _artifact_stats(args)
         run(args)
     except PimdError as e:
         print(f"pimd-export: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # artifacts written but not (yet) proven equal must not be deployed
+        removed = [p for p, st in before.items() if p.exists() and _stat(p) != st]
+        for p in removed:
+            p.unlink()
+        print(f"pimd-export: interrupted{'; removed ' + ' '.join(map(str, removed)) if removed else ''}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
+
+
+def _stat(p: Path) -> tuple[int, int] | None:
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns
+
+
+def _artifact_stats(args: argparse.Namespace) -> dict[Path, tuple[int, int] | None]:
+    """The files this run may write, as they are before it: what changed is this run's."""
+    from pimd.export.artifact import artifact_paths
+    from pimd.export.pipeline import default_out
+
+    if args.inspect:
+        return {}
+    try:
+        stem = out_stem(args.out, Path(f"{args.robot}_stand") if args.stand else default_out(Path(args.checkpoint)))
+    except PimdError:
+        return {}  # run() says why
+    paths = artifact_paths(stem)
+    return {p: _stat(p) for p in (*paths, paths[0].with_suffix(".parity.json"))}
 
 
 if __name__ == "__main__":
