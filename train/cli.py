@@ -12,12 +12,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 
 from pimd.argparse_oneline import OneLineParser
 from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 
 
 def _parser() -> OneLineParser:
@@ -53,6 +55,11 @@ def run(args: argparse.Namespace) -> None:
 
     if args.iterations < 1:
         raise PimdError(f"--iterations {args.iterations}: needs at least 1")
+    if not 0 <= args.seed < 2**63:  # numpy and torch take no other seeds
+        raise PimdError(f"--seed {args.seed}: needs an integer from 0 to 2**63 - 1")
+    cpus = len(os.sched_getaffinity(0))
+    if args.threads > 4 * cpus:  # 100000 hung the physics pool; past the CPUs a thread only waits for one
+        raise PimdError(f"--threads {args.threads}: more than 4 per CPU (this process may use {cpus})")
     if args.time_limit is not None and not 0 < args.time_limit < math.inf:  # NaN fails too
         raise PimdError(f"--time-limit {args.time_limit}: needs a finite number of minutes > 0")
     if args.resume:
@@ -91,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     except PimdError as e:
         print(f"pimd-train: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # the checkpoints saved so far stay; --resume continues from one
+        print(f"pimd-train: interrupted (checkpoints so far in {args.out})", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
