@@ -88,15 +88,24 @@ def main(argv: list[str] | None = None) -> int:
     except PimdError as e:
         print(f"pimd-emulate: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # while loading: nothing serves yet (the faces close themselves above)
+        print("pimd-emulate: interrupted while starting", file=sys.stderr)
+        return 130
     stop = threading.Event()
+    stopped_by: list[int] = []
+
+    def on_signal(signum, _frame):
+        stopped_by.append(signum)
+        stop.set()
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     result = serve(emulator, face, args.duration, stop=stop, lidar=lidar)
     if args.summary:
         with open(args.summary, "w") as f:
             json.dump(result, f)
     print(json.dumps(result))
-    return 0
+    return 130 if stopped_by[:1] == [signal.SIGINT] else 0  # SIGTERM is a normal stop (systemctl, the tests)
 
 
 if __name__ == "__main__":
