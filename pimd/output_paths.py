@@ -4,6 +4,7 @@ already running) when the run ends."""
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from pimd.errors import PimdError
@@ -19,8 +20,7 @@ def output_file(path: str | Path, flag: str) -> Path:
         raise PimdError(f"{flag} {p}: {folder} is a file, not a folder")
     if not folder.is_dir():
         raise PimdError(f"{flag} {p}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise PimdError(f"{flag} {p}: folder {folder} is not writable")
+    _writable(folder, f"{flag} {p}: folder {folder}")
     return p
 
 
@@ -34,6 +34,17 @@ def output_folder(path: str | Path, flag: str) -> Path:
         existing = existing.parent
     if not existing.is_dir():
         raise PimdError(f"{flag} {p}: {existing} is a file, so the folder cannot be made")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise PimdError(f"{flag} {p}: {existing} is not writable")
+    _writable(existing, f"{flag} {p}: {existing}")
     return p
+
+
+def _writable(folder: Path, what: str) -> None:
+    """By writing a scratch file: os.access says yes to root for /proc, /sys and the like, and the
+    write then failed at the run's end (or mid-run: the recorder stopped, exit 0)."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PimdError(f"{what} is not writable")
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".pimd-write-check-"):
+            pass
+    except OSError as e:
+        raise PimdError(f"{what} is not writable ({e.strerror or e})") from None
