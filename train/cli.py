@@ -63,6 +63,13 @@ def run(args: argparse.Namespace) -> None:
     if args.time_limit is not None and not 0 < args.time_limit < math.inf:  # NaN fails too
         raise PimdError(f"--time-limit {args.time_limit}: needs a finite number of minutes > 0")
     if args.resume:
+        defaults = _parser().parse_args([])
+        for flag in ("num_envs", "terrain", "gains", "seed", "save_interval", "shadow_him", "variant"):
+            if getattr(args, flag) != getattr(defaults, flag):  # it was quietly ignored
+                raise PimdError(f"--{flag.replace('_', '-')} {getattr(args, flag)} with --resume: a resumed run keeps its "
+                                "checkpoint's config")
+        if args.threads != defaults.threads:  # where it runs may change: as the --set it stands for
+            args.set = [f"torch_threads={args.threads}", f"env.nthread={args.threads}", *args.set]
         for item in args.set:
             if item.partition("=")[0] not in PLACEMENT:
                 raise PimdError(f"--set {item!r} with --resume: a resumed run keeps its checkpoint's config; only "
