@@ -20,6 +20,7 @@ from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+MAX_ENVS = 65536  # a GPU (MuJoCo Warp) batch; a CPU run wants far fewer
 
 
 def _parser() -> OneLineParser:
@@ -81,6 +82,8 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError("--robot h1|gr1 is required (or --resume CKPT)")
         if args.num_envs < 4:
             raise PimdError(f"--num-envs {args.num_envs}: needs at least 4 (PPO splits the batch into 4 minibatches)")
+        if args.num_envs > MAX_ENVS:  # 10**11 spent minutes copying models, then crashed
+            raise PimdError(f"--num-envs {args.num_envs}: at most {MAX_ENVS}")
         if args.threads < 1:
             raise PimdError(f"--threads {args.threads}: needs at least 1")
         if args.save_interval < 0:

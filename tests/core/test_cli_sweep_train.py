@@ -8,10 +8,11 @@ from pimd.train.cli import main
     (["--seed=-1"], "--seed -1: needs an integer from 0 to 2**63 - 1"),  # was numpy's ValueError
     (["--seed", str(2**64)], f"--seed {2**64}: needs an integer from 0 to 2**63 - 1"),  # was torch's overflow
     (["--threads", "100000"], "--threads 100000: more than 4 per CPU"),  # hung in the physics pool
+    (["--num-envs", str(10**11)], f"--num-envs {10**11}: at most 65536"),  # minutes of model copies, then a crash
 ])
 def test_bad_flags_are_one_line_before_any_work(tmp_path, capsys, argv, says):
     out = tmp_path / "run"
-    assert main(["--robot", "h1", "--iterations", "1", "--num-envs", "4", "--quiet", "--out", str(out), *argv]) == 2
+    assert main(["--robot", "h1", "--iterations", "1", "--quiet", "--out", str(out), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pimd-train: ") and says in err and "\n" not in err, err
     assert not out.exists()
