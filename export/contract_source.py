@@ -12,16 +12,13 @@ from pimd.contract import PolicyContract
 from pimd.errors import ConfigError, ContractError
 from pimd.input_files import read_text
 from pimd.robot_config import RobotConfig
-from pimd.typed_config import from_dict, to_dict
+from pimd.typed_config import from_dict, parse_yaml, to_dict
 
 
 def read_contract_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     text = read_text(path, "contract file")
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {str(e).splitlines()[0]}") from None
+    data = parse_yaml(text, str(path))
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of contract fields, got {type(data).__name__}")
     return data

@@ -12,16 +12,14 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 
-from pimd.errors import ConfigError
 from pimd.input_files import read_text
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.recorder import Recorder, RecorderConfig, metadata_of
 from pimd.safety import FAULT_WARN_EVERY_TICKS
 from pimd.sdnotify import Notifier, Watchdog
-from pimd.typed_config import from_dict
+from pimd.typed_config import from_dict, parse_yaml
 
 log = logging.getLogger("pimd.services")
 SAFE_MODES = ("passive", "hold", "damp")  # READY=1 once the robot talks and is in one of these
@@ -36,12 +34,7 @@ class ServicesConfig:
 def load_services_config(path: str | Path) -> ServicesConfig:
     path = Path(path)
     text = read_text(path, "services config")
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise ConfigError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark else ''}") from None
-    return from_dict(ServicesConfig, data or {}, str(path))
+    return from_dict(ServicesConfig, parse_yaml(text, str(path)) or {}, str(path))
 
 
 class DaemonServices:

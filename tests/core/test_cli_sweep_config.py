@@ -74,3 +74,17 @@ def test_a_soft_limit_margin_wider_than_a_joint_range_is_refused(tmp_path, capsy
                                                                                                 margin))), "--emulate"])
     assert f"robot.yaml: field 'safety.soft_limit_margin': {margin} leaves no room inside joint 'left_hip_" in err, err
     assert "limits [-0.43, 0.43] (it is taken off both ends, in rad)" in err, err
+
+
+def test_the_services_and_contract_files_share_the_strict_yaml_reader(tmp_path, capsys):
+    """Both read with plain safe_load: a repeated key silently won, deep nesting was a traceback."""
+    from pimd.export.contract_source import read_contract_yaml
+
+    services = tmp_path / "services.yaml"
+    services.write_text("recording: {enabled: true}\nrecording: {enabled: false}\n")
+    err = _refused(capsys, ["--robot", "h1", "--emulate", "--services", str(services)])
+    assert "services.yaml: not valid YAML at line 2: key 'recording' given twice in one mapping" in err, err
+    deep = tmp_path / "contract.yaml"
+    deep.write_text("{a: " * 20000 + "}" * 20000)
+    with pytest.raises(Exception, match="contract.yaml: not valid YAML: nested too deeply"):
+        read_contract_yaml(deep)
