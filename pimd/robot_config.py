@@ -139,6 +139,16 @@ class SafetyConfig:
         for name in self.reactions:
             if name not in MONITORS:
                 raise ConfigError(f"{where}: field '{path}.reactions.{name}': unknown monitor (known: {', '.join(MONITORS)})")
+        self.check_reactions(where, path)
+
+    def check_reactions(self, where: str, path: str = "safety") -> None:
+        """The reactions that cannot be softened: refused before anything moves."""
+        if self.reaction("estop") == "warn":
+            raise ConfigError(f"{where}: field '{path}.reactions.estop': 'warn' would make an operator's e-stop a log "
+                              "line that stops nothing (use stop or damp)")
+        if self.reaction("tick_exception") != "damp":  # the loop damps on an error in its tick, whatever this says
+            raise ConfigError(f"{where}: field '{path}.reactions.tick_exception': "
+                              f"{self.reaction('tick_exception')!r}: an error in the tick always damps (damp only)")
 
     def reaction(self, monitor: str) -> str:
         return self.reactions.get(monitor, DEFAULT_REACTIONS[monitor])

@@ -9,7 +9,6 @@ from enum import IntEnum
 import numpy as np
 
 from pimd.drivers.base import Fault, JointCommand
-from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
 from pimd.tick_kernels import QUAT_NORM_TOL, torque_streaks
 
@@ -49,9 +48,7 @@ REACTIONS = {"warn": Reaction.WARN, "stop": Reaction.STOP, "damp": Reaction.DAMP
 class Safety:
     def __init__(self, robot: RobotConfig, hardware: tuple[str, ...] | None = None):
         self.cfg = robot.safety
-        if self.reaction_of("estop") == Reaction.WARN:  # refused before anything moves
-            raise ConfigError(f"{robot.source or 'robot config'}: field 'safety.reactions.estop': 'warn' would make an "
-                              "operator's e-stop a log line that stops nothing (use stop or damp)")
+        self.cfg.check_reactions(robot.source or "robot config")  # a config built in code too
         hardware = hardware or robot.joint_names
         self.names = hardware
         lim = [robot.limits[j] for j in hardware]

@@ -116,3 +116,19 @@ def test_a_model_file_that_is_not_there_names_the_field(tmp_path, h1_data):
         load_robot_config(_write(tmp_path, h1_data))
     assert str(e.value).startswith(f"{tmp_path / 'robot.yaml'}: field 'model.file': no model file at ")
     assert "my_h1.xml (a relative path is taken under the bundled" in str(e.value)
+
+
+@pytest.mark.parametrize("reactions, says", [
+    # an e-stop that only logs stopped nothing; a tick error damps whatever its reaction said, so
+    # 'warn' there was accepted and meant nothing
+    ({"estop": "warn"}, "field 'safety.reactions.estop': 'warn' would make an operator's e-stop a log line"),
+    ({"tick_exception": "warn"}, "field 'safety.reactions.tick_exception': 'warn': an error in the tick always damps"),
+    ({"tick_exception": "stop"}, "field 'safety.reactions.tick_exception': 'stop': an error in the tick always damps"),
+])
+def test_reactions_that_cannot_be_softened_are_refused_at_load(tmp_path, h1_data, reactions, says):
+    h1_data["safety"]["reactions"] = reactions
+    with pytest.raises(ConfigError) as e:
+        load_robot_config(_write(tmp_path, h1_data))
+    assert str(e.value).startswith(str(tmp_path / "robot.yaml")) and says in str(e.value), str(e.value)
+    h1_data["safety"]["reactions"] = {k: "damp" for k in reactions}
+    assert load_robot_config(_write(tmp_path, h1_data)).safety.reaction("estop") == "damp"
