@@ -20,7 +20,6 @@ from pimd.errors import PimdError
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
-MAX_ENVS = 65536  # a GPU (MuJoCo Warp) batch; a CPU run wants far fewer
 
 
 def _parser() -> OneLineParser:
@@ -50,7 +49,7 @@ def _parser() -> OneLineParser:
 
 
 def run(args: argparse.Namespace) -> None:
-    from pimd.train.config import PLACEMENT, EnvConfig, EstimatorConfig, TrainConfig, with_overrides
+    from pimd.train.config import MAX_ENVS, PLACEMENT, EnvConfig, EstimatorConfig, TrainConfig, with_overrides
     from pimd.output_paths import output_folder
     from pimd.train.runner import Runner
 

@@ -13,6 +13,8 @@ from pimd.typed_config import check_fields, from_dict, to_dict
 Range = tuple[float, float]
 
 
+MAX_ENVS = 65536  # a GPU (MuJoCo Warp) batch; a CPU run wants far fewer
+
 @dataclass(frozen=True)
 class CommandConfig:
     resample_s: float = 10.0
@@ -106,6 +108,9 @@ class EnvConfig:
         check_fields(self, where, path, count=("num_envs", "terrain_levels", "nthread", "warp_nconmax", "warp_njmax"),
                      counts0=("init_level_max",), positive=("episode_s", "physics_dt"),
                      nonneg=("feet_contact_threshold",), share=("soft_pos_limit",), finite=("reward_weights",))
+        if self.num_envs > MAX_ENVS:  # 10**11 spent minutes copying models, then crashed the process
+            p = f"{path}.num_envs" if path else "num_envs"
+            raise ConfigError(f"{where}: field '{p}': {self.num_envs} is more than {MAX_ENVS}")
         for name in self.reward_weights:
             if name not in REWARD_WEIGHTS:
                 p = f"{path}.reward_weights" if path else "reward_weights"

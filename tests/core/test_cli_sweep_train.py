@@ -9,6 +9,7 @@ from pimd.train.cli import main
     (["--seed", str(2**64)], f"--seed {2**64}: needs an integer from 0 to 2**63 - 1"),  # was torch's overflow
     (["--threads", "100000"], "--threads 100000: more than 4 per CPU"),  # hung in the physics pool
     (["--num-envs", str(10**11)], f"--num-envs {10**11}: at most 65536"),  # minutes of model copies, then a crash
+    (["--set", f"env.num_envs={10**11}"], f"field 'env.num_envs': {10**11} is more than 65536"),  # the flag's cap, bypassed
 ])
 def test_bad_flags_are_one_line_before_any_work(tmp_path, capsys, argv, says):
     out = tmp_path / "run"
