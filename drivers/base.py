@@ -64,6 +64,34 @@ class JointCommand:
         return cls.damping(n, 0.0)
 
 
+class CommandRows:
+    """A command's five rows (in `order`) as one float64 (5, n) array, checked for what no driver may
+    send: a row not of shape (n,), not numbers, NaN/Inf or past COMMAND_VALUE_MAX. One buffer, no
+    temporaries: it runs on every tick's write."""
+
+    def __init__(self, n: int, order: tuple[str, ...] = ("q", "dq", "kp", "kd", "tau_ff")):
+        self.n, self.order = n, order
+        self._rows = np.empty((len(order), n))
+        self._abs = np.empty((len(order), n))
+
+    def __call__(self, cmd: JointCommand) -> np.ndarray | None:
+        """The rows (the buffer, valid until the next call), or None for a bad command."""
+        rows = self._rows
+        try:
+            for i, name in enumerate(self.order):
+                a = getattr(cmd, name)
+                if np.shape(a) != (self.n,):
+                    return None
+                rows[i] = a
+        except (ValueError, TypeError):  # not numbers
+            return None
+        return rows if np.abs(rows, out=self._abs).max() <= COMMAND_VALUE_MAX else None  # NaN compares False
+
+    def shapes(self, cmd: JointCommand) -> list:
+        """For the bad-command message."""
+        return [getattr(getattr(cmd, name), "shape", type(getattr(cmd, name)).__name__) for name in self.order]
+
+
 class Driver(ABC):
     """start -> (read, write)* -> stop. ``read`` never blocks for long; ``write`` never raises
     for a bad command (the daemon validates before writing)."""

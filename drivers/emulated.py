@@ -3,15 +3,13 @@ lockstep by the loop's clock. State comes in hardware joint order, as from the r
 
 Like a real robot's state packet, the sample is taken when the physics period ends (the
 emulator calls back after each step_tick), so read() only hands over what arrived. Like the
-robots' drivers, write() sends damping for a command that is not finite numbers within
-COMMAND_VALUE_MAX of the right shape, and reports a 'bad_command' fault."""
+robots' drivers, the emulated robot damps on a command that is not finite numbers within
+COMMAND_VALUE_MAX of the right shape, and the driver reports a 'bad_command' fault."""
 from __future__ import annotations
 
 import time
 
-import numpy as np
-
-from pimd.drivers.base import COMMAND_VALUE_MAX, Driver, Fault, JointCommand, RobotState
+from pimd.drivers.base import Driver, Fault, JointCommand, RobotState
 from pimd.drivers.emulator import Emulator
 
 CMD_SOURCE = "emulated:command"
@@ -24,8 +22,6 @@ class EmulatedDriver(Driver):
         self._last_tick = -1
         self._arrived: RobotState | None = None
         self._damping = JointCommand.damping(len(self.joint_names), emulator.robot.stand.damping_kd)
-        self._faults: list[Fault] = []
-        self._bad_commands = 0
         emulator.on_tick = self._sample
 
     def _sample(self) -> None:
@@ -48,25 +44,13 @@ class EmulatedDriver(Driver):
         return s
 
     def write(self, cmd: JointCommand) -> None:
-        n = len(self.joint_names)
-        parts = (cmd.q, cmd.dq, cmd.kp, cmd.kd, cmd.tau_ff)
-        try:
-            rows = np.array(parts, dtype=np.float64)
-            ok = rows.shape == (5, n) and bool((np.abs(rows) <= COMMAND_VALUE_MAX).all())  # False for NaN too
-        except (ValueError, TypeError):  # ragged or not numbers
-            ok = False
-        if not ok:
-            shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
-            self._bad_commands += 1
-            self._faults.append(Fault(CMD_SOURCE, "bad_command", message=(
-                f"emulated robot: q, dq, kp, kd, tau_ff must be finite numbers within ±{COMMAND_VALUE_MAX:g} "
-                f"of shape ({n},), got shapes {shapes}: sent damping")))
-            cmd = self._damping
-        self.emulator.apply(cmd)
+        self.emulator.apply(cmd)  # checked when the physics takes it (Emulator.step), as a motor bus would
 
     def poll_faults(self) -> list[Fault]:
-        out, self._faults = self._faults, []
+        emu = self.emulator
+        out = [Fault(CMD_SOURCE, "bad_command", message=f"emulated robot: {why}") for why in emu.command_rejections]
+        emu.command_rejections.clear()
         return out
 
     def stats(self) -> dict:
-        return {"bad_commands": self._bad_commands}
+        return {"bad_commands": self.emulator.bad_commands}

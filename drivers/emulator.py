@@ -11,7 +11,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from pimd.drivers.base import ImuState, JointCommand, RobotState
+from pimd.drivers.base import COMMAND_VALUE_MAX, CommandRows, ImuState, JointCommand, RobotState
 from pimd.drivers.mujoco_world import build_world, qpos_addresses, spawn_qpos
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
@@ -123,6 +123,13 @@ class Emulator:
         self.default_q = np.array([self.pose[j] for j in names])
         self.n = len(names)
         self.cmd = JointCommand.zero_torque(self.n)
+        # a command the motors cannot take (NaN, past COMMAND_VALUE_MAX, misshapen) is damping, as the
+        # robots' drivers send; checked once per command when the physics takes it, off the loop's tick
+        self._rows = CommandRows(self.n)
+        self._checked = self.cmd
+        self._damping = JointCommand.damping(self.n, robot.stand.damping_kd)
+        self.bad_commands = 0
+        self.command_rejections: list[str] = []  # why, since the last read: the in-process driver's faults
         self.tau = np.zeros(self.n)
         self.time = 0.0
         self.ticks = 0
@@ -169,6 +176,15 @@ class Emulator:
         """Latch the command that the motors track until the next one (like the real bus)."""
         self.cmd = cmd
 
+    def _take_command(self) -> None:
+        if self._rows(self.cmd) is None:
+            self.bad_commands += 1
+            self.command_rejections.append(
+                f"q, dq, kp, kd, tau_ff must be finite numbers within ±{COMMAND_VALUE_MAX:g} of shape ({self.n},), "
+                f"got shapes {self._rows.shapes(self.cmd)}: damping applied")
+            self.cmd = self._damping
+        self._checked = self.cmd
+
     def _pd(self) -> None:
         d, c = self.data, self.cmd
         q = d.qpos[self.qadr]
@@ -188,6 +204,8 @@ class Emulator:
     def step(self, n: int) -> None:
         """`n` physics steps (wire emulators publish state more often than once per tick)."""
         m, d, cfg = self.model, self.data, self.cfg
+        if self.cmd is not self._checked:
+            self._take_command()
         push = self._push if self._push_ticks > 0 else 0.0
         self._push_ticks = max(0, self._push_ticks - 1)
         for _ in range(n):

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from pimd.drivers.base import COMMAND_VALUE_MAX, Driver, Fault, ImuState, JointCommand, RobotState
+from pimd.drivers.base import COMMAND_VALUE_MAX, CommandRows, Driver, Fault, ImuState, JointCommand, RobotState
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.can_transport import BusFactory, CanTransport
 from pimd.drivers.gr1.config import load_can_config, load_fsa_config
@@ -76,6 +76,7 @@ class GR1Driver(Driver):
         self._sources = [f"{source}:{j}" for j in self.joint_names]
         self._ankle_names = [f"{source}:{side}_ankle" for side in SIDES]
         self._damping = JointCommand.damping(n, damping_kd)
+        self._rows = CommandRows(n)
         self._imu_timeout_s, self._imu_tries = imu_timeout_s, imu_tries
         self._streak = np.zeros(n, dtype=int)
         self._imu_streak = 0
@@ -188,20 +189,13 @@ class GR1Driver(Driver):
 
     # -- command out ---------------------------------------------------------------------------
     def write(self, cmd: JointCommand) -> None:
-        n = self.n
-        parts = (cmd.q, cmd.dq, cmd.kp, cmd.kd, cmd.tau_ff)
-        try:
-            rows = np.array(parts, dtype=np.float64)
-            ok = rows.shape == (5, n) and bool((np.abs(rows) <= COMMAND_VALUE_MAX).all())  # False for NaN too
-        except (ValueError, TypeError):
-            ok = False
-        if not ok:
-            shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
+        rows = self._rows(cmd)
+        if rows is None:
             self.counts["bad_commands"] += 1
             self.faults.note("gr1:command", "bad_command", f"GR-1: q, dq, kp, kd, tau_ff must be finite numbers "
-                             f"within ±{COMMAND_VALUE_MAX:g} of shape ({n},), got shapes {shapes}: sent damping")
-            d = self._damping
-            rows = np.array((d.q, d.dq, d.kp, d.kd, d.tau_ff))
+                             f"within ±{COMMAND_VALUE_MAX:g} of shape ({self.n},), got shapes "
+                             f"{self._rows.shapes(cmd)}: sent damping")
+            rows = self._rows(self._damping)
         m = self.space.command_to_motors(*rows)
         for side in np.flatnonzero(m.clamped):
             self.counts["ankle_clamped"] += 1

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import zenoh
 
-from pimd.drivers.base import COMMAND_VALUE_MAX, Driver, Fault, ImuState, JointCommand, RobotState
+from pimd.drivers.base import COMMAND_VALUE_MAX, CommandRows, Driver, Fault, ImuState, JointCommand, RobotState
 from pimd.drivers.h1.cdr import (
     NUM_MOTORS, CodecError, DecodeError, LowCmd, LowCmdEncoder, LowState, LowStateCore, LowStateCoreReader, decode_lowstate,
 )
@@ -164,6 +164,7 @@ class H1Driver(Driver):
         self._damping = JointCommand.damping(len(self.joint_names), self.config.damping_kd)
         d = self._damping
         self._damping_rows = np.vstack((d.q, d.dq, d.tau_ff, d.kp, d.kd))
+        self._rows = CommandRows(len(self.joint_names), ("q", "dq", "tau_ff", "kp", "kd"))
 
         self._lock = threading.Lock()
         self._session: zenoh.Session | None = None
@@ -367,17 +368,11 @@ class H1Driver(Driver):
 
     # ---------------------------------------------------------------- command out
     def write(self, cmd: JointCommand) -> None:
-        n = len(self.joint_names)
-        parts = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
-        try:
-            rows = np.array(parts, dtype=np.float64)
-            ok = rows.shape == (5, n) and bool((np.abs(rows) <= COMMAND_VALUE_MAX).all())  # False for NaN too
-        except (ValueError, TypeError):  # ragged or not numbers
-            ok = False
-        if not ok:
-            shapes = [getattr(a, "shape", type(a).__name__) for a in parts]
+        rows = self._rows(cmd)
+        if rows is None:
             self._note(CMD_SOURCE, "bad_command", f"LowCmd_: q, dq, tau_ff, kp, kd must be finite numbers within "
-                       f"±{COMMAND_VALUE_MAX:g} of shape ({n},), got shapes {shapes}: sent damping")
+                       f"±{COMMAND_VALUE_MAX:g} of shape ({len(self.joint_names)},), got shapes "
+                       f"{self._rows.shapes(cmd)}: sent damping")
             with self._lock:
                 self._counts["bad_commands"] += 1
             rows = self._damping_rows
