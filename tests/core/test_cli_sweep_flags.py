@@ -2,21 +2,14 @@
 import pytest
 
 from pimd.cli import main
-
-
-def _refused(capsys, argv) -> str:
-    with pytest.raises(SystemExit) as e:
-        raise SystemExit(main(argv))
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert e.value.code == 2 and len(err) == 1, err
-    return err[0]
+from cli_refusal import refused
 
 
 @pytest.mark.parametrize("flag", ["--record", "--policy", "--services", "--sequence", "--terrain", "--endpoints"])
 def test_an_empty_flag_value_is_refused_not_the_default(flag, capsys):
     """`--record "$DIR"` with DIR unset ran without recording; `--policy ""` ran the bundled stand policy."""
     for value in ("", " "):
-        err = _refused(capsys, ["--robot", "h1", "--emulate", "--duration", "0.1", flag, value])
+        err = refused(capsys, main, ["--robot", "h1", "--emulate", "--duration", "0.1", flag, value])
         assert f"pimd: argument {flag}: empty value {value!r}" in err, err
 
 

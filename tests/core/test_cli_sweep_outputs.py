@@ -4,25 +4,18 @@ import pytest
 
 from pimd.cli import main as pimd
 from pimd.drivers.emulate_cli import main as emulate
-
-
-def _refused(capsys, cli, argv) -> str:
-    with pytest.raises(SystemExit) as e:
-        raise SystemExit(cli(argv))
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert e.value.code == 2 and len(err) == 1, err
-    return err[0]
+from cli_refusal import refused
 
 
 def test_a_recording_folder_nobody_can_write_is_refused_before_the_run(capsys):
     """The run went on, the recorder logged 'recording stopped' and pimd exited 0 with nothing recorded."""
-    err = _refused(capsys, pimd, ["--robot", "h1", "--emulate", "--duration", "0.1", "--record", "/proc/pimd-rec"])
+    err = refused(capsys, pimd, ["--robot", "h1", "--emulate", "--duration", "0.1", "--record", "/proc/pimd-rec"])
     assert err.startswith("pimd: --record /proc/pimd-rec: /proc is not writable"), err
 
 
 def test_a_summary_file_nobody_can_write_is_refused_before_serving(capsys):
     """It was written at exit: a traceback after the whole run."""
-    err = _refused(capsys, emulate, ["--robot", "h1", "--duration", "1", "--summary", "/proc/pimd-summary.json"])
+    err = refused(capsys, emulate, ["--robot", "h1", "--duration", "1", "--summary", "/proc/pimd-summary.json"])
     assert err.startswith("pimd-emulate: --summary /proc/pimd-summary.json: folder /proc is not writable"), err
 
 

@@ -4,8 +4,13 @@ import time
 
 import pytest
 
+from pimd.cli import default_policy
+from pimd.emulated_run import build_emulated_loop
 from pimd.operator_bus import OperatorBus
 from pimd.operator_config import OperatorBusConfig, UserPassword, console_zenoh_config
+from pimd.robot_config import load_robot_config
+from pimd.runtime import load_policy
+from pimd.terrain import make_terrain
 
 import zenoh
 
@@ -76,3 +81,15 @@ def console(bus_config, credentials):
     yield make
     for s in opened:
         s.close()
+
+
+@pytest.fixture(scope="module")
+def policy():
+    """The bundled H1 stand policy (for the in-process daemon the bus drives)."""
+    return load_policy(default_policy("h1"))
+
+
+@pytest.fixture
+def loop(policy):
+    lp, _ = build_emulated_loop(load_robot_config("h1"), make_terrain("flat"), policy)
+    return lp

@@ -7,25 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from pimd.cli import default_policy
 from pimd.emulated_run import build_emulated_loop
 from pimd.modes import Mode
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.robot_config import load_robot_config
-from pimd.runtime import load_policy
 from pimd.safety import Reaction
 from pimd.terrain import make_terrain
-
-
-@pytest.fixture(scope="module")
-def policy():
-    return load_policy(default_policy("h1"))
-
-
-@pytest.fixture
-def loop(policy):
-    lp, _ = build_emulated_loop(load_robot_config("h1"), make_terrain("flat"), policy)
-    return lp
 
 
 def _ticks(loop, n, on_tick=None):
