@@ -26,6 +26,8 @@ class Sequence:
             if not 0.0 <= t < math.inf:  # a step at NaN or infinity would never come
                 raise PimdError(f"--sequence: bad time '{at}' in step '{item}' (want seconds from the start, >= 0)")
             steps.append((t, name))
+        if not steps:  # it replaces the built-in script: the run would do nothing, saying nothing
+            raise PimdError(f"--sequence: {text!r} has no steps (want REQUEST@SECONDS,...)")
         return cls(sorted(steps))
 
     def __call__(self, loop) -> None:

@@ -140,6 +140,7 @@ def test_main_job_runs_as_a_process():
     (["--duration", "inf"], "--duration must be positive and finite, got inf"),
     (["--sequence", "stand@nan"], "--sequence: bad time 'nan' in step 'stand@nan'"),
     (["--sequence", "walk@-1"], "--sequence: bad time '-1' in step 'walk@-1'"),
+    (["--sequence", ","], "--sequence: ',' has no steps"),  # ran the whole duration in passive, saying nothing
     (["--sequence", "stand@0.5,walk@25"], "--sequence: step 'walk@25' comes at or after the run's end (--duration 20)"),
     (["--transport", "can"], "--transport can is for a robot (or pimd-emulate's wire face)"),
     (["--du", "5"], "unrecognized arguments: --du 5"),  # abbreviations are refused: --v must not mean --vx
