@@ -83,7 +83,8 @@ class FaultyFsaFace(FsaFace):
                 return
             with self.motors.lock:
                 self.requests_seen.append((i, data))
-                is_read = data in (b"\x1a", b"\x1d")
+                # 0x1D (the v2 read) goes through the face's firmware check on a v1 actuator: unanswered
+                is_read = data == b"\x1a" or data == b"\x1d" and self._v2
                 fault = self.faults[i].popleft() if is_read and self.faults[i] else None
                 if is_read and i in self.silent:
                     fault = "silent"
