@@ -29,6 +29,10 @@ class JointLimits:
             raise ConfigError(f"{where}: field '{path}': lower {self.lower} is not below upper {self.upper}")
 
 
+# past these an observation is no policy's but a typo's, and its buffers would fill the memory
+MAX_GRID_SIDE, MAX_HISTORY = 100, 100
+
+
 @dataclass(frozen=True)
 class HeightGridConfig:
     """The policy's height samples: nx along x over length_x by ny along y over length_y,
@@ -46,6 +50,10 @@ class HeightGridConfig:
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, count=("nx", "ny"), positive=("length_x", "length_y", "scale", "clip"),
                      finite=("offset",))
+        for name in ("nx", "ny"):  # a typo's 10**6 would fill the memory before anything else could say so
+            if getattr(self, name) > MAX_GRID_SIDE:
+                raise ConfigError(f"{where}: field '{path}.{name}': {getattr(self, name)} is more than {MAX_GRID_SIDE} "
+                                  "samples (PIM samples 12 x 8)")
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,9 @@ class PolicyConfig:
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, positive=("kp", "action_scale", "action_clip"), nonneg=("kd",),
                      count=("history_length",))
+        if self.history_length > MAX_HISTORY:
+            raise ConfigError(f"{where}: field '{path}.history_length': {self.history_length} is more than "
+                              f"{MAX_HISTORY} steps (HIMLoco and PIM keep 6)")
         p = f"{path}.joints" if path else "joints"
         if not self.joints:
             raise ConfigError(f"{where}: field '{p}': empty (the policy needs at least one joint to command)")

@@ -92,6 +92,9 @@ def _set(data, dotted, value):
     ("policy.action_scale", -0.25, "'policy.action_scale': -0.25 is not a finite number > 0"),
     ("policy.history_length", 0, "'policy.history_length': 0 is not an integer >= 1"),
     ("policy.heights.nx", 0, "'policy.heights.nx': 0 is not an integer >= 1"),
+    # these loaded, then filled the memory
+    ("policy.heights.ny", 10**6, "'policy.heights.ny': 1000000 is more than 100 samples"),
+    ("policy.history_length", 10**6, "'policy.history_length': 1000000 is more than 100 steps"),
     ("stand.damping_kd", 0.0, "'stand.damping_kd': 0.0 is not a finite number > 0"),
     ("stand.standup_s", -1.0, "'stand.standup_s': -1.0 is not a finite number > 0"),
     ("safety.max_tilt_rad", -1.0, "'safety.max_tilt_rad': -1.0 is not a finite number > 0"),
