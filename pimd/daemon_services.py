@@ -12,7 +12,6 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from pimd.input_files import read_text
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
