@@ -10,7 +10,8 @@ the same load on a shared machine. ratio = train / bare; collect_ratio leaves th
 
 ratio_bound: the ratio if collecting cost nothing but the bare physics and every floating-point
 operation of the learning (counted on the last iteration's batch) ran at the training device's
-matmul rate (`sgemm_gflops`, measured here on the PPO minibatch's largest layer): no implementation
+matmul rate in the run's precision (`sgemm_gflops`, measured here on the PPO minibatch's largest layer,
+in bfloat16 where the hidden layers compute in it: `precision`, train/precision.py): no implementation
 of the same method, networks and batch that does the same arithmetic on this machine can exceed it.
 It is only as good as that rate: on a small batch or a loaded machine the measured rate is low and the
 bound comes out below the ratio actually reached (8 envs on a loaded 2-core machine: ratio 0.024,
@@ -74,10 +75,10 @@ def learn_flops(r: Runner) -> int:
     return fc.get_total_flops()
 
 
-def sgemm_gflops(rows: int, k: int, n: int, device: torch.device, seconds: float = 0.5) -> float:
-    """Best matmul rate over repeated (rows, k) @ (k, n) products on the training device (CPU: the torch
-    threads as set)."""
-    a, b = torch.randn(rows, k, device=device), torch.randn(k, n, device=device)
+def matmul_gflops(rows: int, k: int, n: int, device: torch.device, dtype: torch.dtype, seconds: float = 0.5) -> float:
+    """Best matmul rate over repeated (rows, k) @ (k, n) products on the training device in the training's
+    precision (CPU: the torch threads as set)."""
+    a, b = torch.randn(rows, k, device=device).to(dtype), torch.randn(k, n, device=device).to(dtype)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     best, end = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < end:
@@ -126,14 +127,15 @@ def main() -> None:
             bare_s += a.num_envs * len(rec.periods) / rec.replay()
         flop_per_sample = learn_flops(r) / r.storage.rewards.numel()
         hidden = r.dims.actor_hidden
-        gemm = sgemm_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1], r.device)
+        gemm = matmul_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1], r.device,
+                            torch.bfloat16 if r.precision == "bf16" else torch.float32)
         r.close()
     samples = a.num_envs * steps
     physics = cfg.env.physics if cfg.env.physics == "mujoco" else f"{cfg.env.physics}:{cfg.env.warp_device}"
     bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
-        "physics": physics, "device": cfg.device,
+        "physics": physics, "device": cfg.device, "precision": r.precision,
         "ppo_epochs": cfg.ppo.epochs, "estimator_epochs": cfg.estimator.epochs,
         "train_samples_per_s": round(samples / (collect + learn), 1),
         "collect_samples_per_s": round(samples / collect, 1),
@@ -145,13 +147,14 @@ def main() -> None:
         "sgemm_gflops": round(gemm, 1),
         "ratio_bound": round(1.0 / (1.0 + bare_rate * flop_per_sample / (gemm * 1e9)), 3),
     }
-    print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed")
+    print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed, "
+          f"hidden layers in {r.precision}")
     print(f"  bare physics         : {bare_rate:9.0f} env-steps/s ({physics}, the same periods replayed)")
     print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")
     print(f"  bound                : ratio {res['ratio_bound']:.2f} with the physics alone and the learning's "
-          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (the {r.device.type}'s matmul rate)")
+          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (the {r.device.type}'s {r.precision} matmul rate)")
     if a.json:
         print(json.dumps(res))
 

@@ -182,6 +182,9 @@ class TrainConfig:
     # where the networks and their updates run: "cpu", or "cuda" / "cuda:N" (written for a GPU machine,
     # not yet run on one). Collection hands them each step's batch, whichever env.physics steps it.
     device: str = "cpu"
+    # "auto": the networks' hidden layers multiply in bfloat16 where the device does so natively (AMX or
+    # AVX512-BF16 CPUs, CUDA GPUs from Ampere on), in float32 elsewhere; or "fp32" / "bf16" (train/precision.py)
+    matmul_precision: Literal["auto", "fp32", "bf16"] = "auto"
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -197,9 +200,9 @@ class TrainConfig:
                                   f"(env.num_envs x ppo.steps_per_env) leave some empty")
 
 
-# where a run computes, not what: a resumed run may move (a GPU run continued on a CPU), and is then exact up to the
-# rounding of the other device or thread count
-PLACEMENT = ("device", "torch_threads", "env.nthread", "env.warp_device")
+# where a run computes, not what: a resumed run may move (a GPU run continued on a CPU, or on a CPU without native
+# bfloat16), and is then exact up to the rounding of the other device, thread count or precision
+PLACEMENT = ("device", "torch_threads", "env.nthread", "env.warp_device", "matmul_precision")
 
 
 def with_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:

@@ -26,6 +26,7 @@ from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
 from pimd.train.fast_elu import use_fast_elu
 from pimd.train.ppo import PPO, Storage
+from pimd.train.precision import native_bf16, resolve, use_bf16_hidden
 from pimd.train.tiles import build_terrain_world
 from pimd.train.world import build_train_world
 from pimd.typed_config import from_dict, to_dict
@@ -78,6 +79,7 @@ class Runner:
         torch.set_num_threads(cfg.torch_threads)
         torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
         self.device = training_device(cfg.device)
+        self.precision = resolve(cfg.matmul_precision, self.device)
         torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
@@ -87,13 +89,13 @@ class Runner:
         c, e = self.contract, self.env
         self.dims = PimDims(one_step=c.one_step_dim, history_length=c.history_length, n_actions=c.n_actions,
                             critic_obs=e.critic_dim, n_heights=c.n_heights)
-        self.model = use_fast_elu(PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std)).to(self.device)
+        self.model = self._networks(PimActorCritic(self.dims, c.history_order, init_std=cfg.ppo.init_std))
         self.ppo = PPO(self.model, cfg.ppo, e.mirror)
         self.est = EstimatorTrainer(self.model.estimator, cfg.estimator, e.mirror, uses_heights=True)
         self.him = None
         if cfg.estimator.shadow_him:
-            blind = use_fast_elu(HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim,
-                                                      n_heights=0))).to(self.device)
+            blind = self._networks(HimEstimator(PimDims(c.one_step_dim, c.history_length, c.n_actions, e.critic_dim,
+                                                        n_heights=0)))
             self.him = EstimatorTrainer(blind, cfg.estimator, e.mirror, uses_heights=False)
         T, N = cfg.ppo.steps_per_env, cfg.env.num_envs
         self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim,
@@ -106,10 +108,21 @@ class Runner:
         self.lengths: deque[float] = deque(maxlen=100)
         self.obs: Obs = e.reset_all()
         self.log = log
+        if log:
+            print(f"networks: hidden layers in {self.precision}"
+                  + (f" ({native_bf16(self.device)})" if self.precision == "bf16" else ""), file=sys.stdout, flush=True)
         if log and cfg.env.physics == "warp":
             print("MuJoCo Warp compiles its kernels at the first step unless they are in Warp's cache "
                   "(about a minute on 2 CPU cores)", file=sys.stdout, flush=True)
         self.last: dict[str, float] = {}
+
+    def _networks(self, model: torch.nn.Module) -> torch.nn.Module:
+        """`model` as trained here: the fast ELU, the run's matmul precision, on the training device (before the
+        optimisers take its parameters)."""
+        use_fast_elu(model)
+        if self.precision == "bf16":
+            use_bf16_hidden(model)
+        return model.to(self.device)
 
     # --- one iteration -------------------------------------------------------------------
     def _action_range(self) -> float:
@@ -227,6 +240,7 @@ class Runner:
             "torch_rng": torch.get_rng_state(),
             **({"cuda_rng": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
             "ppo_lr": self.ppo.lr,
+            "precision": self.precision,  # what matmul_precision resolved to on the machine that saved it
             "samples": self.samples, "wall_s": self.wall, "cpu_s": self.cpu,
             "rewards": list(self.rewards), "lengths": list(self.lengths),
         }
