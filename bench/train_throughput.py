@@ -11,7 +11,7 @@ the same load on a shared machine. ratio = train / bare; collect_ratio leaves th
 ratio_bound: the ratio if collecting cost nothing but the bare physics and every floating-point
 operation of the learning (counted on the last iteration's batch) ran at the training device's
 matmul rate in the run's precision (`sgemm_gflops`, measured here on the PPO minibatch's largest layer,
-in bfloat16 where the hidden layers compute in it: `precision`, train/precision.py): no implementation
+in bfloat16 with `--set matmul_precision=bf16`: `precision`, train/precision.py): no implementation
 of the same method, networks and batch that does the same arithmetic on this machine can exceed it.
 It is only as good as that rate: on a small batch or a loaded machine the measured rate is low and the
 bound comes out below the ratio actually reached (8 envs on a loaded 2-core machine: ratio 0.024,

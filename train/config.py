@@ -182,9 +182,9 @@ class TrainConfig:
     # where the networks and their updates run: "cpu", or "cuda" / "cuda:N" (written for a GPU machine,
     # not yet run on one). Collection hands them each step's batch, whichever env.physics steps it.
     device: str = "cpu"
-    # "auto": the networks' hidden layers multiply in bfloat16 where the device does so natively (AMX or
-    # AVX512-BF16 CPUs, CUDA GPUs from Ampere on), in float32 elsewhere; or "fp32" / "bf16" (train/precision.py)
-    matmul_precision: Literal["auto", "fp32", "bf16"] = "auto"
+    # "bf16": the networks' hidden layers multiply in bfloat16, on devices that do so natively (AMX or AVX512-BF16
+    # CPUs, CUDA GPUs from Ampere on): 1.18x the samples/s here, but less learnt per iteration (train/precision.py)
+    matmul_precision: Literal["fp32", "bf16"] = "fp32"
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)

@@ -1,4 +1,4 @@
-"""The trainer's matmul precision: bfloat16 hidden layers where the device multiplies bfloat16 natively.
+"""The trainer's matmul precision: float32 (the default), or bfloat16 hidden layers (opt-in, native devices only).
 
 With `bf16` every MLP of the trained model (actor, critic, estimator encoder and target) casts its
 input and weights to bfloat16 in each hidden layer, and its output layer computes in float32 from the
@@ -8,10 +8,12 @@ stores are those it recomputes (the ratio starts at 1), and the checkpoint holds
 pimd-export exports unchanged; the exported float32 policy differs from the trained one by the
 bfloat16 rounding of its hidden activations (`tests/train/test_precision.py` bounds it).
 
-Why: on a CPU with AMX (or AVX512-BF16) a bfloat16 matmul of the PPO minibatch's layers runs about
-6x as fast as float32 (1.4 -> 0.22 ms for 1536 x 512 x 256 on 2 cores), and the update is mostly
-matmuls. Without native support bfloat16 is emulated and slower than float32, so `auto` takes
-bfloat16 only where it is native."""
+Why opt-in: on a CPU with AMX (or AVX512-BF16) a bfloat16 matmul of the PPO minibatch's layers runs
+about 6x as fast as float32 (1.4 -> 0.22 ms for 1536 x 512 x 256 on 2 cores), and a 2-core run trains
+on 1.18x the samples per second; but over three seeds of GR-1 on flat ground it learnt less per
+iteration (iterations 401-450: mean reward 6.1 vs 7.9), which took back most of that speed
+(docs/runs/gr1_precision_compare.png). Without native support bfloat16 is emulated and slower than
+float32, so it is refused there."""
 from __future__ import annotations
 
 from typing import Literal
@@ -23,7 +25,7 @@ from torch import Tensor, nn
 from pimd.errors import PimdError
 from pimd.export.networks import Mlp
 
-MatmulPrecision = Literal["auto", "fp32", "bf16"]
+MatmulPrecision = Literal["fp32", "bf16"]
 
 
 def native_bf16(device: torch.device) -> str | None:
@@ -37,15 +39,11 @@ def native_bf16(device: torch.device) -> str | None:
     return None
 
 
-def resolve(mode: MatmulPrecision, device: torch.device) -> Literal["fp32", "bf16"]:
-    """The precision a run computes in: `auto` is bf16 where it is native, fp32 elsewhere; `bf16` where it
-    is not native is refused (emulated, it is slower than fp32)."""
-    native = native_bf16(device)
-    if mode == "auto":
-        return "bf16" if native else "fp32"
-    if mode == "bf16" and native is None:
+def check(mode: MatmulPrecision, device: torch.device) -> MatmulPrecision:
+    """`mode`, if the device can run it: `bf16` where it is not native is refused (emulated, it is slower than fp32)."""
+    if mode == "bf16" and native_bf16(device) is None:
         raise PimdError(f"matmul_precision 'bf16': the {device.type} has no native bfloat16 matmul (AMX, AVX512-BF16 "
-                        "or a CUDA GPU from Ampere on) and would emulate it, slower than fp32: use 'auto' or 'fp32'")
+                        "or a CUDA GPU from Ampere on) and would emulate it, slower than fp32: use 'fp32'")
     return mode
 
 

@@ -26,7 +26,7 @@ from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
 from pimd.train.fast_elu import use_fast_elu
 from pimd.train.ppo import PPO, Storage
-from pimd.train.precision import native_bf16, resolve, use_bf16_hidden
+from pimd.train.precision import check, native_bf16, use_bf16_hidden
 from pimd.train.tiles import build_terrain_world
 from pimd.train.world import build_train_world
 from pimd.typed_config import from_dict, to_dict
@@ -79,7 +79,7 @@ class Runner:
         torch.set_num_threads(cfg.torch_threads)
         torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
         self.device = training_device(cfg.device)
-        self.precision = resolve(cfg.matmul_precision, self.device)
+        self.precision = check(cfg.matmul_precision, self.device)
         torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
@@ -108,9 +108,8 @@ class Runner:
         self.lengths: deque[float] = deque(maxlen=100)
         self.obs: Obs = e.reset_all()
         self.log = log
-        if log:
-            print(f"networks: hidden layers in {self.precision}"
-                  + (f" ({native_bf16(self.device)})" if self.precision == "bf16" else ""), file=sys.stdout, flush=True)
+        if log and self.precision == "bf16":
+            print(f"networks: hidden layers in bf16 ({native_bf16(self.device)})", file=sys.stdout, flush=True)
         if log and cfg.env.physics == "warp":
             print("MuJoCo Warp compiles its kernels at the first step unless they are in Warp's cache "
                   "(about a minute on 2 CPU cores)", file=sys.stdout, flush=True)
@@ -240,7 +239,6 @@ class Runner:
             "torch_rng": torch.get_rng_state(),
             **({"cuda_rng": torch.cuda.get_rng_state(self.device)} if self.device.type == "cuda" else {}),
             "ppo_lr": self.ppo.lr,
-            "precision": self.precision,  # what matmul_precision resolved to on the machine that saved it
             "samples": self.samples, "wall_s": self.wall, "cpu_s": self.cpu,
             "rewards": list(self.rewards), "lengths": list(self.lengths),
         }

@@ -1,5 +1,5 @@
-"""bfloat16 hidden layers: the same parameters and keys, float32 outputs and gradients, the precision chosen by
-what the device multiplies natively, PPO's stored log-probabilities recomputed by the update, and an exported
+"""bfloat16 hidden layers (opt-in): the same parameters and keys, float32 outputs and gradients, refused where the
+device does not multiply bfloat16 natively, PPO's stored log-probabilities recomputed by the update, and an exported
 float32 policy that acts as the trained one did."""
 import dataclasses
 
@@ -13,12 +13,12 @@ from pimd.export.networks import PimActorCritic, PimDims
 from pimd.train import precision
 from pimd.train.config import EnvConfig, PpoConfig, TrainConfig
 from pimd.train.ppo import log_prob
-from pimd.train.precision import Bf16Linear, Fp32Linear, resolve, use_bf16_hidden
+from pimd.train.precision import Bf16Linear, Fp32Linear, check, use_bf16_hidden
 from pimd.train.runner import Runner
 
 DIMS = PimDims(one_step=10, history_length=3, n_actions=4, critic_obs=12, n_heights=6)
 NATIVE = precision.native_bf16(torch.device("cpu")) is not None
-needs_native = pytest.mark.skipif(not NATIVE, reason="this CPU has no native bfloat16 matmul: auto trains in fp32")
+needs_native = pytest.mark.skipif(not NATIVE, reason="this CPU has no native bfloat16 matmul: bf16 is refused")
 
 
 def _pair():
@@ -56,15 +56,16 @@ def test_outputs_are_float32_within_bf16_rounding_and_gradients_reach_the_float3
         assert torch.nn.functional.cosine_similarity(p.grad.flatten(), q.grad.flatten(), dim=0) > 0.99
 
 
-def test_auto_takes_bf16_only_where_it_is_native(monkeypatch):
+def test_bf16_is_taken_only_where_it_is_native(monkeypatch):
     cpu = torch.device("cpu")
+    assert TrainConfig().matmul_precision == "fp32"
     monkeypatch.setattr(precision, "native_bf16", lambda device: None)
-    assert resolve("auto", cpu) == "fp32" and resolve("fp32", cpu) == "fp32"
+    assert check("fp32", cpu) == "fp32"
     with pytest.raises(PimdError) as e:
-        resolve("bf16", cpu)
+        check("bf16", cpu)
     assert str(e.value).startswith("matmul_precision 'bf16': the cpu has no native bfloat16 matmul") and "\n" not in str(e.value)
     monkeypatch.setattr(precision, "native_bf16", lambda device: "AMX-BF16")
-    assert resolve("auto", cpu) == "bf16" and resolve("bf16", cpu) == "bf16" and resolve("fp32", cpu) == "fp32"
+    assert check("bf16", cpu) == "bf16"
 
 
 def _cfg(mode):
@@ -75,7 +76,7 @@ def _cfg(mode):
 
 @needs_native
 def test_a_bf16_run_recomputes_its_stored_log_probs_and_exports_a_policy_that_acts_alike(tmp_path):
-    r = Runner(_cfg("auto"), tmp_path / "run", log=False)
+    r = Runner(_cfg("bf16"), tmp_path / "run", log=False)
     assert r.precision == "bf16"
     path = r.learn(2)
     r.collect()  # a fresh batch by the trained policy, as the next update would see it
@@ -104,4 +105,4 @@ def test_fp32_run_has_no_bf16_layer_and_a_bad_precision_is_refused(tmp_path, cap
 
     assert main(["--robot", "gr1", "--out", str(tmp_path / "x"), "--set", "matmul_precision=fp16"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "'matmul_precision': value 'fp16' is not one of ['auto', 'fp32', 'bf16']" in err and "\n" not in err
+    assert "'matmul_precision': value 'fp16' is not one of ['fp32', 'bf16']" in err and "\n" not in err
