@@ -128,14 +128,14 @@ def main() -> None:
         flop_per_sample = learn_flops(r) / r.storage.rewards.numel()
         hidden = r.dims.actor_hidden
         gemm = matmul_gflops(2 * r.storage.rewards.numel() // cfg.ppo.minibatches, hidden[0], hidden[1], r.device,
-                            torch.bfloat16 if r.precision == "bf16" else torch.float32)
+                            torch.bfloat16 if cfg.matmul_precision == "bf16" else torch.float32)
         r.close()
     samples = a.num_envs * steps
     physics = cfg.env.physics if cfg.env.physics == "mujoco" else f"{cfg.env.physics}:{cfg.env.warp_device}"
     bare_rate = samples / bare_s
     res = {
         "robot": a.robot, "terrain": a.terrain, "num_envs": a.num_envs, "threads": a.threads, "samples": samples,
-        "physics": physics, "device": cfg.device, "precision": r.precision,
+        "physics": physics, "device": cfg.device, "precision": cfg.matmul_precision,
         "ppo_epochs": cfg.ppo.epochs, "estimator_epochs": cfg.estimator.epochs,
         "train_samples_per_s": round(samples / (collect + learn), 1),
         "collect_samples_per_s": round(samples / collect, 1),
@@ -148,13 +148,13 @@ def main() -> None:
         "ratio_bound": round(1.0 / (1.0 + bare_rate * flop_per_sample / (gemm * 1e9)), 3),
     }
     print(f"{a.robot} {a.terrain}, {a.num_envs} envs, {a.threads} threads, {samples} samples timed, "
-          f"hidden layers in {r.precision}")
+          f"hidden layers in {cfg.matmul_precision}")
     print(f"  bare physics         : {bare_rate:9.0f} env-steps/s ({physics}, the same periods replayed)")
     print(f"  collection only      : {res['collect_samples_per_s']:9.0f} samples/s  ratio {res['collect_ratio']:.2f}")
     print(f"  training (all)       : {res['train_samples_per_s']:9.0f} samples/s  ratio {res['ratio']:.2f} "
           f"(learning {100 * res['learn_share']:.0f} % of the time)")
     print(f"  bound                : ratio {res['ratio_bound']:.2f} with the physics alone and the learning's "
-          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (the {r.device.type}'s {r.precision} matmul rate)")
+          f"{flop_per_sample / 1e6:.1f} MFLOP/sample at {gemm:.0f} GFLOP/s (the {r.device.type}'s {cfg.matmul_precision} matmul rate)")
     if a.json:
         print(json.dumps(res))
 

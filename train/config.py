@@ -13,6 +13,7 @@ from pimd.typed_config import check_fields, from_dict, to_dict
 Range = tuple[float, float]
 
 
+MatmulPrecision = Literal["fp32", "bf16"]  # train/precision.py
 MAX_ENVS = 65536  # a GPU (MuJoCo Warp) batch; a CPU run wants far fewer
 
 @dataclass(frozen=True)
@@ -184,7 +185,7 @@ class TrainConfig:
     device: str = "cpu"
     # "bf16": the networks' hidden layers multiply in bfloat16, on devices that do so natively (AMX or AVX512-BF16
     # CPUs, CUDA GPUs from Ampere on): 1.18x the samples/s here, but less learnt per iteration (train/precision.py)
-    matmul_precision: Literal["fp32", "bf16"] = "fp32"
+    matmul_precision: MatmulPrecision = "fp32"
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)

@@ -16,16 +16,13 @@ iteration (iterations 401-450: mean reward 6.1 vs 7.9), which took back most of 
 float32, so it is refused there."""
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pimd.errors import PimdError
 from pimd.export.networks import Mlp
-
-MatmulPrecision = Literal["fp32", "bf16"]
+from pimd.train.config import MatmulPrecision
 
 
 def native_bf16(device: torch.device) -> str | None:
@@ -39,12 +36,11 @@ def native_bf16(device: torch.device) -> str | None:
     return None
 
 
-def check(mode: MatmulPrecision, device: torch.device) -> MatmulPrecision:
-    """`mode`, if the device can run it: `bf16` where it is not native is refused (emulated, it is slower than fp32)."""
+def check(mode: MatmulPrecision, device: torch.device) -> None:
+    """Refuse `bf16` where the device does not multiply it natively (emulated, it is slower than fp32)."""
     if mode == "bf16" and native_bf16(device) is None:
         raise PimdError(f"matmul_precision 'bf16': the {device.type} has no native bfloat16 matmul (AMX, AVX512-BF16 "
                         "or a CUDA GPU from Ampere on) and would emulate it, slower than fp32: use 'fp32'")
-    return mode
 
 
 class Bf16Linear(nn.Linear):

@@ -79,7 +79,7 @@ class Runner:
         torch.set_num_threads(cfg.torch_threads)
         torch.set_flush_denormal(True)  # denormal activations/optimiser moments make CPU matmuls ~10x slower
         self.device = training_device(cfg.device)
-        self.precision = check(cfg.matmul_precision, self.device)
+        check(cfg.matmul_precision, self.device)
         torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
@@ -108,7 +108,7 @@ class Runner:
         self.lengths: deque[float] = deque(maxlen=100)
         self.obs: Obs = e.reset_all()
         self.log = log
-        if log and self.precision == "bf16":
+        if log and cfg.matmul_precision == "bf16":
             print(f"networks: hidden layers in bf16 ({native_bf16(self.device)})", file=sys.stdout, flush=True)
         if log and cfg.env.physics == "warp":
             print("MuJoCo Warp compiles its kernels at the first step unless they are in Warp's cache "
@@ -119,7 +119,7 @@ class Runner:
         """`model` as trained here: the fast ELU, the run's matmul precision, on the training device (before the
         optimisers take its parameters)."""
         use_fast_elu(model)
-        if self.precision == "bf16":
+        if self.cfg.matmul_precision == "bf16":
             use_bf16_hidden(model)
         return model.to(self.device)
 

@@ -60,12 +60,12 @@ def test_bf16_is_taken_only_where_it_is_native(monkeypatch):
     cpu = torch.device("cpu")
     assert TrainConfig().matmul_precision == "fp32"
     monkeypatch.setattr(precision, "native_bf16", lambda device: None)
-    assert check("fp32", cpu) == "fp32"
+    check("fp32", cpu)
     with pytest.raises(PimdError) as e:
         check("bf16", cpu)
     assert str(e.value).startswith("matmul_precision 'bf16': the cpu has no native bfloat16 matmul") and "\n" not in str(e.value)
     monkeypatch.setattr(precision, "native_bf16", lambda device: "AMX-BF16")
-    assert check("bf16", cpu) == "bf16"
+    check("bf16", cpu)  # accepted
 
 
 def _cfg(mode):
@@ -77,7 +77,7 @@ def _cfg(mode):
 @needs_native
 def test_a_bf16_run_recomputes_its_stored_log_probs_and_exports_a_policy_that_acts_alike(tmp_path):
     r = Runner(_cfg("bf16"), tmp_path / "run", log=False)
-    assert r.precision == "bf16"
+    assert any(isinstance(mod, Bf16Linear) for mod in r.model.modules())
     path = r.learn(2)
     r.collect()  # a fresh batch by the trained policy, as the next update would see it
     s, m = r.storage, r.model
@@ -98,7 +98,6 @@ def test_a_bf16_run_recomputes_its_stored_log_probs_and_exports_a_policy_that_ac
 
 def test_fp32_run_has_no_bf16_layer_and_a_bad_precision_is_refused(tmp_path, capsys):
     r = Runner(_cfg("fp32"), tmp_path / "run", log=False)
-    assert r.precision == "fp32"
     assert not any(isinstance(mod, (Bf16Linear, Fp32Linear)) for mod in r.model.modules())
     r.close()
     from pimd.train.cli import main
