@@ -41,7 +41,8 @@ class EmulatorConfig:
 
 class Hoist:
     """An elastic band from an overhead anchor to the base: it can only pull. Holds the robot
-    through passive and stand-up, lowers once the joints hold the default pose, then lets go."""
+    through passive and stand-up, lowers once the joints hold the pose the motors are told to hold
+    (the stand-up's end: the config's default pose, or the policy's own), then lets go."""
 
     def __init__(self, cfg: EmulatorConfig, anchor: np.ndarray, weight: float):
         self.cfg = cfg
@@ -123,6 +124,7 @@ class Emulator:
         self.default_q = np.array([self.pose[j] for j in names])
         self.n = len(names)
         self.cmd = JointCommand.zero_torque(self.n)
+        self._last_target: np.ndarray | None = None  # the command's q at the last period (the hoist's check)
         # a command the motors cannot take (NaN, past COMMAND_VALUE_MAX, misshapen) is damping, as the
         # robots' drivers send; checked once per command when the physics takes it, off the loop's tick
         self._rows = CommandRows(self.n)
@@ -220,8 +222,16 @@ class Emulator:
         self._lin_vel_prev = lin
         self.time += dt
         self.ticks += 1
-        pose_err = float(np.max(np.abs(d.qpos[self.qadr] - self.default_q)))
-        self.hoist.update(dt, pose_err, self._hoist_wrench()[2])
+        self.hoist.update(dt, self._held_pose_error(), self._hoist_wrench()[2])
+
+    def _held_pose_error(self) -> float:
+        """How far the joints are from the pose the motors hold: inf unless every motor is stiff
+        and the target has not moved since the last period (the stand-up ramp is over)."""
+        q, last = self.cmd.q, self._last_target
+        self._last_target = q
+        if last is None or not (self.cmd.kp > 0).all() or not np.array_equal(q, last):
+            return np.inf
+        return float(np.max(np.abs(self.data.qpos[self.qadr] - q)))
 
     def _hoist_wrench(self) -> np.ndarray:
         d = self.data

@@ -25,8 +25,11 @@ def artifact_paths(out_stem: str | Path) -> tuple[Path, Path]:
 
 
 def example_inputs(contract: PolicyContract, batch: int = 1) -> tuple[torch.Tensor, ...]:
+    """Zeros for every network input; a recurrent state is [layers, batch, size]."""
     sizes = {"obs_history": contract.obs_history_dim, "heights": contract.n_heights}
-    return tuple(torch.zeros(batch, sizes[name]) for name in contract.input_names)
+    rec = contract.recurrent
+    return tuple(torch.zeros(rec.layers, batch, rec.size) if name in contract.state_inputs
+                 else torch.zeros(batch, sizes[name]) for name in contract.input_names)
 
 
 def onnx_metadata(contract: PolicyContract) -> dict[str, str]:
@@ -54,15 +57,19 @@ def script(module: nn.Module) -> torch.jit.ScriptModule:
         raise RuntimeError(f"cannot script {type(module).__name__}: {e}") from e
 
 
-def write_artifacts(module: nn.Module, contract: PolicyContract, out_stem: str | Path) -> tuple[Path, Path]:
-    """Write OUT.onnx and OUT.pt for `module` (forward(*contract.input_names) -> actions).
-    Both take float32 inputs with a dynamic batch dimension."""
+def write_artifacts(module: nn.Module, contract: PolicyContract, out_stem: str | Path,
+                    stateful: torch.jit.ScriptModule | None = None) -> tuple[Path, Path]:
+    """Write OUT.onnx and OUT.pt for `module` (forward(*contract.input_names) -> actions, or
+    (actions, *state) for a recurrent contract). A recurrent network's TorchScript artifact is
+    `stateful`, the module that keeps its state inside. Both take float32 inputs with a dynamic
+    batch dimension (a recurrent state's second)."""
     contract.validate(str(out_stem), "")
     onnx_path, pt_path = artifact_paths(out_stem)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
     args = example_inputs(contract)
     with torch.no_grad():
         out = module(*args)
+    out = out[0] if isinstance(out, tuple) else out
     if tuple(out.shape) != (1, contract.n_actions):
         raise ContractError(f"{out_stem}: the network gives actions of shape {tuple(out.shape)}, "
                             f"the contract needs (1, {contract.n_actions})")
@@ -72,10 +79,14 @@ def write_artifacts(module: nn.Module, contract: PolicyContract, out_stem: str |
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
         warnings.filterwarnings("ignore", message="no signature found for")  # a ScriptModule input: harmless
-        torch.jit.save(script(module), str(pt_path), _extra_files={TORCHSCRIPT_CONTRACT_FILE: contract.to_json()})
+        # the LSTM's initial state is an input of the graph, which is what this warning asks for
+        warnings.filterwarnings("ignore", message="Exporting a model to ONNX with a batch_size other than 1")
+        torch.jit.save(stateful if stateful is not None else script(module), str(pt_path),
+                       _extra_files={TORCHSCRIPT_CONTRACT_FILE: contract.to_json()})
+        state = {*contract.state_inputs, *contract.output_names[1:]}
         torch.onnx.export(module.eval(), args, str(onnx_path), dynamo=False, opset_version=ONNX_OPSET,
                           input_names=list(contract.input_names), output_names=list(contract.output_names),
-                          dynamic_axes={n: {0: "batch"} for n in names}, do_constant_folding=True)
+                          dynamic_axes={n: {1 if n in state else 0: "batch"} for n in names}, do_constant_folding=True)
     model = onnx.load(str(onnx_path))
     onnx.helper.set_model_props(model, onnx_metadata(contract))
     onnx.checker.check_model(model)

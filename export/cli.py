@@ -1,6 +1,8 @@
 """pimd-export: checkpoint -> self-describing ONNX + TorchScript policy, proven equal to the network.
 
   pimd-export CHECKPOINT [-o OUT] [--robot h1|gr1] [--contract FILE.yaml] [--check N] [--recorded FILE.npz]
+  pimd-export --from unitree-rl-gym motion.pt --deploy-config h1.yaml --robot h1 [-o OUT] [--gait-period S]
+  pimd-export --from torchscript policy.pt --describe DESCRIPTION.yaml --robot NAME [-o OUT]
   pimd-export --inspect CHECKPOINT_OR_ARTIFACT
   pimd-export --stand --robot h1|gr1 [-o OUT]
 Exit 0 on success, 2 on bad input or a failed parity check (one line on stderr)."""
@@ -16,6 +18,7 @@ from pimd.errors import PimdError
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 MAX_CHECKS = 10_000
+FOREIGN = ("unitree-rl-gym", "torchscript")
 
 
 def _parser() -> OneLineParser:
@@ -30,6 +33,11 @@ def _parser() -> OneLineParser:
     p.add_argument("--check", type=int, default=8, metavar="N", help="random observation batches for parity (default 8)")
     p.add_argument("--recorded", help=".npz with obs_history [N, H*one_step] (and heights) to compare on as well")
     p.add_argument("--seed", type=int, default=0, help="seed of the random parity batches")
+    p.add_argument("--from", dest="source", choices=FOREIGN, help="import another trainer's TorchScript policy: "
+                   "unitree-rl-gym (with --deploy-config) or torchscript (with --describe)")
+    p.add_argument("--deploy-config", help="unitree_rl_gym deploy yaml (deploy_real or deploy_mujoco form)")
+    p.add_argument("--describe", help="policy description YAML for a TorchScript module (docs/policies.md)")
+    p.add_argument("--gait-period", type=float, metavar="S", help="gait clock period, seconds (unitree-rl-gym: 0.8)")
     p.add_argument("--inspect", metavar="PATH", help="print format, sizes and contract of a checkpoint or artifact")
     p.add_argument("--stand", action="store_true", help="write the stand-only policy (zero actions) for --robot")
     return p
@@ -60,6 +68,7 @@ def run(args: argparse.Namespace) -> None:
                                  if args.inspect or args.stand else ()):
         if value is not None:  # it would be quietly ignored: the user meant something else
             raise PimdError(f"{flag} {value}: means nothing with {'--inspect' if args.inspect else '--stand'}")
+    _check_import_flags(args)
     if args.inspect:
         print(describe(args.inspect))
     elif args.stand:
@@ -67,11 +76,44 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError("--stand needs --robot h1|gr1")
         r = export_stand(args.robot, out_stem(args.out, Path(f"{args.robot}_stand")), checks=args.check, seed=args.seed)
         print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
+    elif args.source is not None:
+        from pimd.export.pipeline import export_foreign
+
+        r = export_foreign(args.checkpoint, out_stem(args.out, default_out(Path(args.checkpoint))), robot=args.robot,
+                           source=args.source, deploy_config=args.deploy_config, description=args.describe,
+                           gait_period=args.gait_period, checks=args.check, seed=args.seed, recorded=args.recorded)
+        print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
     else:
         r = export_policy(args.checkpoint, out_stem(args.out, default_out(Path(args.checkpoint))), robot=args.robot,
                           contract_file=args.contract,
                           checks=args.check, seed=args.seed, recorded=args.recorded)
         print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
+
+
+def _check_import_flags(args: argparse.Namespace) -> None:
+    """--from's companions go with it, and each with its own source."""
+    needs = {"unitree-rl-gym": ("--deploy-config", args.deploy_config), "torchscript": ("--describe", args.describe)}
+    if args.source is None:
+        for flag, value in (("--deploy-config", args.deploy_config), ("--describe", args.describe),
+                            ("--gait-period", args.gait_period)):
+            if value is not None:
+                raise PimdError(f"{flag} {value}: means nothing without --from")
+        return
+    if args.inspect or args.stand:
+        raise PimdError(f"--from {args.source}: means nothing with {'--inspect' if args.inspect else '--stand'}")
+    if args.robot is None:
+        raise PimdError(f"--from {args.source} needs --robot (the robot the policy drives)")
+    if args.contract is not None:
+        raise PimdError(f"--contract {args.contract}: means nothing with --from (the {needs[args.source][0]} file "
+                        "says how the policy was trained)")
+    flag, value = needs[args.source]
+    if value is None:
+        raise PimdError(f"--from {args.source} needs {flag} FILE")
+    for other, v in needs.values():
+        if other != flag and v is not None:
+            raise PimdError(f"{other} {v}: means nothing with --from {args.source} (it takes {flag})")
+    if args.gait_period is not None and not 0 < args.gait_period < 1e3:
+        raise PimdError(f"--gait-period {args.gait_period}: needs a period in seconds above 0")
 
 
 def main(argv: list[str] | None = None) -> int:

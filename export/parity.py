@@ -50,6 +50,9 @@ def _term_values(name: str, dim: int, b: int, rng: np.random.Generator, contract
         return rng.uniform(lo, hi, (b, dim)) - default
     if name == "joint_vel":
         return rng.uniform(-_JOINT_VEL, _JOINT_VEL, (b, dim))
+    if name == "gait_clock":
+        a = rng.uniform(0, 2 * np.pi, (b, 1))
+        return np.concatenate([np.sin(a), np.cos(a)], axis=1)
     return rng.uniform(-_ACTION, _ACTION, (b, dim))  # last_action
 
 
@@ -98,6 +101,97 @@ def recorded_batches(path: str | Path, contract: PolicyContract, batch: int = BA
     return [{k: v[i:i + batch] for k, v in feeds.items()} for i in range(0, total, batch)]
 
 
+def random_sequence(contract: PolicyContract, steps: int, seed: int = 0,
+                    limits: dict[str, JointLimits] | None = None) -> np.ndarray:
+    """[steps, obs] observations for a recurrent policy, one step at a time."""
+    return np.concatenate([b["obs_history"] for b in random_batches(contract, steps, seed, limits, batch=1)])
+
+
+def recorded_sequence(path: str | Path, contract: PolicyContract) -> np.ndarray:
+    """A recording's observations in order: an .npz's `obs_history`, or the `/observation`
+    topic of a `pimd --record` MCAP file (a policy with a history of 1 observes exactly that)."""
+    path = Path(path)
+    if path.suffix != ".mcap":
+        return np.concatenate([b["obs_history"] for b in recorded_batches(path, contract)])
+    if contract.history_length != 1:
+        raise ParityError(f"{path}: an MCAP recording holds one step a tick; this policy observes a history of "
+                          f"{contract.history_length}: give an .npz of obs_history")
+    import json
+
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            rows = [json.loads(m.data)["obs"] for _, _, m in make_reader(f).iter_messages(topics=["/observation"])]
+    except Exception as e:
+        raise ParityError(f"{path}: not a readable pimd recording ({type(e).__name__}: {str(e)[:120]})") from None
+    seq = np.asarray(rows, dtype=np.float32).reshape(len(rows), -1)
+    if len(rows) == 0 or seq.shape[1] != contract.obs_history_dim:
+        raise ParityError(f"{path}: /observation has {len(rows)} steps of {seq.shape[1] if rows else 0} values, "
+                          f"this policy observes {contract.obs_history_dim}")
+    return seq
+
+
+def run_sequence_parity(reference: torch.jit.ScriptModule, contract: PolicyContract, onnx_path: Path, pt_path: Path,
+                        sequences: dict[str, np.ndarray], tolerance: float = TOLERANCE) -> dict[str, Any]:
+    """A recurrent policy: each sequence stepped through from zero state by the reference module
+    (which keeps its state), the TorchScript artifact (the same) and the ONNX session (its state
+    carried from outputs to inputs by this caller, as the daemon's runtime does)."""
+    import onnxruntime as ort
+
+    scripted, ts_text = _load_script(pt_path)
+    session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
+    report = _contract_report(contract, session, ts_text, tolerance)
+    rec = contract.recurrent
+    worst = {"torchscript": 0.0, "onnx": 0.0}
+    for name, seq in sequences.items():
+        diff = {"torchscript": 0.0, "onnx": 0.0}
+        reference.reset_memory()
+        scripted.reset_memory()
+        feed = {n: np.zeros((rec.layers, 1, rec.size), dtype=np.float32) for n in contract.state_inputs}
+        for obs in seq:
+            feed["obs_history"] = obs.reshape(1, -1).astype(np.float32)
+            x = torch.from_numpy(feed["obs_history"])
+            with torch.no_grad():
+                eager, ts = reference(x).numpy(), scripted(x).numpy()
+            out = session.run(list(contract.output_names), feed)
+            feed.update(zip(contract.state_inputs, out[1:]))
+            diff["torchscript"] = max(diff["torchscript"], _max_diff(eager, ts))
+            diff["onnx"] = max(diff["onnx"], _max_diff(eager, out[0]))
+        report["sources"][name] = {"batches": 1, "samples": len(seq), "max_abs_diff": diff}
+        worst = {k: max(worst[k], diff[k]) for k in worst}
+    return _finish_report(report, worst, tolerance)
+
+
+def _one_thread(ort):
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    return opts
+
+
+def _load_script(pt_path: Path) -> tuple[torch.jit.ScriptModule, str]:
+    files = {TORCHSCRIPT_CONTRACT_FILE: ""}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.load(str(pt_path), map_location="cpu", _extra_files=files)
+    text = files[TORCHSCRIPT_CONTRACT_FILE]
+    return scripted, text.decode() if isinstance(text, bytes) else text
+
+
+def _contract_report(contract: PolicyContract, session, ts_text: str, tolerance: float) -> dict[str, Any]:
+    meta = session.get_modelmeta().custom_metadata_map
+    want = contract.to_json()
+    return {"tolerance": tolerance, "contract_in_onnx": meta.get(ONNX_CONTRACT_KEY) == want,
+            "contract_in_torchscript": ts_text == want, "sources": {}}
+
+
+def _finish_report(report: dict[str, Any], worst: dict[str, float], tolerance: float) -> dict[str, Any]:
+    report["max_abs_diff"] = worst
+    report["passed"] = (max(worst.values()) <= tolerance and report["contract_in_onnx"]
+                        and report["contract_in_torchscript"])
+    return report
+
+
 def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
     if a.shape != b.shape:
         return float("inf")
@@ -111,23 +205,9 @@ def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, 
     and both artifacts carry exactly this contract."""
     import onnxruntime as ort
 
-    files = {TORCHSCRIPT_CONTRACT_FILE: ""}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        scripted = torch.jit.load(str(pt_path), map_location="cpu", _extra_files=files)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    session = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
-    meta = session.get_modelmeta().custom_metadata_map
-    ts_text = files[TORCHSCRIPT_CONTRACT_FILE]
-    ts_text = ts_text.decode() if isinstance(ts_text, bytes) else ts_text
-    want = contract.to_json()
-    report: dict[str, Any] = {
-        "tolerance": tolerance,
-        "contract_in_onnx": meta.get(ONNX_CONTRACT_KEY) == want,
-        "contract_in_torchscript": ts_text == want,
-        "sources": {},
-    }
+    scripted, ts_text = _load_script(pt_path)
+    session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
+    report = _contract_report(contract, session, ts_text, tolerance)
     worst = {"torchscript": 0.0, "onnx": 0.0}
     reference.eval()
     for name, batches in sources.items():
@@ -143,10 +223,7 @@ def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, 
         report["sources"][name] = {"batches": len(batches), "samples": int(sum(len(f["obs_history"]) for f in batches)),
                                    "max_abs_diff": diff}
         worst = {k: max(worst[k], diff[k]) for k in worst}
-    report["max_abs_diff"] = worst
-    report["passed"] = (max(worst.values()) <= tolerance and report["contract_in_onnx"]
-                        and report["contract_in_torchscript"])
-    return report
+    return _finish_report(report, worst, tolerance)
 
 
 def format_report(report: dict[str, Any], title: str) -> str:

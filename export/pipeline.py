@@ -16,10 +16,12 @@ from pimd.export.artifact import artifact_paths, example_inputs, write_artifacts
 from pimd.export.checkpoint import Source, read_source
 from pimd.export.contract_source import resolve_contract
 from pimd.export.networks import VELOCITY_DIM, PimActorCritic, PimDims, StandPolicy, deployable, dims_from_state_dict
-from pimd.export.parity import ParityError, format_report, random_batches, recorded_batches, run_parity
+from pimd.export.parity import (ParityError, format_report, random_batches, random_sequence, recorded_batches,
+                                recorded_sequence, run_parity, run_sequence_parity)
 from pimd.robot_config import ROBOTS, RobotConfig, load_robot_config
 
 DEFAULT_CHECKS = 8
+SEQUENCE_STEPS = 256  # a recurrent policy's parity: its state carried this many steps per sequence
 
 
 @dataclass
@@ -89,14 +91,26 @@ def _limits(contract: PolicyContract, robot: RobotConfig | None):
 
 
 def finish(module: nn.Module, contract: PolicyContract, out_stem: Path, *, checks: int, seed: int,
-           recorded: Path | None, robot: RobotConfig | None, title: str) -> ExportResult:
+           recorded: Path | None, robot: RobotConfig | None, title: str,
+           stateful: torch.jit.ScriptModule | None = None) -> ExportResult:
     """Write both artifacts, compare them with `module`, write OUT.parity.json; on a parity
-    failure the artifacts are removed (nobody should deploy them) and ParityError is raised."""
-    sources = {"random": random_batches(contract, checks, seed, _limits(contract, robot))}
-    if recorded is not None:
-        sources["recorded"] = recorded_batches(recorded, contract)
-    onnx_path, pt_path = write_artifacts(module, contract, out_stem)
-    report = run_parity(module, contract, onnx_path, pt_path, sources)
+    failure the artifacts are removed (nobody should deploy them) and ParityError is raised.
+    A recurrent network (`stateful`: the module keeping its state, `module` the same with the state
+    explicit) is compared over `checks` random sequences of SEQUENCE_STEPS steps (and the recorded
+    one), its state carried."""
+    limits = _limits(contract, robot)
+    if stateful is not None:
+        seqs = {f"random{i}" if checks > 1 else "random": random_sequence(contract, SEQUENCE_STEPS, seed + i, limits)
+                for i in range(checks)}
+        if recorded is not None:
+            seqs["recorded"] = recorded_sequence(recorded, contract)
+    else:
+        sources = {"random": random_batches(contract, checks, seed, limits)}
+        if recorded is not None:
+            sources["recorded"] = recorded_batches(recorded, contract)
+    onnx_path, pt_path = write_artifacts(module, contract, out_stem, stateful)
+    report = (run_sequence_parity(stateful, contract, onnx_path, pt_path, seqs) if stateful is not None
+              else run_parity(module, contract, onnx_path, pt_path, sources))
     report["artifacts"] = {"onnx": str(onnx_path), "torchscript": str(pt_path)}
     report_path = onnx_path.with_suffix(".parity.json")
     report_path.write_text(json.dumps(report, indent=2) + "\n")
@@ -149,3 +163,43 @@ def export_stand(robot: str, out_stem: str | Path, *, checks: int = DEFAULT_CHEC
     contract = stand_contract(cfg)
     return finish(StandPolicy(contract.n_actions).eval(), contract, Path(out_stem), checks=checks, seed=seed,
                   recorded=None, robot=cfg, title=f"stand ({cfg.robot})")
+
+
+def export_foreign(path: str | Path, out_stem: str | Path, *, robot: str, source: str,
+                   deploy_config: str | Path | None = None, description: str | Path | None = None,
+                   gait_period: float | None = None, checks: int = DEFAULT_CHECKS, seed: int = 0,
+                   recorded: str | Path | None = None) -> ExportResult:
+    """A TorchScript policy from another trainer (`source`: 'unitree-rl-gym' with its deploy yaml,
+    or 'torchscript' with a policy description) -> pimd's artifacts with its contract."""
+    from pimd.export.description import load_description
+    from pimd.export.foreign import check_module, explicit_state, recurrent_spec
+    from pimd.export.unitree_deploy import GAIT_PERIOD_S, read_deploy_yaml
+
+    path, out = Path(path), Path(out_stem)
+    cfg = load_robot_config(robot)
+    src = read_source(path)
+    if src.module is None:
+        raise ContractError(f"{path}: a {src.format}, not a TorchScript module: --from {source} imports the "
+                            "TorchScript file the trainer exported")
+    if path.resolve() in {p.resolve() for p in artifact_paths(out)}:
+        raise ContractError(f"{path}: the output {out} would overwrite the input; choose another -o")
+    if source == "unitree-rl-gym":
+        desc = read_deploy_yaml(deploy_config, cfg, GAIT_PERIOD_S if gait_period is None else gait_period)
+        said = f"{deploy_config}: num_obs {desc.one_step_dim}, num_actions {len(desc.joints)}"
+    else:
+        desc = load_description(description)
+        if gait_period is not None:
+            if desc.gait_period is None:
+                raise ContractError(f"--gait-period {gait_period}: {description} has no gait_clock term")
+            desc = dataclasses.replace(desc, gait_period=gait_period)
+        said = f"{description}: {desc.one_step_dim} observations, {len(desc.joints)} joints"
+    rec = recurrent_spec(src.module, str(path))
+    check_module(src.module, desc.one_step_dim * desc.observation.history, len(desc.joints), str(path), said)
+    contract, notes = desc.contract(cfg, str(deploy_config or description), rec)
+    for note in notes:
+        print(f"note: {note}")
+    module = explicit_state(src.module, rec) if rec is not None else src.module
+    return finish(module.eval(), contract, out, checks=checks, seed=seed, robot=cfg,
+                  recorded=Path(recorded) if recorded is not None else None,
+                  stateful=src.module if rec is not None else None,
+                  title=f"{path.name} ({source}{', ' + rec.kind.upper() if rec else ''}, {cfg.robot})")

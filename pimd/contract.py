@@ -15,7 +15,10 @@ from pimd.errors import ConfigError, ContractError
 from pimd.robot_config import HeightGridConfig, RobotConfig
 from pimd.typed_config import KINDS, check_fields, from_dict, to_dict
 
-CONTRACT_VERSION = 1
+# 2: gait clock, recurrent state, held joints, per-joint action bounds (all optional: a version 1
+# artifact reads as a version 2 contract without them)
+CONTRACT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 # One-step observation terms the observer knows, with their size (n = number of policy joints).
 TERM_DIMS = {
     "commands": lambda n: 3,
@@ -24,7 +27,10 @@ TERM_DIMS = {
     "joint_pos": lambda n: n,
     "joint_vel": lambda n: n,
     "last_action": lambda n: n,
+    "gait_clock": lambda n: 2,  # sin, cos of 2 pi t / gait_period, t since walk started
 }
+# The terms every pimd-trained (HIM/PIM) policy observes; an imported policy may leave some out.
+CORE_TERMS = ("commands", "base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "last_action")
 DEFAULT_TERM_SCALES = {
     "commands": (2.0, 2.0, 0.25),
     "base_ang_vel": (0.25,),
@@ -32,7 +38,40 @@ DEFAULT_TERM_SCALES = {
     "joint_pos": (1.0,),
     "joint_vel": (0.05,),
     "last_action": (1.0,),
+    "gait_clock": (1.0,),
 }
+
+
+@dataclass(frozen=True)
+class Recurrent:
+    """Recurrent state the network carries between ticks: ONNX takes it as inputs h_in (and c_in
+    for an LSTM), [layers, 1, size], and returns it as h_out (c_out); a TorchScript policy keeps
+    it inside and has reset_memory(). Zero at every start of walk."""
+
+    kind: Literal["lstm", "gru"]
+    layers: int
+    size: int
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, count=("layers", "size"))
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return ("h",) if self.kind == "gru" else ("h", "c")
+
+
+@dataclass(frozen=True)
+class HeldJoint:
+    """A joint of the robot the policy does not drive: held by PD at `target` while it walks
+    (unitree_rl_gym's arm_waist_target/kps/kds)."""
+
+    name: str
+    target: float
+    kp: float
+    kd: float
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, finite=("target",), positive=("kp",), nonneg=("kd",))
 
 
 @dataclass(frozen=True)
@@ -83,7 +122,7 @@ class HeightGrid:
 
 @dataclass(frozen=True)
 class PolicyContract:
-    kind: Literal["pim", "him", "stand"]
+    kind: Literal["pim", "him", "stand", "imported"]  # imported: a network pimd-export did not make
     robot: str
     joint_names: tuple[str, ...]
     default_joint_pos: tuple[float, ...]
@@ -101,6 +140,12 @@ class PolicyContract:
     input_names: tuple[str, ...]
     output_names: tuple[str, ...] = ("actions",)
     version: int = CONTRACT_VERSION
+    gait_period: float | None = None  # seconds; with a gait_clock term
+    recurrent: Recurrent | None = None
+    held_joints: tuple[HeldJoint, ...] = ()
+    # per-joint bounds of the raw action (Fourier's clip_actions_lower/upper), inside +-action_clip
+    action_lower: tuple[float, ...] | None = None
+    action_upper: tuple[float, ...] | None = None
 
     @property
     def n_actions(self) -> int:
@@ -117,6 +162,21 @@ class PolicyContract:
     @property
     def n_heights(self) -> int:
         return 0 if self.heights is None else self.heights.size
+
+    @property
+    def state_inputs(self) -> tuple[str, ...]:
+        """The recurrent state's ONNX inputs (h_in, c_in), none for a feed-forward network."""
+        return () if self.recurrent is None else tuple(f"{n}_in" for n in self.recurrent.state_names)
+
+    def has_term(self, name: str) -> bool:
+        return any(t.name == name for t in self.obs_terms)
+
+    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint (low, high) of the raw action: the bounds where given, else +-action_clip."""
+        n, c = self.n_actions, self.action_clip
+        low = np.maximum(np.asarray(self.action_lower if self.action_lower is not None else (-c,) * n), -c)
+        high = np.minimum(np.asarray(self.action_upper if self.action_upper is not None else (c,) * n), c)
+        return low.astype(np.float64), high.astype(np.float64)
 
     def observation_names(self) -> list[str]:
         """Flat names of one step's elements, e.g. 'joint_pos/left_knee_joint'."""
@@ -142,14 +202,35 @@ class PolicyContract:
                 raise ContractError(f"{where}: contract obs term '{t.name}' has {len(t.scale)} scales for dim {t.dim}")
         names = [t.name for t in self.obs_terms]
         twice = sorted({m for m in names if names.count(m) > 1})
-        missing = [m for m in TERM_DIMS if m not in names]
-        if twice or missing:  # the observer (and the trainer) fill each term once, in the contract's order
-            raise ContractError(f"{where}: contract obs_terms must name each of {', '.join(TERM_DIMS)} once: "
+        # pimd's own networks (and the trainer) read every core term; an imported network may skip some
+        missing = [m for m in CORE_TERMS if m not in names] if self.kind in ("pim", "him") else []
+        if twice or missing:  # the observer fills each term once, in the contract's order
+            raise ContractError(f"{where}: contract obs_terms must name each of {', '.join(CORE_TERMS)} once: "
                                 + "; ".join(([f"repeated {', '.join(twice)}"] if twice else [])
                                             + ([f"missing {', '.join(missing)}"] if missing else [])))
+        if ("gait_clock" in names) != (self.gait_period is not None):
+            raise ContractError(f"{where}: contract gait_period {self.gait_period!r} needs a 'gait_clock' obs term "
+                                "and the term a gait_period")
+        if self.gait_period is not None and not 0 < self.gait_period < math.inf:
+            raise ContractError(f"{where}: contract field 'gait_period': {self.gait_period!r} is not a number > 0")
         want_inputs = ("obs_history", "heights") if self.heights is not None else ("obs_history",)
+        want_inputs += self.state_inputs
         if tuple(self.input_names) != want_inputs:
             raise ContractError(f"{where}: contract input_names {list(self.input_names)} should be {list(want_inputs)}")
+        want_outputs = ("actions",) + tuple(f"{n}_out" for n in (self.recurrent.state_names if self.recurrent else ()))
+        if tuple(self.output_names) != want_outputs:
+            raise ContractError(f"{where}: contract output_names {list(self.output_names)} should be {list(want_outputs)}")
+        held = [h.name for h in self.held_joints]
+        both = sorted(set(held) & set(self.joint_names)) + sorted({j for j in held if held.count(j) > 1})
+        if both:
+            raise ContractError(f"{where}: contract joint '{both[0]}' is held and driven, or held twice")
+        for name in ("action_lower", "action_upper"):
+            v = getattr(self, name)
+            if v is not None and (len(v) != n or not all(-math.inf < x < math.inf for x in v)):
+                raise ContractError(f"{where}: contract field '{name}' needs {n} finite values, got {list(v)}")
+        if self.action_lower is not None and self.action_upper is not None and any(
+                lo > hi for lo, hi in zip(self.action_lower, self.action_upper)):
+            raise ContractError(f"{where}: contract action_lower is above action_upper for a joint")
         if self.history_length < 1 or self.decimation < 1 or not 0 < self.dt < math.inf:
             raise ContractError(f"{where}: contract history_length/decimation/dt must be positive")
         # the gains and scales go to the motors: a NaN or negative one is no policy to run
@@ -166,8 +247,9 @@ class PolicyContract:
             if not all(math.isfinite(x) for x in t.scale):
                 raise ContractError(f"{where}: contract obs term '{t.name}' has a scale that is not finite: "
                                     f"{list(t.scale)}")
-        if self.version != CONTRACT_VERSION:
-            raise ContractError(f"{where}: contract version {self.version} is not supported (this pimd reads {CONTRACT_VERSION})")
+        if self.version not in READABLE_VERSIONS:
+            raise ContractError(f"{where}: contract version {self.version} is not supported (this pimd reads "
+                                f"{', '.join(map(str, READABLE_VERSIONS))})")
 
     # --- serialisation -------------------------------------------------------------
     def to_json(self) -> str:
@@ -190,7 +272,7 @@ class PolicyContract:
         joints = pol.joints
         n = len(joints)
         src = robot.stand if gains == "stand" else pol
-        terms = tuple(ObsTerm(name, TERM_DIMS[name](n), DEFAULT_TERM_SCALES[name]) for name in TERM_DIMS)
+        terms = tuple(ObsTerm(name, TERM_DIMS[name](n), DEFAULT_TERM_SCALES[name]) for name in CORE_TERMS)
         heights = None if kind in ("him", "stand") else _grid(pol.heights)
         return cls(
             kind=kind,
@@ -216,13 +298,16 @@ class PolicyContract:
         if self.robot != robot.robot:
             raise ContractError(f"{where}: policy is for robot '{self.robot}', config is '{robot.robot}'")
         known = set(robot.joint_names)
-        missing = [j for j in self.joint_names if j not in known]
+        held = [h.name for h in self.held_joints]
+        missing = [j for j in (*self.joint_names, *held) if j not in known]
         if missing:
             raise ContractError(f"{where}: policy joint '{missing[0]}' is not a joint of {robot.robot} ({robot.source})")
-        # Order may differ (joints are mapped by name); the set may not.
-        differ = sorted(set(self.joint_names) ^ set(robot.policy.joints))
+        # Order may differ (joints are mapped by name); the set may not: what the config's policy
+        # joints are, the policy drives or holds
+        differ = sorted((set(self.joint_names) | set(held)) ^ set(robot.policy.joints))
         if differ:
-            raise ContractError(f"{where}: policy has {self.n_actions} joints, config policy.joints has "
+            extra = f" and holds {len(held)}" if held else ""
+            raise ContractError(f"{where}: policy drives {self.n_actions} joints{extra}, config policy.joints has "
                                 f"{len(robot.policy.joints)}; they differ in {differ[:3]}")
         want = robot.policy.heights
         if self.heights is not None and (self.heights.nx, self.heights.ny) != (want.nx, want.ny):
@@ -232,7 +317,7 @@ class PolicyContract:
                                          or abs(self.heights.length_y - want.length_y) > 1e-6):
             raise ContractError(f"{where}: policy height grid covers {self.heights.length_x}x{self.heights.length_y} m, "
                                 f"config {want.length_x}x{want.length_y} m")
-        for j, q in zip(self.joint_names, self.default_joint_pos):
+        for j, q in (*zip(self.joint_names, self.default_joint_pos), *((h.name, h.target) for h in self.held_joints)):
             lim = robot.limits[j]
             if not lim.lower <= q <= lim.upper:
                 raise ContractError(f"{where}: policy default pose {j}={q} is outside the config limits "

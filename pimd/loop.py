@@ -95,6 +95,7 @@ class ControlLoop:
         # or empty map is not a fault, and a walk request is refused.
         self.heights_ready = heights is None
         self._waiting_logged = -1e9
+        self._walk_ticks = -1  # policy steps since walk started (the gait clock); -1: not walking
         self.record_times = False  # benchmarks: keep per-tick compute times
         self.started_at = 0.0
         self.stop_requested = False
@@ -195,6 +196,13 @@ class ControlLoop:
         command = self.command if safety.reaction is None else self._no_command
         if mode != Mode.WALK:  # hold commands the default pose, action 0: a walk after it must not see the old one
             self.observer.last_action[:] = 0.0
+            self._walk_ticks = -1
+        elif self._walk_ticks < 0:  # each walk starts the gait clock at phase 0 and the network's memory at zero
+            self.policy.reset()
+            self._walk_ticks = 0
+        self.observer.set_phase(max(self._walk_ticks, 0) * self.contract.dt)
+        if self._walk_ticks >= 0:
+            self._walk_ticks += 1
         obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q, s.dq)
         obs_ok = self.observer.finite or safety.check_finite("observation", obs, ticks)
         heights = None

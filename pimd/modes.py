@@ -39,18 +39,29 @@ class ModeMachine:
     def __init__(self, robot: RobotConfig, contract: PolicyContract, hardware: tuple[str, ...]):
         self.n = len(hardware)
         st = robot.stand
-        self.default = np.array([robot.default_pose[j] for j in hardware])
+        # stand-up, hold and walk's undriven joints go to the policy's own pose (its default for the
+        # joints it drives, its hold targets), the config's elsewhere: walk then starts from the pose the
+        # policy was trained around (unitree_rl_gym's H1 falls from the config's deeper crouch at vx 0)
+        pose = dict(robot.default_pose)
+        pose.update(zip(contract.joint_names, contract.default_joint_pos))
+        pose.update((h.name, h.target) for h in contract.held_joints)
+        self.default = np.array([pose[j] for j in hardware])
         self.stand_kp = np.array([st.kp[j] for j in hardware])
         self.stand_kd = np.array([st.kd[j] for j in hardware])
         self.standup_s = st.standup_s
         self.damp_kd = st.damping_kd
         self.policy_map = JointMap(hardware, contract.joint_names)
-        # walk: policy joints get the contract's gains, held joints (head, wrists) keep stand gains
+        # walk: policy joints get the contract's gains, the joints it holds (unitree_rl_gym's arms and
+        # waist) its hold gains, the rest (head, wrists) stand gains
         self.walk_kp = self.stand_kp.copy()
         self.walk_kd = self.stand_kd.copy()
         self.policy_map.scatter(np.asarray(contract.kp), self.walk_kp)
         self.policy_map.scatter(np.asarray(contract.kd), self.walk_kd)
-        for gains in (self.stand_kp, self.stand_kd, self.walk_kp, self.walk_kd):
+        if contract.held_joints:
+            held = JointMap(hardware, tuple(h.name for h in contract.held_joints))
+            held.scatter(np.array([h.kp for h in contract.held_joints]), self.walk_kp)
+            held.scatter(np.array([h.kd for h in contract.held_joints]), self.walk_kd)
+        for gains in (self.default, self.stand_kp, self.stand_kd, self.walk_kp, self.walk_kd):
             gains.flags.writeable = False  # shared by the commands that use them
         self.mode = Mode.PASSIVE
         self.time_in_mode = 0.0
@@ -97,7 +108,7 @@ class ModeMachine:
                 self.enter(Mode.HOLD, now, "stand-up done")
             return JointCommand(q=q, dq=z, kp=g * self.stand_kp, kd=np.maximum(g, 0.2) * self.stand_kd, tau_ff=z)
         if self.mode == Mode.WALK and policy_q is not None:
-            q = self.default.copy()
+            q = self.default.copy()  # the joints the policy does not drive: held where they are
             self.policy_map.scatter(policy_q, q)
             return JointCommand(q, z, self.walk_kp, self.walk_kd, z)  # positional: the tick's command, ~0.4 us less
         return JointCommand(q=self.default.copy(), dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)

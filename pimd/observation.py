@@ -7,7 +7,7 @@ import numpy as np
 
 from pimd.contract import PolicyContract
 from pimd.robot_config import RobotConfig
-from pimd.tick_kernels import action_targets, push_step
+from pimd.tick_kernels import STEP_TERMS, action_targets, push_step
 
 
 def yaw_of(quat_wxyz: np.ndarray) -> float:
@@ -42,8 +42,9 @@ class Observer:
         for t in contract.obs_terms:
             starts[t.name] = start
             start += t.dim
-        order = ("commands", "base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "last_action")
-        self._layout = np.concatenate([[starts[k] for k in order], self.idx]).astype(np.intp)  # see push_step
+        self._layout = np.concatenate([[starts.get(k, -1) for k in STEP_TERMS], self.idx]).astype(np.intp)  # push_step
+        self._clock = np.array([0.0, 1.0])  # sin, cos of the gait phase (phase 0 until set_phase)
+        self._omega = 2.0 * math.pi / contract.gait_period if contract.gait_period else 0.0
         default = np.zeros(self.one_step)
         default[:self.n] = self.default
         self._consts = np.stack([self.scale, np.full(self.one_step, -self.clip), np.full(self.one_step, self.clip),
@@ -59,10 +60,17 @@ class Observer:
         self._p = 0
         self.last_action[:] = 0.0
         self._filled = False
+        self.set_phase(0.0)
+
+    def set_phase(self, t: float) -> None:
+        """The gait clock's time, seconds since walk started: the next push sees sin/cos of
+        2 pi (t mod period) / period (nothing, for a contract without a clock)."""
+        a = self._omega * math.fmod(t, self.contract.gait_period) if self._omega else 0.0
+        self._clock[0], self._clock[1] = math.sin(a), math.cos(a)
 
     def _step(self, ring, k, window, H, fill, command, ang_vel, gravity, q, dq) -> bool:
         return push_step(ring, k, window, H, fill, self._layout, _f4(command), _f8(ang_vel), _f8(gravity), _f8(q),
-                         _f8(dq), self.last_action, self._consts)
+                         _f8(dq), self.last_action, self._clock, self._consts)
 
     def one_step_obs(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray,
                      q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -104,10 +112,11 @@ def _f8(x: np.ndarray) -> np.ndarray:
 
 
 class ActionMap:
-    """Raw policy output -> joint position targets: default + scale * clip(a), inside soft limits."""
+    """Raw policy output -> joint position targets: default + scale * clip(a), inside soft limits
+    (the clip: +-action_clip, or the contract's per-joint bounds)."""
 
     def __init__(self, contract: PolicyContract, robot: RobotConfig):
-        self.clip = float(contract.action_clip)
+        self.clip_low, self.clip_high = contract.action_bounds()
         self.default = np.asarray(contract.default_joint_pos, dtype=np.float64)
         self.scale = np.asarray(contract.action_scale, dtype=np.float64)
         m = robot.safety.soft_limit_margin
@@ -121,7 +130,8 @@ class ActionMap:
         finite or there is not one per joint. The clipped action goes into `record_into` (the
         observer's last action)."""
         into = self._unrecorded if record_into is None else record_into
-        if not action_targets(raw_action, self.clip, into, self.scale, self.default, self.lower, self.upper, self._out):
+        if not action_targets(raw_action, self.clip_low, self.clip_high, into, self.scale, self.default, self.lower,
+                              self.upper, self._out):
             return None
         return self._out
 

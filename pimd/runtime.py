@@ -21,7 +21,12 @@ class Policy(ABC):
 
     @abstractmethod
     def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
-        """One observation (float32, flat) -> raw actions (n,), before scaling."""
+        """One observation (float32, flat) -> raw actions (n,), before scaling. A recurrent policy
+        carries its state from one call to the next."""
+
+    def reset(self) -> None:
+        """Zero the recurrent state (the loop calls it on every entry into walk); nothing for a
+        feed-forward network."""
 
 
 class OnnxPolicy(Policy):
@@ -42,12 +47,25 @@ class OnnxPolicy(Policy):
         inputs = {i.name: i.shape for i in self.session.get_inputs()}
         _check_io(self.contract, path, inputs, [o.name for o in self.session.get_outputs()])
         self._feed: dict[str, np.ndarray] = {}
+        rec = self.contract.recurrent
+        # the state the network returns goes back in on the next call: outputs name -> input name
+        self._carry = [] if rec is None else [(f"{n}_out", f"{n}_in") for n in rec.state_names]
+        self._outputs = list(self.contract.output_names)
+        self.reset()
+
+    def reset(self) -> None:
+        rec = self.contract.recurrent
+        for _, name in self._carry:
+            self._feed[name] = np.zeros((rec.layers, 1, rec.size), dtype=np.float32)
 
     def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
         self._feed["obs_history"] = obs_history.reshape(1, -1)
         if heights is not None:
             self._feed["heights"] = heights.reshape(1, -1)
-        return self.session.run(None, self._feed)[0][0]
+        out = self.session.run(self._outputs, self._feed)
+        for k, (_, name) in enumerate(self._carry, start=1):
+            self._feed[name] = out[k]
+        return out[0][0]
 
 
 class TorchScriptPolicy(Policy):
@@ -66,6 +84,18 @@ class TorchScriptPolicy(Policy):
         super().__init__(PolicyContract.from_json(text.decode() if isinstance(text, bytes) else text, str(path)), path, "torchscript")
         self.module.eval()
         self._torch = torch
+        # a recurrent TorchScript policy keeps its state inside (unitree_rl_gym's form) and zeroes it here
+        self._reset_memory = None
+        if self.contract.recurrent is not None:
+            if not hasattr(self.module, "reset_memory"):
+                raise ContractError(f"{path}: the contract says the network is recurrent, but the TorchScript module "
+                                    "has no reset_memory() to zero its state")
+            self._reset_memory = self.module.reset_memory
+            self.reset()
+
+    def reset(self) -> None:
+        if self._reset_memory is not None:
+            self._reset_memory()
 
     def act(self, obs_history: np.ndarray, heights: np.ndarray | None = None) -> np.ndarray:
         torch = self._torch
@@ -102,11 +132,14 @@ def _check_io(contract: PolicyContract, path: Path, inputs: dict[str, list], out
     if list(inputs) != list(contract.input_names):
         raise ContractError(f"{path}: network inputs {list(inputs)} differ from the contract's {list(contract.input_names)}")
     sizes = {"obs_history": contract.obs_history_dim, "heights": contract.n_heights}
+    if contract.recurrent is not None:
+        sizes.update({name: contract.recurrent.size for name in contract.state_inputs})
     for name, shape in inputs.items():
         if isinstance(shape[-1], int) and shape[-1] != sizes[name]:
             raise ContractError(f"{path}: input '{name}' has size {shape[-1]}, the contract says {sizes[name]}")
-    if outputs[:1] != ["actions"]:
-        raise ContractError(f"{path}: network output is {outputs[:1]}, expected ['actions']")
+    want = list(contract.output_names)
+    if outputs[:len(want)] != want:
+        raise ContractError(f"{path}: network outputs are {outputs[:len(want)]}, expected {want}")
 
 
 def probe(policy: Policy) -> None:
@@ -118,6 +151,7 @@ def probe(policy: Policy) -> None:
     heights = np.zeros(c.n_heights, dtype=np.float32) if c.heights is not None else None
     try:
         out = np.asarray(policy.act(obs, heights))
+        policy.reset()  # the probe's step must not become the first walk's memory
     except Exception as e:
         raise ContractError(f"{policy.path}: the network does not run on the contract's inputs: "
                             f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None

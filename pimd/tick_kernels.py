@@ -84,27 +84,41 @@ def scan_state(q, dq, quat_wxyz, gyro, q_low, q_high, dq_max, gravity):
     return True, math.acos(c), i_lim, i_vel
 
 
+# the terms push_step writes, in the order of their starts in its layout
+STEP_TERMS = ("commands", "base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "last_action", "gait_clock")
+
+
 @_compile(_T.boolean(_T.float32[:, ::1], _T.intp, _T.intp, _T.intp, _T.boolean, _RI, _R4, _R8, _R8, _R8, _R8, _R4,
-                     _T.Array(_T.float32, 2, "C", readonly=True)))
-def push_step(ring, k, window, H, fill, layout, command, gyro, gravity, q_hw, dq_hw, last_action, consts):
+                     _R8, _T.Array(_T.float32, 2, "C", readonly=True)))
+def push_step(ring, k, window, H, fill, layout, command, gyro, gravity, q_hw, dq_hw, last_action, clock, consts):
     """One observation step into ring rows k and k + H (every row when `fill`): commands, angular
-    velocity, gravity, q - default, dq, last action, then scaled and clipped in float32.
-    `layout`: the six terms' starts in the step, then the hardware index of each policy joint;
-    `consts` rows: scale, low, high (per step value), default joint positions (first n).
-    Returns whether the H rows from `window` on (the history the policy sees) are all finite."""
+    velocity, gravity, q - default, dq, last action, gait clock, then scaled and clipped in float32.
+    `layout`: the STEP_TERMS' starts in the step (-1: a term the contract does not have), then the
+    hardware index of each policy joint; `consts` rows: scale, low, high (per step value), default
+    joint positions (first n). Returns whether the H rows from `window` on (the history the policy
+    sees) are all finite."""
     scale, low, high, default = consts[0], consts[1], consts[2], consts[3]
-    c0, g0, p0, q0, d0, a0 = layout[0], layout[1], layout[2], layout[3], layout[4], layout[5]
-    idx = layout[6:]
+    c0, g0, p0, q0, d0, a0, k0 = layout[0], layout[1], layout[2], layout[3], layout[4], layout[5], layout[6]
+    idx = layout[7:]
     s = ring[k]
     for i in range(3):
-        s[c0 + i] = command[i]
-        s[g0 + i] = gyro[i]
-        s[p0 + i] = gravity[i]
+        if c0 >= 0:
+            s[c0 + i] = command[i]
+        if g0 >= 0:
+            s[g0 + i] = gyro[i]
+        if p0 >= 0:
+            s[p0 + i] = gravity[i]
     for i in range(idx.shape[0]):
         j = idx[i]
-        s[q0 + i] = q_hw[j] - default[i]  # in float64, then stored as float32 (numpy's casting)
-        s[d0 + i] = dq_hw[j]
-        s[a0 + i] = last_action[i]
+        if q0 >= 0:
+            s[q0 + i] = q_hw[j] - default[i]  # in float64, then stored as float32 (numpy's casting)
+        if d0 >= 0:
+            s[d0 + i] = dq_hw[j]
+        if a0 >= 0:
+            s[a0 + i] = last_action[i]
+    if k0 >= 0:
+        s[k0] = clock[0]
+        s[k0 + 1] = clock[1]
     for i in range(s.shape[0]):
         v = s[i] * scale[i]
         if v < low[i]:  # comparisons: a nan stays nan, as through np.maximum/np.minimum
@@ -147,20 +161,21 @@ def encode_heights(terrain_z, base_z, offset, clip, scale, out):
     return finite
 
 
-@_compile(_T.boolean(_R4, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8),
-          _T.boolean(_R8, _T.float64, _F4, _R8, _R8, _R8, _R8, _F8))
-def action_targets(raw, clip, last_action, scale, default, lower, upper, out):
+@_compile(_T.boolean(_R4, _R8, _R8, _F4, _R8, _R8, _R8, _R8, _F8),
+          _T.boolean(_R8, _R8, _R8, _F4, _R8, _R8, _R8, _R8, _F8))
+def action_targets(raw, clip_low, clip_high, last_action, scale, default, lower, upper, out):
     """False (nothing written) if there is not one action per target or an action is not finite.
-    Else the clipped action into `last_action` (float32) and the joint targets default + scale *
-    clip(a) inside [lower, upper] into `out`. The clip runs in float64: rounding is monotone, so
-    storing the float64 clip of a float32 value gives the float32 clip against float32 bounds."""
+    Else the action clipped to [clip_low, clip_high] into `last_action` (float32) and the joint
+    targets default + scale * clip(a) inside [lower, upper] into `out`. The clip runs in float64:
+    rounding is monotone, so storing the float64 clip of a float32 value gives the float32 clip
+    against float32 bounds."""
     if raw.shape[0] != out.shape[0] or last_action.shape[0] != out.shape[0]:
         return False
     for v in raw:
         if not np.isfinite(v):
             return False
     for i in range(raw.shape[0]):
-        t = min(max(np.float64(raw[i]), -clip), clip)
+        t = min(max(np.float64(raw[i]), clip_low[i]), clip_high[i])
         last_action[i] = t
         t = t * scale[i]
         t = t + default[i]

@@ -74,7 +74,7 @@ def test_wrong_joints(robots):
         c2.check_against(h1, "p.onnx")
     n = 10
     c3 = dataclasses.replace(c, joint_names=c.joint_names[:n], default_joint_pos=c.default_joint_pos[:n])
-    with pytest.raises(ContractError, match="policy has 10 joints, config policy.joints has 19"):
+    with pytest.raises(ContractError, match="policy drives 10 joints, config policy.joints has 19"):
         c3.check_against(h1, "p.onnx")
 
 

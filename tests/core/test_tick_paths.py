@@ -283,7 +283,7 @@ def test_compiled_steps_refuse_arrays_of_the_wrong_size(h1):
     for raw, last in ((np.zeros(k + 4), np.zeros(k, np.float32)), (np.zeros(0), np.zeros(k, np.float32)),
                       (np.zeros(k), np.zeros(k - 1, np.float32))):
         out = np.full(k, 5.0)
-        assert not action_targets(raw, 1.0, last, ones, ones, -ones, ones, out)
+        assert not action_targets(raw, -ones, ones, last, ones, ones, -ones, ones, out)
         assert np.all(out == 5.0)
     out = np.zeros(96, np.float32)
     assert not encode_heights(np.zeros(90), 0.0, 0.0, 1.0, 1.0, out)
