@@ -1,11 +1,14 @@
 """Policy inference latency on one CPU thread: ONNX Runtime vs TorchScript vs eager PyTorch
-(the baseline), for the H1 and GR-1 PIM-size networks, batch 1 as the daemon runs them.
+(the baseline), for the H1 and GR-1 PIM-size networks, batch 1 as the daemon runs them, and for a
+recurrent policy of unitree_rl_gym's form (LSTM 64 + MLP 32, state carried between calls).
 
     python bench/inference.py [--iterations N] [--json]
 
 Each iteration calls every backend once, in rotating order, so drift on a shared machine hits all
 three alike. Times include numpy -> tensor -> numpy. With --json the last line is one JSON object;
-its top-level *_p99_us are the worst over the robots, per-robot figures are under "robots"."""
+its top-level *_p99_us are the worst over the PIM robots, per-robot figures are under "robots", the
+recurrent policy's under "recurrent" (onnx: pimd's runtime feeding h/c in and out; torchscript:
+the module keeping its state; eager: the original stateful module)."""
 from __future__ import annotations
 
 import json
@@ -53,6 +56,67 @@ def backends(robot: str, tmp: Path) -> tuple[dict, dict[str, np.ndarray], Policy
     return calls, feed, contract
 
 
+class _UnitreeFormLSTM(torch.nn.Module):
+    """unitree_rl_gym's exported H1 policy in form (random weights): LSTM state in buffers."""
+
+    def __init__(self):
+        super().__init__()
+        self.memory = torch.nn.LSTM(41, 64, 1)
+        self.actor = torch.nn.Sequential(torch.nn.Linear(64, 32), torch.nn.ELU(), torch.nn.Linear(32, 10))
+        self.register_buffer("hidden_state", torch.zeros(1, 1, 64))
+        self.register_buffer("cell_state", torch.zeros(1, 1, 64))
+
+    def forward(self, x):
+        out, (h, c) = self.memory(x.unsqueeze(0), (self.hidden_state, self.cell_state))
+        self.hidden_state[:] = h
+        self.cell_state[:] = c
+        return self.actor(out.squeeze(0))
+
+    @torch.jit.export
+    def reset_memory(self):
+        self.hidden_state[:] = 0.0
+        self.cell_state[:] = 0.0
+
+
+RECURRENT_DEPLOY = """kps: [150, 150, 150, 200, 40, 150, 150, 150, 200, 40]
+kds: [2, 2, 2, 4, 2, 2, 2, 2, 4, 2]
+default_angles: [0, 0, -0.1, 0.3, -0.2, 0, 0, -0.1, 0.3, -0.2]
+ang_vel_scale: 0.25
+dof_pos_scale: 1.0
+dof_vel_scale: 0.05
+action_scale: 0.25
+cmd_scale: [2.0, 2.0, 0.25]
+num_actions: 10
+num_obs: 41
+simulation_dt: 0.002
+control_decimation: 10
+"""
+
+
+def recurrent_backends(tmp: Path) -> tuple[dict, np.ndarray]:
+    """pimd-export --from unitree-rl-gym on a module of that form, then pimd's own runtime."""
+    import contextlib
+    import io
+
+    from pimd.export.pipeline import export_foreign
+    from pimd.runtime import load_policy
+
+    torch.manual_seed(0)
+    original = torch.jit.script(_UnitreeFormLSTM().eval())
+    torch.jit.save(original, str(tmp / "motion.pt"))
+    (tmp / "deploy.yaml").write_text(RECURRENT_DEPLOY)
+    with contextlib.redirect_stdout(io.StringIO()):  # the parity report
+        export_foreign(tmp / "motion.pt", tmp / "recurrent", robot="h1", source="unitree-rl-gym",
+                       deploy_config=tmp / "deploy.yaml", checks=1)
+    onnx, ts = load_policy(tmp / "recurrent.onnx"), load_policy(tmp / "recurrent.pt")
+    obs = np.random.default_rng(1).uniform(-1, 1, 41).astype(np.float32)
+
+    def eager():
+        with torch.inference_mode():
+            return original(torch.from_numpy(obs.reshape(1, -1)))[0].numpy()
+    return {"onnx": lambda: onnx.act(obs), "torchscript": lambda: ts.act(obs), "eager": eager}, obs
+
+
 def measure(calls: dict, iterations: int, warmup: int) -> dict[str, dict[str, float]]:
     for _ in range(warmup):
         for f in calls.values():
@@ -92,10 +156,19 @@ def main() -> None:
             for k in BACKENDS:
                 print(f"  {k:<12} p50 {r[k]['p50_us']:8.1f} us   p99 {r[k]['p99_us']:8.1f} us   "
                       f"p50 vs eager baseline {r[k]['p50_us'] / base:5.2f}x")
+        calls, obs = recurrent_backends(Path(tmp))
+        recurrent = measure(calls, args.iterations, args.warmup)
+        base = recurrent["eager"]["p50_us"]
+        print(f"recurrent (unitree_rl_gym form): obs {obs.shape[0]} -> LSTM 64 -> 32 -> 10 actions, state carried, "
+              f"{args.iterations} calls each, 1 thread")
+        for k in BACKENDS:
+            print(f"  {k:<12} p50 {recurrent[k]['p50_us']:8.1f} us   p99 {recurrent[k]['p99_us']:8.1f} us   "
+                  f"p50 vs eager baseline {recurrent[k]['p50_us'] / base:5.2f}x")
     if args.json:
         top = {f"{k}_p99_us": max(results[r][k]["p99_us"] for r in results) for k in BACKENDS}
         top |= {f"{k}_p50_us": max(results[r][k]["p50_us"] for r in results) for k in BACKENDS}
-        print(json.dumps({**top, "iterations": args.iterations, "threads": 1, "robots": results}))
+        print(json.dumps({**top, "iterations": args.iterations, "threads": 1, "robots": results,
+                          "recurrent": recurrent}))
 
 
 if __name__ == "__main__":
