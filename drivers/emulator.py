@@ -36,10 +36,6 @@ class EmulatorConfig:
     hoist_hold_s: float = 0.5  # pose held this long before lowering starts
     hoist_lower_speed: float = 0.15  # m/s
     hoist_pose_tol: float = 0.05  # rad
-    # feet this far above the ground in the config's default pose: a policy may stand up to a
-    # straighter pose (unitree_rl_gym's H1 is 6 cm longer in the leg), and feet pressed into the
-    # ground by the harness push the legs apart, so the pose is never held and the hoist never lowers
-    hoist_clearance: float = 0.08  # m
     seed: int = 0
 
 
@@ -169,7 +165,8 @@ class Emulator:
     def reset(self) -> None:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.pose, clearance=self.cfg.hoist_clearance)
+        # hoisted 2 cm above the ground in the default pose
+        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.pose, clearance=0.02)
         mujoco.mj_forward(m, d)
         weight = float(m.body_subtreemass[self.base_id]) * GRAVITY
         self.hoist = Hoist(self.cfg, d.qpos[0:3].copy(), weight)

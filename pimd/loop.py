@@ -194,7 +194,8 @@ class ControlLoop:
             return None, 0.0
         safety, ticks = self.safety, self.ticks
         command = self.command if safety.reaction is None else self._no_command
-        if mode != Mode.WALK:  # hold commands the default pose, action 0: a walk after it must not see the old one
+        stepping = self.modes.policy_active  # walk, past its ramp to the policy's pose
+        if not stepping:  # hold commands a pose, action 0: a walk after it must not see the old one
             self.observer.last_action[:] = 0.0
             self._walk_ticks = -1
         elif self._walk_ticks < 0:  # each walk starts the gait clock at phase 0 and the network's memory at zero
@@ -218,7 +219,7 @@ class ControlLoop:
                 if not finite:  # a broken height source: no step on it (a stop, as for stale heights)
                     obs_ok = (safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
                               and safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid"))
-        if mode != Mode.WALK or not obs_ok:
+        if not stepping or not obs_ok:
             return None, 0.0
         t0 = time.perf_counter()
         raw = self.policy.act(obs, heights)

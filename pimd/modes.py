@@ -39,13 +39,16 @@ class ModeMachine:
     def __init__(self, robot: RobotConfig, contract: PolicyContract, hardware: tuple[str, ...]):
         self.n = len(hardware)
         st = robot.stand
-        # stand-up, hold and walk's undriven joints go to the policy's own pose (its default for the
-        # joints it drives, its hold targets), the config's elsewhere: walk then starts from the pose the
-        # policy was trained around (unitree_rl_gym's H1 falls from the config's deeper crouch at vx 0)
+        self.default = np.array([robot.default_pose[j] for j in hardware])  # stand-up and hold
+        # walk's pose: the policy's default for the joints it drives, its targets for the ones it holds
         pose = dict(robot.default_pose)
         pose.update(zip(contract.joint_names, contract.default_joint_pos))
         pose.update((h.name, h.target) for h in contract.held_joints)
-        self.default = np.array([pose[j] for j in hardware])
+        self.walk_pose = np.array([pose[j] for j in hardware])
+        # a policy trained around another pose starts from its own: walk ramps there first (a position
+        # hold keeps H1 on its default pose, not on unitree_rl_gym's straighter one, where it tips
+        # backwards; from the deeper default, that policy falls at vx 0)
+        self.walk_ramp_s = robot.stand.walk_ramp_s if not np.allclose(self.walk_pose, self.default, atol=1e-6) else 0.0
         self.stand_kp = np.array([st.kp[j] for j in hardware])
         self.stand_kd = np.array([st.kd[j] for j in hardware])
         self.standup_s = st.standup_s
@@ -61,7 +64,7 @@ class ModeMachine:
             held = JointMap(hardware, tuple(h.name for h in contract.held_joints))
             held.scatter(np.array([h.kp for h in contract.held_joints]), self.walk_kp)
             held.scatter(np.array([h.kd for h in contract.held_joints]), self.walk_kd)
-        for gains in (self.default, self.stand_kp, self.stand_kd, self.walk_kp, self.walk_kd):
+        for gains in (self.default, self.walk_pose, self.stand_kp, self.stand_kd, self.walk_kp, self.walk_kd):
             gains.flags.writeable = False  # shared by the commands that use them
         self.mode = Mode.PASSIVE
         self.time_in_mode = 0.0
@@ -89,6 +92,11 @@ class ModeMachine:
         self._start_q = None
         self.history.append((now, mode.value, why))
 
+    @property
+    def policy_active(self) -> bool:
+        """In walk, once the ramp to the policy's pose is over: the policy steps."""
+        return self.mode == Mode.WALK and self.time_in_mode >= self.walk_ramp_s
+
     def command(self, q_measured: np.ndarray, now: float, dt: float, policy_q: np.ndarray | None) -> JointCommand:
         """The tick's command. `policy_q`: policy joint targets (policy order), walk mode only."""
         self.time_in_mode += dt
@@ -100,15 +108,25 @@ class ModeMachine:
         if self.mode == Mode.STANDUP:
             if self._start_q is None:  # not the last passive tick's pose: a reset and a stand may come together
                 self._start_q = q_measured.copy()
-            s = min(1.0, self.time_in_mode / self.standup_s)
-            s = s * s * (3.0 - 2.0 * s)  # smoothstep: no velocity jump at either end
+            q = self._ramp(self.default, min(1.0, self.time_in_mode / self.standup_s))
             g = min(1.0, 2.0 * self.time_in_mode / self.standup_s)  # gains reach full at half time
-            q = self._start_q + s * (self.default - self._start_q)
             if self.time_in_mode >= self.standup_s:
                 self.enter(Mode.HOLD, now, "stand-up done")
             return JointCommand(q=q, dq=z, kp=g * self.stand_kp, kd=np.maximum(g, 0.2) * self.stand_kd, tau_ff=z)
+        if self.mode == Mode.WALK and self.time_in_mode - dt < self.walk_ramp_s:  # this tick is in the ramp
+            if self._start_q is None:
+                self._start_q = q_measured.copy()
+            q = self._ramp(self.walk_pose, min(1.0, self.time_in_mode / self.walk_ramp_s))
+            return JointCommand(q=q, dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)
         if self.mode == Mode.WALK and policy_q is not None:
-            q = self.default.copy()  # the joints the policy does not drive: held where they are
+            q = self.walk_pose.copy()  # the joints the policy does not drive: held where they are
             self.policy_map.scatter(policy_q, q)
             return JointCommand(q, z, self.walk_kp, self.walk_kd, z)  # positional: the tick's command, ~0.4 us less
-        return JointCommand(q=self.default.copy(), dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)
+        pose = self.walk_pose if self.mode == Mode.WALK else self.default  # walk without a step: a stop
+        return JointCommand(q=pose.copy(), dq=z, kp=self.stand_kp, kd=self.stand_kd, tau_ff=z)
+
+    def _ramp(self, target: np.ndarray, s: float) -> np.ndarray:
+        """From the pose measured when the ramp began to `target`, `s` of the way, smoothstepped
+        (no velocity jump at either end)."""
+        s = s * s * (3.0 - 2.0 * s)
+        return self._start_q + s * (target - self._start_q)

@@ -91,10 +91,13 @@ class StandConfig:
     kd: dict[str, float]
     standup_s: float = 2.0
     damping_kd: float = 8.0
+    # a policy trained around another pose than default_pose starts walking after a ramp to its own
+    # pose (stand gains) this long; the stand itself keeps default_pose, which a position hold can keep
+    walk_ramp_s: float = 0.4
 
     def validate(self, where: str, path: str) -> None:
         # damping is kp 0 and kd > 0: a zero or negative kd there is a limp or an unstable robot
-        check_fields(self, where, path, positive=("kp", "standup_s", "damping_kd"), nonneg=("kd",))
+        check_fields(self, where, path, positive=("kp", "standup_s", "damping_kd", "walk_ramp_s"), nonneg=("kd",))
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """A recurrent, clocked policy that drives some joints and holds the others, through the daemon's
-loop on the emulated H1: each walk starts at phase 0 from zero state, the held joints get the
-policy's hold targets and gains, and the robot stands up to the policy's own pose."""
+loop on the emulated H1: each walk ramps to the policy's pose, then starts at phase 0 from zero
+state; the held joints get the policy's hold targets and gains; the stand keeps the config's pose."""
 import asyncio
 import math
 
@@ -34,7 +34,7 @@ def test_each_walk_starts_the_clock_and_the_memory_afresh(walker, suffix):
     loop, emu = build_emulated_loop(robot, make_terrain("flat"), policy)
     clock_at = sum(t.dim for t in c.obs_terms[:-1])  # the gait clock is the last term
     # walk while the hoist still holds the robot (a random network does not balance it)
-    script = {25: "stand", 130: "walk", 165: "hold", 180: "walk"}
+    script = {25: "stand", 130: "walk", 175: "hold", 190: "walk"}
     seen = []  # per walk tick: (walk start tick, observation, raw action)
 
     def on_tick(lp):
@@ -42,13 +42,16 @@ def test_each_walk_starts_the_clock_and_the_memory_afresh(walker, suffix):
             seen.append((lp.modes.history[-1][0], lp.observer.history[0].copy(), lp.observer.last_action.copy()))
         if lp.ticks in script:
             assert lp.request(script[lp.ticks]), script[lp.ticks]
-    asyncio.run(loop.run(215, on_tick))
+    asyncio.run(loop.run(235, on_tick))
     assert loop.safety.latched is None and loop.modes.mode == Mode.WALK and emu.hoist.attached
     starts = sorted({s for s, _, _ in seen})
     assert len(starts) == 2
+    ramp = round(robot.stand.walk_ramp_s / c.dt)  # ticks to the policy's pose before its first step
     fresh = load_policy(walker.with_suffix(suffix))
     for start in starts:
         walk = [(obs, act) for s, obs, act in seen if s == start]
+        assert all(not act.any() for _, act in walk[:ramp])  # no step in the ramp
+        walk = walk[ramp:]
         for k, (obs, _) in enumerate(walk[:30]):  # phase = (k dt mod 0.8) / 0.8 at the k-th walk tick
             a = 2 * math.pi * math.fmod(k * c.dt, c.gait_period) / c.gait_period
             assert obs[clock_at:clock_at + 2] == pytest.approx([math.sin(a), math.cos(a)], abs=1e-6)
@@ -58,7 +61,7 @@ def test_each_walk_starts_the_clock_and_the_memory_afresh(walker, suffix):
     assert len([1 for s, _, _ in seen if s == starts[1]]) > 5
 
 
-def test_held_joints_and_the_stand_pose_are_the_policys(walker):
+def test_held_joints_and_the_walk_pose_are_the_policys(walker):
     robot = load_robot_config("h1")
     policy = load_policy(walker.with_suffix(".onnx"))
     loop, _ = build_emulated_loop(robot, make_terrain("flat"), policy)
@@ -66,18 +69,22 @@ def test_held_joints_and_the_stand_pose_are_the_policys(walker):
     commands = {}
 
     def on_tick(lp):
-        commands[lp.modes.mode] = lp.last_command
+        commands.setdefault(lp.modes.mode, []).append(lp.last_command)
         if lp.ticks == 25:
             lp.request("stand")
         if lp.ticks == 130:  # on the hoist still: a random network does not balance the robot
             lp.request("walk")
-    asyncio.run(loop.run(140, on_tick))
-    hold, walk = commands[Mode.HOLD], commands[Mode.WALK]
+    asyncio.run(loop.run(160, on_tick))
+    hold, walk = commands[Mode.HOLD][-1], commands[Mode.WALK]
+    ramp = round(robot.stand.walk_ramp_s / policy.contract.dt)
     knee, shoulder, torso = (hw.index(j) for j in ("left_knee_joint", "left_shoulder_roll_joint", "torso_joint"))
-    assert hold.q[knee] == pytest.approx(0.3) and robot.default_pose["left_knee_joint"] == 0.8  # the policy's pose
-    assert hold.q[shoulder] == pytest.approx(0.1) and hold.kp[knee] == robot.stand.kp["left_knee_joint"]
-    assert walk.q[shoulder] == pytest.approx(0.1) and walk.kp[shoulder] == 100.0 and walk.kd[shoulder] == 2.0
-    assert walk.kp[torso] == 300.0 and walk.kd[torso] == 3.0 and walk.kp[knee] == 200.0
+    assert hold.q[knee] == pytest.approx(robot.default_pose["left_knee_joint"]) == 0.8  # the stand: the config's
+    ramped = [c.q[knee] for c in walk[:ramp]]  # to the policy's pose, with stand gains
+    assert ramped[-1] == pytest.approx(0.3) and all(a >= b for a, b in zip(ramped, ramped[1:]))
+    assert walk[0].kp[knee] == robot.stand.kp["left_knee_joint"] and walk[ramp - 1].q[shoulder] == pytest.approx(0.1)
+    stepping = walk[ramp]
+    assert stepping.q[shoulder] == pytest.approx(0.1) and stepping.kp[shoulder] == 100.0 and stepping.kd[shoulder] == 2.0
+    assert stepping.kp[torso] == 300.0 and stepping.kd[torso] == 3.0 and stepping.kp[knee] == 200.0
 
 
 def test_a_recording_of_the_walk_is_a_parity_sequence(walker, tmp_path, capsys):
