@@ -56,55 +56,21 @@ def backends(robot: str, tmp: Path) -> tuple[dict, dict[str, np.ndarray], Policy
     return calls, feed, contract
 
 
-class _UnitreeFormLSTM(torch.nn.Module):
-    """unitree_rl_gym's exported H1 policy in form (random weights): LSTM state in buffers."""
-
-    def __init__(self):
-        super().__init__()
-        self.memory = torch.nn.LSTM(41, 64, 1)
-        self.actor = torch.nn.Sequential(torch.nn.Linear(64, 32), torch.nn.ELU(), torch.nn.Linear(32, 10))
-        self.register_buffer("hidden_state", torch.zeros(1, 1, 64))
-        self.register_buffer("cell_state", torch.zeros(1, 1, 64))
-
-    def forward(self, x):
-        out, (h, c) = self.memory(x.unsqueeze(0), (self.hidden_state, self.cell_state))
-        self.hidden_state[:] = h
-        self.cell_state[:] = c
-        return self.actor(out.squeeze(0))
-
-    @torch.jit.export
-    def reset_memory(self):
-        self.hidden_state[:] = 0.0
-        self.cell_state[:] = 0.0
-
-
-RECURRENT_DEPLOY = """kps: [150, 150, 150, 200, 40, 150, 150, 150, 200, 40]
-kds: [2, 2, 2, 4, 2, 2, 2, 2, 4, 2]
-default_angles: [0, 0, -0.1, 0.3, -0.2, 0, 0, -0.1, 0.3, -0.2]
-ang_vel_scale: 0.25
-dof_pos_scale: 1.0
-dof_vel_scale: 0.05
-action_scale: 0.25
-cmd_scale: [2.0, 2.0, 0.25]
-num_actions: 10
-num_obs: 41
-simulation_dt: 0.002
-control_decimation: 10
-"""
-
-
 def recurrent_backends(tmp: Path) -> tuple[dict, np.ndarray]:
     """pimd-export --from unitree-rl-gym on a module of that form, then pimd's own runtime."""
     import contextlib
     import io
 
+    import sys
+
     from pimd.export.pipeline import export_foreign
     from pimd.runtime import load_policy
 
-    torch.manual_seed(0)
-    original = torch.jit.script(_UnitreeFormLSTM().eval())
-    torch.jit.save(original, str(tmp / "motion.pt"))
-    (tmp / "deploy.yaml").write_text(RECURRENT_DEPLOY)
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+    from foreign_policies import DEPLOY_MUJOCO, UnitreeFormLSTM, scripted  # the tests' synthetic form
+
+    original = torch.jit.load(str(scripted(UnitreeFormLSTM(), tmp / "motion.pt")))
+    (tmp / "deploy.yaml").write_text(DEPLOY_MUJOCO)
     with contextlib.redirect_stdout(io.StringIO()):  # the parity report
         export_foreign(tmp / "motion.pt", tmp / "recurrent", robot="h1", source="unitree-rl-gym",
                        deploy_config=tmp / "deploy.yaml", checks=1)
