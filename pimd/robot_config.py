@@ -168,10 +168,7 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class VariantConfig:
     model_file: str
-    effort: dict[str, float] = field(default_factory=dict)
-
-    def validate(self, where: str, path: str) -> None:
-        check_fields(self, where, path, positive=("effort",))
+    limits: dict[str, JointLimits] = field(default_factory=dict)  # the joints whose limits differ from `limits`
 
 
 @dataclass(frozen=True)
@@ -218,6 +215,8 @@ class RobotConfig:
                     raise ConfigError(f"{where}: field '{field_name}.{key}': missing")
 
         need("limits", self.limits, names)
+        for vname, v in self.variants.items():
+            need(f"variants.{vname}.limits", v.limits, ())
         need("default_pose", self.default_pose, names)
         need("stand.kp", self.stand.kp, names)
         need("stand.kd", self.stand.kd, names)
@@ -263,7 +262,7 @@ def load_robot_config(robot: str | Path, variant: str | None = None) -> RobotCon
         cfg = dataclasses.replace(cfg, variant=variant)
     if cfg.variant is not None:
         v = cfg.variants[cfg.variant]
-        limits = {j: dataclasses.replace(lim, effort=v.effort.get(j, lim.effort)) for j, lim in cfg.limits.items()}
+        limits = {j: v.limits.get(j, lim) for j, lim in cfg.limits.items()}
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, file=v.model_file), limits=limits)
     field_name = f"variants.{cfg.variant}.model_file" if cfg.variant is not None else "model.file"
     if not cfg.model_path.is_file():

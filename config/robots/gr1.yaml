@@ -1,16 +1,50 @@
 # Fourier GR-1 (T1 default, T2 selectable with variant / --variant). Figures: shared/facts/fourier-gr1.md.
-# hardware_joints is the SDK (URDF) order; joints are matched by name everywhere. Arm, waist, head and wrist
-# limits and efforts not in the facts are approximations.
+# hardware_joints is the SDK (URDF) order; joints are matched by name everywhere. limits are Fourier's URDF's
+# (fourier-robot-descriptions base_urdf/gr1t1.urdf; variants.T2.limits: gr1t2.urdf), equal to the models' joints
+# (tests/models/test_vendor_fidelity.py). default_pose is Fourier's (hip -0.2618, knee 0.5236) but for the ankles,
+# -0.28 instead of -0.2618: on the model built from the URDF the centre of mass sits over the ankle axis at
+# Fourier's pose (~1 cm further back than on our earlier box model), and the bundled stand policy, which holds the
+# pose with the policy's soft ankle gains, tips backwards; -0.275..-0.285 stand on T1 and T2.
 robot: gr1
 variant: T1
 variants:
   T1:
     model_file: gr1_t1.xml
-    effort: {}
   T2:
     model_file: gr1_t2.xml
-    effort: {l_hip_roll: 84.2, l_hip_yaw: 65.0, l_hip_pitch: 135.0, l_knee_pitch: 135.0, l_ankle_pitch: 41.7, l_ankle_roll: 41.7,
-      r_hip_roll: 84.2, r_hip_yaw: 65.0, r_hip_pitch: 135.0, r_knee_pitch: 135.0, r_ankle_pitch: 41.7, r_ankle_roll: 41.7}
+    limits:
+      l_hip_roll: {lower: -0.09, upper: 0.79, velocity: 7.64, effort: 84.18}
+      l_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 9.8, effort: 65.0}
+      l_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 18.54, effort: 135.0}
+      l_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 18.53, effort: 135.0}
+      l_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 10.26, effort: 41.67}
+      l_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 10.26, effort: 41.67}
+      r_hip_roll: {lower: -0.79, upper: 0.09, velocity: 7.64, effort: 84.18}
+      r_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 9.8, effort: 65.0}
+      r_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 18.54, effort: 135.0}
+      r_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 18.54, effort: 135.0}
+      r_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 10.26, effort: 41.67}
+      r_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 10.26, effort: 41.67}
+      waist_yaw: {lower: -1.05, upper: 1.05, velocity: 9.8, effort: 65.0}
+      waist_pitch: {lower: -0.52, upper: 1.22, velocity: 9.8, effort: 65.0}
+      waist_roll: {lower: -0.7, upper: 0.7, velocity: 9.8, effort: 65.0}
+      head_yaw: {lower: -2.71, upper: 2.71, velocity: 15.08, effort: 5.25}
+      head_roll: {lower: -0.35, upper: 0.35, velocity: 15.08, effort: 5.25}
+      head_pitch: {lower: -0.87, upper: 0.87, velocity: 15.08, effort: 5.25}
+      l_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 6.28, effort: 38.46}
+      l_shoulder_roll: {lower: -0.57, upper: 2.53, velocity: 6.28, effort: 38.46}
+      l_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 5.24, effort: 30.3}
+      l_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 5.24, effort: 30.3}
+      l_wrist_yaw: {lower: -2.97, upper: 2.97, velocity: 16.55, effort: 13.17}
+      l_wrist_pitch: {lower: -0.61, upper: 0.61, velocity: 15.08, effort: 5.25}
+      l_wrist_roll: {lower: -0.87, upper: 0.96, velocity: 15.08, effort: 5.25}
+      r_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 6.28, effort: 38.46}
+      r_shoulder_roll: {lower: -2.53, upper: 0.57, velocity: 6.28, effort: 38.46}
+      r_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 5.24, effort: 30.3}
+      r_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 5.24, effort: 30.3}
+      r_wrist_yaw: {lower: -2.97, upper: 2.97, velocity: 16.55, effort: 13.17}
+      r_wrist_pitch: {lower: -0.61, upper: 0.61, velocity: 15.08, effort: 5.25}
+      r_wrist_roll: {lower: -0.96, upper: 0.87, velocity: 15.08, effort: 5.25}
 model:
   file: gr1_t1.xml
   base_body: base
@@ -21,40 +55,40 @@ hardware_joints: [l_hip_roll, l_hip_yaw, l_hip_pitch, l_knee_pitch, l_ankle_pitc
   head_pitch, l_shoulder_pitch, l_shoulder_roll, l_shoulder_yaw, l_elbow_pitch, l_wrist_yaw, l_wrist_pitch, l_wrist_roll,
   r_shoulder_pitch, r_shoulder_roll, r_shoulder_yaw, r_elbow_pitch, r_wrist_yaw, r_wrist_pitch, r_wrist_roll]
 limits:
-  l_hip_roll: {lower: -0.09, upper: 0.79, velocity: 12.0, effort: 48.0}
-  l_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 12.0, effort: 66.0}
-  l_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 12.0, effort: 225.0}
-  l_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 12.0, effort: 225.0}
-  l_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 12.0, effort: 15.0}
-  l_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 12.0, effort: 30.0}
-  r_hip_roll: {lower: -0.79, upper: 0.09, velocity: 12.0, effort: 48.0}
-  r_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 12.0, effort: 66.0}
-  r_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 12.0, effort: 225.0}
-  r_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 12.0, effort: 225.0}
-  r_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 12.0, effort: 15.0}
-  r_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 12.0, effort: 30.0}
-  waist_yaw: {lower: -1.05, upper: 1.05, velocity: 8.0, effort: 66.0}
-  waist_pitch: {lower: -0.52, upper: 1.22, velocity: 8.0, effort: 66.0}
-  waist_roll: {lower: -0.7, upper: 0.7, velocity: 8.0, effort: 66.0}
-  head_yaw: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
-  head_roll: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
-  head_pitch: {lower: -0.7, upper: 0.7, velocity: 5.0, effort: 10.0}
-  l_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 8.0, effort: 38.0}
-  l_shoulder_roll: {lower: -0.57, upper: 3.27, velocity: 8.0, effort: 38.0}
-  l_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 8.0, effort: 30.0}
-  l_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 8.0, effort: 30.0}
-  l_wrist_yaw: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-  l_wrist_pitch: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-  l_wrist_roll: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-  r_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 8.0, effort: 38.0}
-  r_shoulder_roll: {lower: -3.27, upper: 0.57, velocity: 8.0, effort: 38.0}
-  r_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 8.0, effort: 30.0}
-  r_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 8.0, effort: 30.0}
-  r_wrist_yaw: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-  r_wrist_pitch: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-  r_wrist_roll: {lower: -0.96, upper: 0.96, velocity: 5.0, effort: 10.0}
-default_pose: {l_hip_roll: 0.0, l_hip_yaw: 0.0, l_hip_pitch: -0.2618, l_knee_pitch: 0.5236, l_ankle_pitch: -0.2618,
-  l_ankle_roll: 0.0, r_hip_roll: 0.0, r_hip_yaw: 0.0, r_hip_pitch: -0.2618, r_knee_pitch: 0.5236, r_ankle_pitch: -0.2618,
+  l_hip_roll: {lower: -0.09, upper: 0.79, velocity: 12.15, effort: 48.0}
+  l_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 16.76, effort: 66.0}
+  l_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 37.38, effort: 225.0}
+  l_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 37.38, effort: 225.0}
+  l_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 20.32, effort: 15.0}
+  l_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 20.32, effort: 30.0}
+  r_hip_roll: {lower: -0.79, upper: 0.09, velocity: 12.15, effort: 48.0}
+  r_hip_yaw: {lower: -0.7, upper: 0.7, velocity: 16.76, effort: 66.0}
+  r_hip_pitch: {lower: -1.75, upper: 0.7, velocity: 37.38, effort: 225.0}
+  r_knee_pitch: {lower: -0.09, upper: 1.92, velocity: 37.38, effort: 225.0}
+  r_ankle_pitch: {lower: -1.05, upper: 0.52, velocity: 20.32, effort: 15.0}
+  r_ankle_roll: {lower: -0.44, upper: 0.44, velocity: 20.32, effort: 30.0}
+  waist_yaw: {lower: -1.05, upper: 1.05, velocity: 16.76, effort: 66.0}
+  waist_pitch: {lower: -0.52, upper: 1.22, velocity: 16.76, effort: 66.0}
+  waist_roll: {lower: -0.7, upper: 0.7, velocity: 16.76, effort: 66.0}
+  head_yaw: {lower: -2.71, upper: 2.71, velocity: 27.96, effort: 3.95}
+  head_roll: {lower: -0.35, upper: 0.35, velocity: 27.96, effort: 3.95}
+  head_pitch: {lower: -0.87, upper: 0.87, velocity: 27.96, effort: 3.95}
+  l_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 9.11, effort: 38.0}
+  l_shoulder_roll: {lower: -0.57, upper: 3.27, velocity: 9.11, effort: 38.0}
+  l_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 7.33, effort: 30.0}
+  l_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 7.33, effort: 30.0}
+  l_wrist_yaw: {lower: -2.97, upper: 2.97, velocity: 24.4, effort: 10.2}
+  l_wrist_pitch: {lower: -0.61, upper: 0.61, velocity: 27.96, effort: 3.95}
+  l_wrist_roll: {lower: -0.87, upper: 0.96, velocity: 27.96, effort: 3.95}
+  r_shoulder_pitch: {lower: -2.79, upper: 1.92, velocity: 9.11, effort: 38.0}
+  r_shoulder_roll: {lower: -3.27, upper: 0.57, velocity: 9.11, effort: 38.0}
+  r_shoulder_yaw: {lower: -2.97, upper: 2.97, velocity: 7.33, effort: 30.0}
+  r_elbow_pitch: {lower: -2.27, upper: 2.27, velocity: 7.33, effort: 30.0}
+  r_wrist_yaw: {lower: -2.97, upper: 2.97, velocity: 24.4, effort: 10.2}
+  r_wrist_pitch: {lower: -0.61, upper: 0.61, velocity: 27.96, effort: 3.95}
+  r_wrist_roll: {lower: -0.96, upper: 0.87, velocity: 27.96, effort: 3.95}
+default_pose: {l_hip_roll: 0.0, l_hip_yaw: 0.0, l_hip_pitch: -0.2618, l_knee_pitch: 0.5236, l_ankle_pitch: -0.28,
+  l_ankle_roll: 0.0, r_hip_roll: 0.0, r_hip_yaw: 0.0, r_hip_pitch: -0.2618, r_knee_pitch: 0.5236, r_ankle_pitch: -0.28,
   r_ankle_roll: 0.0, waist_yaw: 0.0, waist_pitch: 0.0, waist_roll: 0.0, head_yaw: 0.0, head_roll: 0.0, head_pitch: 0.0,
   l_shoulder_pitch: 0.0, l_shoulder_roll: 0.2, l_shoulder_yaw: 0.0, l_elbow_pitch: -0.3, l_wrist_yaw: 0.0, l_wrist_pitch: 0.0,
   l_wrist_roll: 0.0, r_shoulder_pitch: 0.0, r_shoulder_roll: -0.2, r_shoulder_yaw: 0.0, r_elbow_pitch: -0.3, r_wrist_yaw: 0.0,

@@ -1,9 +1,11 @@
-# Unitree H1 (unitree_go low-level interface). Figures: shared/facts/unitree-h1.md.
+# Unitree H1 (unitree_go low-level interface). Figures: shared/facts/unitree-h1.md; limits (ranges, efforts,
+# velocities) are Unitree's URDF's (unitree_rl_gym resources/robots/h1/urdf/h1.urdf, transcribed in
+# pimd/drivers/models/h1_figures.py), equal to the model's joints (tests/models/test_vendor_fidelity.py).
 # Joints are matched by name everywhere; hardware_joints is the LowCmd/LowState motor index order.
-# default_pose puts the centre of mass ~7 cm ahead of the ankles (mid-foot): with GRUtopia's -0.4/0.8/-0.4
-# it sits 1 cm behind them, near the heel, and a position-held stand tips backwards. stand.kp/kd are the
-# gains that hold the emulated H1 standing without a policy (about 3-4x unitree_rl_gym's walking gains on
-# hip pitch, knee and ankle): check them on the hoisted robot before lowering it.
+# default_pose puts the centre of mass ~6 cm ahead of the ankles (mid-foot) on the model built from Unitree's
+# figures: with GRUtopia's -0.4/0.8/-0.4 it sits 1 cm behind them, near the heel, and a position-held stand tips
+# backwards. stand.kp/kd are the gains that hold the emulated H1 standing without a policy (about 3-4x unitree_rl_gym's walking gains on hip pitch, knee
+# and ankle), checked on that model: check them on the hoisted robot before lowering it.
 robot: h1
 model:
   file: h1.xml

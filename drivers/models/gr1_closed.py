@@ -34,7 +34,6 @@ CRANK_RANGE_MARGIN = 0.05  # rad beyond the motor angles of the ankle's joint-li
 # maximum). Measured standing: rods within 2e-7 m; with MuJoCo's default softness 0.8 mm, 1e-2 rad.
 ROD_SOLREF = (0.004, 1.0)
 ROD_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
-ANKLE_DROP = 0.34  # m, shank joint to ankle centre (gr1._leg)
 
 
 def _num(v: float) -> str:
@@ -70,7 +69,7 @@ def motor_range(geometry: AnkleGeometry) -> tuple[float, float]:
 
 def _comments(v: Variant, geometry: AnkleGeometry, effort: float) -> tuple[str, ...]:
     return (
-        f"Approximate Fourier GR-1 {v.name[-2:].upper()} with the closed-chain ankle: per ankle two cranks on the shank",
+        f"Fourier GR-1 {v.name[-2:].upper()} with the closed-chain ankle: per ankle two cranks on the shank",
         "(*_ankle_upper_motor, *_ankle_lower_motor: actuated) and two rods (tendons held at their length by",
         "equality constraints) to the foot; ankle pitch and roll are passive. Geometry: pimd.drivers.gr1.ankle",
         f"{geometry.variant}. Ankle motors {_num(effort)} N*m: the least with which the serial ankle's pitch",
@@ -89,6 +88,7 @@ def _add_ankle(root: ET.Element, p: str, side: str, geometry: AnkleGeometry, cra
                tendons: ET.Element, equality: ET.Element) -> None:
     pts = geometry.points(side)  # type: ignore[arg-type]
     shank = _find(root, "body", f"{p}_shank_pitch")
+    centre = np.array([float(x) for x in _find(root, "body", f"{p}_foot_pitch").get("pos", "").split()])  # in the shank
     foot = _find(root, "body", f"{p}_foot")
     tip = geometry.crank_tip_at_zero()
     # a 2 cm square bar along the crank, about its middle
@@ -96,7 +96,7 @@ def _add_ankle(root: ET.Element, p: str, side: str, geometry: AnkleGeometry, cra
     axial, across = CRANK_MASS * thick**2 / 6.0, CRANK_MASS * (bar**2 + thick**2) / 12.0
     for rod in RODS:
         name = f"{p}_ankle_{rod}"
-        pivot = pts[f"pivot_{rod}"] + (0.0, 0.0, -ANKLE_DROP)
+        pivot = pts[f"pivot_{rod}"] + centre
         crank = ET.SubElement(shank, "body", {"name": f"{name}_crank", "pos": _vec(pivot)})
         ET.SubElement(crank, "inertial", {"pos": _vec(tip / 2), "mass": _num(CRANK_MASS),
                                           "diaginertia": _vec((axial, across, across))})
@@ -112,7 +112,7 @@ def _add_ankle(root: ET.Element, p: str, side: str, geometry: AnkleGeometry, cra
         # The tendon equality holds length - length0 at polycoef[0]; length0 is the zero-pose gap,
         # computed here from the figures exactly as written (the table is rounded: ~1e-6 m off L).
         written = lambda v: np.array([float(_num(float(x))) for x in v])  # noqa: E731
-        gap = float(np.linalg.norm(written(pivot) + written(tip) - (written((0, 0, -ANKLE_DROP)) + written(pts[f"rod_end_{rod}"]))))
+        gap = float(np.linalg.norm(written(pivot) + written(tip) - (written(centre) + written(pts[f"rod_end_{rod}"]))))
         length = getattr(geometry, f"rod_length_{rod}")
         ET.SubElement(equality, "tendon", {"name": f"{name}_rod", "tendon1": f"{name}_rod",
                                            "polycoef": _vec((length - gap, 0, 0, 0, 0)),
@@ -122,7 +122,7 @@ def _add_ankle(root: ET.Element, p: str, side: str, geometry: AnkleGeometry, cra
 def to_closed_mjcf(v: Variant) -> str:
     geometry = AnkleGeometry.for_variant(v.name[-2:].upper())
     effort = motor_effort(geometry, v.ankle_pitch, v.ankle_roll)
-    serial = build(dataclasses.replace(v, shank_mass=v.shank_mass - 2 * CRANK_MASS))
+    serial = build(v, shank_mass_removed=2 * CRANK_MASS)
     robot = dataclasses.replace(serial, name=f"{v.name}_closed", comments=_comments(v, geometry, effort))
     parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
     root = ET.fromstring(to_mjcf(robot), parser=parser)

@@ -1,8 +1,9 @@
 """A tiny typed description of an articulated robot and its MJCF serialisation.
 
-The robot generators (h1.py, gr1.py) describe links with plain figures (masses, joint
-placements, limits, efforts); this module turns that tree into a deterministic MJCF
-text so the checked-in models can be compared with the generator's output.
+The robot generators (h1.py, gr1.py) describe links with the vendors' figures (masses, centres
+of mass, inertia tensors, joint frames, limits, efforts; urdf_tree.py reads them from the
+transcribed tables); this module turns that tree into a deterministic MJCF text so the
+checked-in models can be compared with the generator's output.
 """
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ from pathlib import Path
 Vec3 = tuple[float, float, float]
 
 ARMATURE = 0.02  # kg*m^2 reflected rotor inertia stand-in: keeps light links stable at dt 2 ms
-DAMPING = 0.3  # N*m*s/rad passive joint damping, for numerical stability only
 FRICTION = 1.0  # sliding friction of every robot geom (soles included)
+Inertia = tuple[float, float, float, float, float, float]  # ixx, iyy, izz, ixy, ixz, iyz about the COM
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,7 @@ class Joint:
     range: tuple[float, float]
     effort: float  # N*m: actuator ctrlrange/forcerange is +- this
     armature: float = ARMATURE
+    velocity: float = 0.0  # rad/s, the vendor's limit: not in the MJCF (the config carries it), checked against it
 
 
 @dataclass(frozen=True)
@@ -44,13 +46,13 @@ class Site:
 
 @dataclass(frozen=True)
 class Link:
-    """One body. Its inertia is that of a solid box of half-size `extent` about `com`."""
+    """One body: `inertia` is the full tensor about `com`, in the body frame."""
 
     name: str
     pos: Vec3
     mass: float
     com: Vec3
-    extent: Vec3
+    inertia: Inertia
     joint: Joint | None = None  # None only for the root, which gets a free joint
     roll: float = 0.0  # rad, fixed rotation of the body frame about its parent's x axis
     geoms: tuple[Geom, ...] = ()
@@ -63,7 +65,10 @@ class Robot:
     name: str
     root: Link
     spawn_z: float  # root height in the file; callers place the robot with spawn_qpos
+    damping: float  # N*m*s/rad, every joint's passive damping
+    frictionloss: float = 0.0  # N*m, every joint's dry friction
     comments: tuple[str, ...] = field(default=())
+    actuator_order: tuple[str, ...] = ()  # joint names; empty: the tree's order
 
     def links(self) -> list[Link]:
         out: list[Link] = []
@@ -78,6 +83,11 @@ class Robot:
 
     def joints(self) -> list[Joint]:
         return [link.joint for link in self.links() if link.joint is not None]
+
+    def actuated(self) -> list[Joint]:
+        """The joints in actuator order."""
+        joints = {j.name: j for j in self.joints()}
+        return [joints[n] for n in self.actuator_order] if self.actuator_order else list(joints.values())
 
 
 def mirror_range(r: tuple[float, float]) -> tuple[float, float]:
@@ -94,12 +104,6 @@ def _vec(vs) -> str:
     return " ".join(_num(v) for v in vs)
 
 
-def _box_inertia(mass: float, h: Vec3) -> Vec3:
-    x, y, z = (2 * v for v in h)
-    k = mass / 12.0
-    return (k * (y * y + z * z), k * (x * x + z * z), k * (x * x + y * y))
-
-
 def _link_element(parent: ET.Element, link: Link, is_root: bool, root_z: float) -> None:
     attrs = {"name": link.name, "pos": _vec((link.pos[0], link.pos[1], root_z) if is_root else link.pos)}
     if link.roll:
@@ -107,7 +111,7 @@ def _link_element(parent: ET.Element, link: Link, is_root: bool, root_z: float) 
     body = ET.SubElement(parent, "body", attrs)
     ET.SubElement(
         body, "inertial",
-        {"pos": _vec(link.com), "mass": _num(link.mass), "diaginertia": _vec(_box_inertia(link.mass, link.extent))},
+        {"pos": _vec(link.com), "mass": _num(link.mass), "fullinertia": _vec(link.inertia)},
     )
     if is_root:
         ET.SubElement(body, "freejoint", {"name": "root"})
@@ -146,7 +150,10 @@ def to_mjcf(robot: Robot, timestep: float = 0.002) -> str:
         {"timestep": _num(timestep), "integrator": "implicitfast", "cone": "elliptic", "impratio": "10"},
     )
     default = ET.SubElement(root, "default")
-    ET.SubElement(default, "joint", {"damping": _num(DAMPING)})
+    # Hard joint stops (time constant 2 steps, MuJoCo's least): with its default 0.02 s a joint resting on
+    # its stop (a drooping head) sinks ~0.05 rad past it, past the daemon's joint-limit trip.
+    ET.SubElement(default, "joint", {"damping": _num(robot.damping), "frictionloss": _num(robot.frictionloss),
+                                     "solreflimit": _vec((2 * timestep, 1.0))})
     # Robot geoms collide with the world (terrain keeps MuJoCo's default conaffinity 1)
     # but not with each other: no self-collision, as in most locomotion training setups.
     ET.SubElement(
@@ -158,7 +165,7 @@ def to_mjcf(robot: Robot, timestep: float = 0.002) -> str:
     world = ET.SubElement(root, "worldbody")
     _link_element(world, robot.root, True, robot.spawn_z)
     act = ET.SubElement(root, "actuator")
-    for j in robot.joints():
+    for j in robot.actuated():
         lim = _vec((-j.effort, j.effort))
         ET.SubElement(act, "motor", {"name": j.name, "joint": j.name, "ctrlrange": lim, "forcerange": lim})
     ET.indent(root, space="  ")

@@ -27,11 +27,21 @@ def test_bundled_configs_load():
     assert not {"head_yaw", "l_wrist_roll"} & set(gr1.policy.joints)
 
 
-def test_gr1_variants_select_model_and_efforts():
+def test_gr1_variants_select_model_and_limits():
     t1, t2 = load_robot_config("gr1", "T1"), load_robot_config("gr1", "T2")
     assert t1.model_path.name == "gr1_t1.xml" and t2.model_path.name == "gr1_t2.xml"
     assert t1.limits["l_hip_pitch"].effort == 225.0 and t2.limits["l_hip_pitch"].effort == 135.0
-    assert t2.limits["r_ankle_roll"].effort == 41.7
+    assert t2.limits["r_ankle_roll"].effort == 41.67
+    assert t1.limits["l_shoulder_roll"].upper == 3.27 and t2.limits["l_shoulder_roll"].upper == 2.53
+    assert t1.limits["l_knee_pitch"].velocity == 37.38 and t2.limits["l_knee_pitch"].velocity == 18.53
+
+
+def test_variant_limits_name_hardware_joints(tmp_path):
+    text = (configs_dir() / "robots" / "gr1.yaml").read_text().replace("      l_hip_roll: {lower: -0.09", "      l_hiproll: {lower: -0.09", 1)
+    path = tmp_path / "gr1.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"field 'variants.T2.limits.l_hiproll': not a hardware joint"):
+        load_robot_config(path)
 
 
 def test_unknown_robot_and_variant():

@@ -224,7 +224,8 @@ def test_reported_ankles_match_mujocos_passive_closed_chain_joints(gr1):
                 emu.apply(applied)
         assert released is not None and released < 260 and emu.tilt() < 0.1  # let go, and standing
         seen = np.array(seen)
-        assert np.ptp(seen[:75], axis=0).min() > 0.2 and np.ptp(seen[260:], axis=0).min() > 1e-3
+        # standing, the arm swing rocks each ankle joint by 0.7 mrad or more (on the URDF-figured model)
+        assert np.ptp(seen[:75], axis=0).min() > 0.2 and np.ptp(seen[260:], axis=0).min() > 5e-4
     finally:
         d.stop()
         face.close()

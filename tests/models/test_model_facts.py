@@ -47,51 +47,55 @@ def test_h1_links_and_feet_match_the_facts() -> None:
     m = load("h1")
     for s, side in ((1, "left"), (-1, "right")):
         assert np.allclose(body_pos(m, f"{side}_hip_yaw_link"), (0, s * 0.0875, -0.1742))
-        assert np.allclose(body_pos(m, f"{side}_hip_roll_link"), (0.0395, 0, 0))
-        assert np.allclose(body_pos(m, f"{side}_hip_pitch_link"), (0, s * 0.1154, 0))
+        assert np.allclose(body_pos(m, f"{side}_hip_roll_link"), (0.039468, 0, 0))
+        assert np.allclose(body_pos(m, f"{side}_hip_pitch_link"), (0, s * 0.11536, 0))
         assert np.allclose(body_pos(m, f"{side}_knee_link"), (0, 0, -0.4))
         assert np.allclose(body_pos(m, f"{side}_ankle_link"), (0, 0, -0.4))
-        assert np.allclose(body_pos(m, f"{side}_shoulder_pitch_link"), (0.0055, s * 0.155, 0.43))
+        assert np.allclose(body_pos(m, f"{side}_shoulder_pitch_link"), (0.0055, s * 0.15535, 0.42999))
         assert np.allclose(body_pos(m, f"{side}_shoulder_roll_link"), (-0.0055, s * 0.0565, -0.0165))
-        assert np.allclose(body_pos(m, f"{side}_shoulder_yaw_link"), (0, 0, -0.134))
+        assert np.allclose(body_pos(m, f"{side}_shoulder_yaw_link"), (0, 0, -0.1343))
         assert np.allclose(body_pos(m, f"{side}_elbow_link"), (0.0185, 0, -0.198))
-        # shoulder pitch axes rolled +-0.436 rad about x; the roll link undoes it
+        # shoulder pitch axes rolled +-0.43633 rad about x; the roll link undoes it
         tilt = m.body(f"{side}_shoulder_pitch_link").quat
-        assert np.allclose(tilt, (math.cos(0.218), s * math.sin(0.218), 0, 0))
+        assert np.allclose(tilt, (math.cos(0.43633 / 2), s * math.sin(0.43633 / 2), 0, 0), atol=1e-6)
         heel, toe, width, bottom = sole_box(m, f"{side}_sole")
-        assert (heel, toe, width, bottom) == pytest.approx((-0.05, 0.15, 0.06, -0.07))
+        assert (heel, toe, width, bottom) == pytest.approx((-0.10, 0.20, 0.08, -0.07))  # the ankle mesh's envelope
+        assert m.body(f"{side}_ankle_link").mass[0] == pytest.approx(0.552448)
     assert np.allclose(body_pos(m, "torso_link"), 0)  # waist yaw at the pelvis origin
     # straight legs: about 1.05 m (facts); 0.1742 + 0.4 + 0.4 + 0.07 by the figures
     assert base_height_at(m, "pelvis", ("left_sole", "right_sole"), {}) == pytest.approx(1.0442, abs=1e-4)
-    masses = {"left_hip_roll_link": 2.23, "left_shoulder_roll_link": 0.79, "left_shoulder_yaw_link": 0.84,
-              "left_elbow_link": 0.67}
-    for body, mass in masses.items():
-        assert m.body(body).mass[0] == pytest.approx(mass), body
-    assert 0.45 <= m.body("left_ankle_link").mass[0] <= 0.55
+
+
+# facts: knee lateral offset (T2: and the ankle's), hip roll joint x, ankle centres apart at zero pose
+GR1_FACTS = {"gr1_t1": (-0.0213, 0.0, -0.0025, 0.212), "gr1_t2": (-0.019512, -0.00125, -0.031635, 0.2128)}
 
 
 @pytest.mark.parametrize("name", ["gr1_t1", "gr1_t2"])
 def test_gr1_links_and_feet_match_the_facts(name: str) -> None:
     m = load(name)
+    knee, ankle, hip_x, apart = GR1_FACTS[name]
     for s, p in ((1, "l"), (-1, "r")):
-        assert np.allclose(body_pos(m, f"{p}_thigh_roll"), (-0.0025, s * 0.105, -0.0276))
-        pitch = body_pos(m, f"{p}_thigh_yaw") + body_pos(m, f"{p}_thigh_pitch")  # hip pitch from hip roll
-        assert np.allclose(pitch, (0, s * 0.0223, -0.1405))
-        assert np.allclose(body_pos(m, f"{p}_shank_pitch"), (0, 0, -0.36))
-        assert np.allclose(body_pos(m, f"{p}_foot_pitch"), (0, 0, -0.34))
+        assert np.allclose(body_pos(m, f"{p}_thigh_roll"), (hip_x, s * 0.105, -0.0276))
+        assert body_pos(m, f"{p}_shank_pitch")[1] == pytest.approx(s * knee, abs=3e-4)  # T2's right is 0.25 mm off
+        assert body_pos(m, f"{p}_shank_pitch")[2] == pytest.approx(-0.36)
+        assert np.allclose(body_pos(m, f"{p}_foot_pitch"), (0, s * ankle, -0.34))
         heel, toe, width, bottom = sole_box(m, f"{p}_sole")
         assert toe - heel == pytest.approx(0.24) and width == pytest.approx(0.08)
         assert (heel + toe) / 2 == pytest.approx(0.05) and bottom == pytest.approx(-0.055)
-        assert m.body(f"{p}_thigh_yaw").mass[0] == pytest.approx(3.2)
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    assert d.xpos[m.body("l_foot").id][1] - d.xpos[m.body("r_foot").id][1] == pytest.approx(apart, abs=5e-4)
     default = {f"{p}_{j}": v for p in "lr" for j, v in (("hip_pitch", -0.2618), ("knee_pitch", 0.5236),
-                                                       ("ankle_pitch", -0.2618))}
+                                                       ("ankle_pitch", -0.28))}
     assert 0.85 <= base_height_at(m, "base", ("l_sole", "r_sole"), default) <= 0.95
 
 
 @pytest.mark.parametrize("name,left,right", [("h1", "left_", "right_"), ("gr1_t1", "l_", "r_"), ("gr1_t2", "l_", "r_")])
 def test_left_right_mirror(name: str, left: str, right: str) -> None:
-    """Any left pose and its mirror (roll and yaw negated) put the twin bodies at mirrored poses."""
+    """Any left pose and its mirror (roll and yaw negated) put the twin bodies at mirrored poses (to
+    0.5 mm on T2: Fourier's T2 URDF has the right knee 0.25 mm further out than the left)."""
     m = load(name)
+    atol = 5e-4 if name == "gr1_t2" else 1e-12
     d = mujoco.MjData(m)
     rng = np.random.default_rng(7)
     lefts = [j for j in range(m.njnt) if m.joint(j).name.startswith(left)]
@@ -109,7 +113,7 @@ def test_left_right_mirror(name: str, left: str, right: str) -> None:
             bn = m.body(b).name
             if bn.startswith(left):
                 t = m.body(right + bn[len(left):]).id
-                assert np.allclose(MIRROR @ (d.xpos[b] - d.xpos[1]), d.xpos[t] - d.xpos[1], atol=1e-12), bn
+                assert np.allclose(MIRROR @ (d.xpos[b] - d.xpos[1]), d.xpos[t] - d.xpos[1], atol=atol), bn
                 assert np.allclose(MIRROR @ d.xmat[b].reshape(3, 3) @ MIRROR, d.xmat[t].reshape(3, 3), atol=1e-12), bn
 
 
@@ -125,12 +129,11 @@ ANKLE_FACTS = {
 def test_closed_ankle_geometry_matches_the_facts(name: str) -> None:
     m = load(name)
     pivots, ends, crank, rods, offset = ANKLE_FACTS[name]
-    drop = -body_pos(m, "l_foot_pitch")[2]  # shank joint to ankle centre
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
     for s, p in ((1, "l"), (-1, "r")):
         for i, rod in enumerate(("upper", "lower")):
-            pivot = np.array(pivots[i], float) / 1000 * (1, s, 1) - (0, 0, drop)
+            pivot = np.array(pivots[i], float) / 1000 * (1, s, 1) + body_pos(m, f"{p}_foot_pitch")  # from the ankle centre
             assert np.allclose(body_pos(m, f"{p}_ankle_{rod}_crank"), pivot, atol=1e-9), (p, rod)
             assert np.allclose(m.jnt_axis[m.joint(f"{p}_ankle_{rod}_motor").id], (0, 1, 0))
             tip = crank / 1000 * np.array([-math.cos(math.radians(offset)), 0, math.sin(math.radians(offset))])

@@ -20,7 +20,7 @@ H1_POSE = {f"{s}_{j}": v for s in ("left", "right")
            for j, v in (("hip_pitch_joint", -0.4), ("knee_joint", 0.8), ("ankle_joint", -0.4))}
 GR1_POSE = {
     **{f"{s}_{j}": v for s in "lr"
-       for j, v in (("hip_pitch", -0.2618), ("knee_pitch", 0.5236), ("ankle_pitch", -0.2618), ("elbow_pitch", -0.3))},
+       for j, v in (("hip_pitch", -0.2618), ("knee_pitch", 0.5236), ("ankle_pitch", -0.28), ("elbow_pitch", -0.3))},
     "l_shoulder_roll": 0.2, "r_shoulder_roll": -0.2,
 }
 # Hold gains (kp N*m/rad, kd N*m*s/rad), matched to joint names by the first key they contain.
