@@ -26,6 +26,8 @@ def parser() -> OneLineParser:
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--transport", help="h1: zenoh (default); gr1: fsa-udp (default) or can")
     p.add_argument("--terrain", default="flat")
+    p.add_argument("--world-model", metavar="FILE",
+                   help="this MJCF is the emulated robot (joints, actuators, base matched by name by the config's)")
     p.add_argument("--lidar", choices=("auto", "off"), default="auto",
                    help="serve the simulated Mid-360 (auto: when the robot config has a LiDAR mount; "
                         "the terrain then stands in a hall, whose walls the odometry needs)")
@@ -67,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         face = getattr(importlib.import_module(module), factory)(robot, args)
         # a face whose robot model differs from the config's (GR-1: closed-chain ankles) builds it
         make_emulator = getattr(face, "make_emulator", None)
-        emulator = make_emulator(terrain) if make_emulator is not None else Emulator(robot, terrain)
+        if make_emulator is not None and args.world_model is not None:
+            raise PimdError(f"--world-model {args.world_model}: the {transport} face emulates its own model "
+                            f"(the closed-chain ankles its motors drive)")
+        emulator = make_emulator(terrain) if make_emulator is not None else Emulator(robot, terrain,
+                                                                                      model_path=args.world_model)
         endpoints = face.open()
         lidar = None
         try:  # the faces run threads of their own: anything failing from here closes them, or the process hangs

@@ -116,6 +116,8 @@ class Emulator:
         # rated speed: past it a motor has no drive left in the direction of motion (back-EMF), only braking
         self.speed = np.array([robot.limits[j].velocity if j in robot.limits else np.inf for j in names])
         self.base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
+        if self.base_id < 0:
+            raise ConfigError(f"{path}: model has no body '{robot.model.base_body}' (config {robot.source})")
         self.pose = {**robot.default_pose, **(default_q or {})}
         unposed = [j for j in names if j not in self.pose]
         if unposed:

@@ -20,6 +20,9 @@ def parser() -> OneLineParser:
     p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or a robot config .yaml")
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--emulate", action="store_true", help="run against the in-process MuJoCo robot")
+    p.add_argument("--world-model", metavar="FILE",
+                   help="with --emulate: this MJCF is the emulated robot (joints, actuators, base matched by name); "
+                        "the daemon keeps the robot config's model for its kinematics")
     p.add_argument("--endpoints", metavar="FILE", help="connection settings written by pimd-emulate --write-endpoints")
     p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
     p.add_argument("--sequence", help="scripted requests, e.g. stand@0.5,walk@6,damp@20 (seconds from start)")
@@ -123,6 +126,8 @@ def run(args) -> int:
     velocity = check_velocity(args, services_cfg.operator.limits)
     if args.emulate and args.endpoints:
         raise PimdError("--emulate and --endpoints exclude each other")
+    if args.world_model is not None and not args.emulate:
+        raise PimdError(f"--world-model {args.world_model} is an emulation option (needs --emulate)")
     if args.heights == "ground-truth" and not args.emulate:
         raise PimdError("--heights ground-truth is an emulation option (needs --emulate)")
     if args.terrain is not None and not args.emulate:  # the real robot's terrain is the real one
@@ -149,7 +154,7 @@ def run(args) -> int:
 
             result = run_emulated(robot, terrain, policy, duration, velocity=velocity,
                                   realtime=args.realtime, status=status, sequence=sequence, services=services,
-                                  heights=heights)
+                                  heights=heights, world_model=args.world_model)
         else:
             from pimd.hardware_run import run_hardware
 

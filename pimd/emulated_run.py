@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -71,10 +72,13 @@ class GroundTruthLog:
 
 def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *, realtime: bool = False,
                         emulator_cfg: EmulatorConfig | None = None, heights: str = "perception",
-                        velocity_limits: VelocityLimits | None = None) -> tuple[ControlLoop, Emulator]:
+                        velocity_limits: VelocityLimits | None = None,
+                        world_model: str | Path | None = None) -> tuple[ControlLoop, Emulator]:
     """`heights` for a perceptive policy: "perception" (the default: simulated Mid-360,
     KISS-ICP, elevation map, in lockstep; exact heights when the robot config has no LiDAR)
-    or "ground-truth" (exact terrain heights, an emulation option)."""
+    or "ground-truth" (exact terrain heights, an emulation option). `world_model`: another MJCF
+    as the emulated robot (joints, actuators and base body matched by name); the daemon keeps
+    the robot config's model for its own kinematics."""
     if heights not in ("perception", "ground-truth"):
         raise PimdError(f"heights: unknown source '{heights}' (perception or ground-truth)")
     grid = policy.contract.heights
@@ -83,7 +87,8 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
         raise PimdError("--realtime with in-process perception would run KISS-ICP inside the tick's wait: "
                         "use --heights ground-truth")
     # LiDAR odometry needs walls to see motion along a floor plane and a few boxes
-    emu = Emulator(robot, hall(terrain) if perceive else terrain, _paced_like_training(policy, emulator_cfg))
+    emu = Emulator(robot, hall(terrain) if perceive else terrain, _paced_like_training(policy, emulator_cfg),
+                   model_path=world_model)
     driver = EmulatedDriver(emu)
     period = policy.contract.dt
     source = None
@@ -120,12 +125,12 @@ def _paced_like_training(policy: Policy, cfg: EmulatorConfig | None) -> Emulator
 def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_s: float, *,
                  velocity: tuple[float, float, float] = (0.0, 0.0, 0.0), realtime: bool = False,
                  status=None, emulator_cfg: EmulatorConfig | None = None, sequence=None, services=None,
-                 heights: str = "perception") -> dict:
+                 heights: str = "perception", world_model: str | Path | None = None) -> dict:
     """`sequence` (a pimd.sequence.Sequence) replaces the default operator script; `services`
     (pimd.daemon_services.DaemonServices) runs after each tick."""
     limits = services.cfg.operator.limits if services is not None else None  # the bus's, as on the robot
     loop, emu = build_emulated_loop(robot, terrain, policy, realtime=realtime, emulator_cfg=emulator_cfg,
-                                    heights=heights, velocity_limits=limits)
+                                    heights=heights, velocity_limits=limits, world_model=world_model)
     loop.set_velocity(*velocity)
     operator = Operator(emu, walk=sequence is None)
     truth = GroundTruthLog(emu, robot.safety.base_height_min, robot.safety.max_tilt_rad)
