@@ -1,6 +1,13 @@
 """Base height above the lowest foot from joint angles and the IMU orientation (forward
-kinematics on the robot's own model): what the daemon knows of its height without odometry."""
+kinematics on the robot's own model): what the daemon knows of its height without odometry.
+
+A foot is whatever collision geoms its body has (boxes, capsules, spheres, cylinders, meshes:
+a vendor's foot needs no box sole), each reduced to support points with a radius: the lowest
+point of the geom is the lowest of those points' spheres, exactly for all but the cylinder
+(its rims as RIM_POINTS points each: within 0.5 % of its radius)."""
 from __future__ import annotations
+
+import math
 
 import mujoco
 import numpy as np
@@ -8,7 +15,59 @@ import numpy as np
 from pimd.drivers.mujoco_world import load_spec, qpos_addresses
 from pimd.errors import ConfigError
 from pimd.robot_config import RobotConfig
-from pimd.tick_kernels import load_qpos, lowest_box_corner
+from pimd.tick_kernels import load_qpos, lowest_point
+
+_G = mujoco.mjtGeom
+RIM_POINTS = 64
+
+
+def support_points(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, float]:
+    """Points (k, 3) in geom g's frame and a radius: the geom is the hull of those points' balls."""
+    t, s = int(model.geom_type[g]), model.geom_size[g]
+    if t == _G.mjGEOM_BOX:
+        return np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * s, 0.0
+    if t == _G.mjGEOM_CAPSULE:
+        return np.array([[0.0, 0.0, -s[1]], [0.0, 0.0, s[1]]]), float(s[0])
+    if t == _G.mjGEOM_SPHERE:
+        return np.zeros((1, 3)), float(s[0])
+    if t == _G.mjGEOM_CYLINDER:
+        a = np.linspace(0.0, 2 * math.pi, RIM_POINTS, endpoint=False)
+        rim = np.stack([s[0] * np.cos(a), s[0] * np.sin(a), np.zeros_like(a)], axis=1)
+        return np.concatenate([rim - (0, 0, s[1]), rim + (0, 0, s[1])]), 0.0
+    if t == _G.mjGEOM_MESH:
+        i = model.geom_dataid[g]
+        return model.mesh_vert[model.mesh_vertadr[i]:model.mesh_vertadr[i] + model.mesh_vertnum[i]].astype(float), 0.0
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
+    raise ConfigError(f"foot geom '{name}': type {_G(t).name[7:].lower()} is not a foot shape "
+                      "(box, capsule, sphere, cylinder or mesh)")
+
+
+def foot_geoms(model: mujoco.MjModel, foot_bodies, where: str) -> list[int]:
+    """The collision geoms (contype or conaffinity set) on the foot bodies."""
+    feet = set()
+    for b in foot_bodies:
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b)
+        if bid < 0:
+            raise ConfigError(f"{where} has no foot body '{b}'")
+        feet.add(bid)
+    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in feet
+             and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    if not geoms:
+        raise ConfigError(f"{where}: no collision geoms on the foot bodies {tuple(foot_bodies)}")
+    return geoms
+
+
+def foot_envelope(model: mujoco.MjModel, body: str, where: str) -> tuple[float, float, float, float, float]:
+    """(x min, x max, y min, y max, z min) of a foot body's collision geoms, in the body's frame."""
+    pts = []
+    for g in foot_geoms(model, (body,), where):
+        p, r = support_points(model, g)
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        at = model.geom_pos[g] + p @ rot.reshape(3, 3).T
+        pts += [at - r, at + r]
+    lo, hi = np.min(np.concatenate(pts), axis=0), np.max(np.concatenate(pts), axis=0)
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]), float(lo[2])
 
 
 class BaseHeight:
@@ -26,14 +85,10 @@ class BaseHeight:
                                   if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE) if name in hardware]
         self.hw_idx = np.array([hardware.index(j) for j in legs], dtype=np.intp)  # legs[k] is hardware[hw_idx[k]]
         self.qadr = qpos_addresses(m, legs, f"{robot.model_path}: model")
-        feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies]
-        # Box soles only: their 8 corners bound the foot from below.
-        self.geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in feet
-                               and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX], dtype=np.intp)
-        if len(self.geoms) == 0:
-            raise ConfigError(f"{robot.model_path}: no box sole geoms on the foot bodies {robot.model.foot_bodies}")
-        self.half = m.geom_size[self.geoms].copy()  # (g, 3) box half sizes
-        self._half = self.half.reshape(-1)
+        support = [(g, *support_points(m, g)) for g in foot_geoms(m, robot.model.foot_bodies, f"{robot.model_path}: model")]
+        self.point_geom = np.concatenate([np.full(len(p), g, dtype=np.intp) for g, p, _ in support])
+        self.points = np.concatenate([p for _, p, _ in support]).reshape(-1)  # (3 k,) in each point's geom frame
+        self.radius = np.concatenate([np.full(len(p), r) for _, p, r in support])
         self._bind_views()
 
     # views on MjData's buffers, fixed for the MjData's lifetime: a copy binds its own
@@ -54,7 +109,7 @@ class BaseHeight:
         qpos = self._qpos
         load_qpos(qpos, quat_wxyz, q, self.hw_idx, self.qadr)
         mujoco.mj_kinematics(self.model, self.data)
-        return float(qpos[2]) - lowest_box_corner(self._xmat, self._xpos, self.geoms, self._half)
+        return float(qpos[2]) - lowest_point(self._xmat, self._xpos, self.point_geom, self.points, self.radius)
 
 
 def _off_the_leg_chains(model: mujoco.MjModel, foot_bodies, where: str) -> list[str]:

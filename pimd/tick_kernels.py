@@ -192,15 +192,16 @@ def load_qpos(qpos, quat_wxyz, q, idx, qadr):
         qpos[qadr[i]] = q[idx[i]]
 
 
-@_compile(_T.float64(_R8, _R8, _RI, _R8))
-def lowest_box_corner(geom_xmat, geom_xpos, geoms, half):
-    """Lowest world z of the boxes' corners: centre z - sum_i |R[2, i]| * half_i per box."""
+@_compile(_T.float64(_R8, _R8, _RI, _R8, _R8))
+def lowest_point(geom_xmat, geom_xpos, point_geom, points, radius):
+    """Lowest world z of spheres of `radius` about `points` (3 per point, in the frame of geom
+    `point_geom`): centre z + R[2, :] . p - r per point (pimd.kinematics.support_points)."""
     low = np.inf
-    for k in range(geoms.shape[0]):
-        g = geoms[k]
+    for k in range(point_geom.shape[0]):
+        g = point_geom[k]
         r = 9 * g + 6
-        z = geom_xpos[3 * g + 2] - (abs(geom_xmat[r]) * half[3 * k] + abs(geom_xmat[r + 1]) * half[3 * k + 1]
-                                    + abs(geom_xmat[r + 2]) * half[3 * k + 2])
+        z = geom_xpos[3 * g + 2] + (geom_xmat[r] * points[3 * k] + geom_xmat[r + 1] * points[3 * k + 1]
+                                    + geom_xmat[r + 2] * points[3 * k + 2]) - radius[k]
         if z < low:
             low = z
     return low

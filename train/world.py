@@ -15,6 +15,7 @@ import numpy as np
 from pimd.contract import PolicyContract
 from pimd.drivers.mujoco_world import TERRAIN_FRICTION, TERRAIN_GROUP, TERRAIN_PREFIX, add_terrain, load_spec
 from pimd.errors import ConfigError
+from pimd.kinematics import foot_envelope
 from pimd.robot_config import RobotConfig
 from pimd.terrain import make_terrain
 from pimd.train.tiles import TerrainWorld
@@ -68,26 +69,21 @@ class TrainWorld:
         return slice(t, t + nq), slice(t + nq, t + nq + nv)
 
 
-def _sole_geom(spec: mujoco.MjSpec, body_name: str) -> mujoco.MjsGeom:
-    body = spec.body(body_name)
-    if body is None:
-        raise ConfigError(f"model has no foot body '{body_name}'")
-    boxes = [g for g in body.geoms if g.type == mujoco.mjtGeom.mjGEOM_BOX]
-    if not boxes:
-        raise ConfigError(f"foot body '{body_name}' has no box sole geom")
-    return max(boxes, key=lambda g: g.size[0] * g.size[1])
-
-
 def _add_foot_sensors(spec: mujoco.MjSpec, feet: tuple[str, ...]) -> None:
+    """Five points on each sole (front, middle, hind, left, right) at the bottom of the foot's collision
+    geoms' envelope: any foot shape (a box, a vendor's capsules or mesh)."""
+    try:
+        model = spec.compile()
+    except ValueError as e:
+        raise ConfigError(f"cannot compile the robot model: {e}") from None
     for f in feet:
-        sole = _sole_geom(spec, f)
-        hx, hy, hz = sole.size[:3]
-        px, py, pz = sole.pos
+        x0, x1, y0, y1, bottom = foot_envelope(model, f, "model")
+        px, py, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2
         offsets = {"front": (hx, 0), "middle": (0, 0), "hind": (-hx, 0), "left": (0, hy), "right": (0, -hy)}
         body = spec.body(f)
         for name in FOOT_POINTS:
             dx, dy = offsets[name]
-            body.add_site(name=f"{f}_{name}", pos=[px + dx, py + dy, pz - hz])
+            body.add_site(name=f"{f}_{name}", pos=[px + dx, py + dy, bottom])
     for f in feet:
         for name in FOOT_POINTS:
             spec.add_sensor(name=f"{f}_{name}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,

@@ -254,7 +254,7 @@ def test_base_height_on_the_leg_chains_is_the_full_models(robot_name):
     assert bh.model.nbody < full.nbody
     adr = [full.jnt_qposadr[mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in robot.joint_names]
     feet = {mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies}
-    soles = [g for g in range(full.ngeom) if full.geom_bodyid[g] in feet and full.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+    soles = [g for g in range(full.ngeom) if full.geom_bodyid[g] in feet and full.geom_contype[g]]  # H1: box, capsule
     rng = np.random.default_rng(7)
     for _ in range(20):
         q = rng.uniform(-0.4, 0.4, len(robot.joint_names))
@@ -262,7 +262,10 @@ def test_base_height_on_the_leg_chains_is_the_full_models(robot_name):
         quat /= np.linalg.norm(quat)
         data.qpos[3:7], data.qpos[adr] = quat, q
         mujoco.mj_kinematics(full, data)
-        low = min(data.geom_xpos[g, 2] - np.abs(data.geom_xmat[g].reshape(3, 3)[2]) @ full.geom_size[g] for g in soles)
+        low = min(data.geom_xpos[g, 2] - (np.abs(data.geom_xmat[g].reshape(3, 3)[2]) @ full.geom_size[g]
+                                          if full.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX else  # a capsule
+                                          abs(data.geom_xmat[g, 8]) * full.geom_size[g, 1] + full.geom_size[g, 0])
+                  for g in soles)
         assert bh(q, quat) == pytest.approx(data.qpos[2] - low, abs=1e-12)
 
 

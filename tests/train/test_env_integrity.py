@@ -84,6 +84,24 @@ def test_a_physics_step_that_misses_the_contracts_period_is_refused():
         TrainEnv(w, EnvConfig(num_envs=2, nthread=0))
 
 
+def _mirror_symmetric(robot, tmp_path):
+    """The robot with its vendor's small left/right asymmetries (H1's torso COM 2.8 mm off the
+    mid-plane, GR-1's left and right thigh inertials, its head 1 mm off it) taken out: each right
+    body carries its left twin's inertial mirrored, each mid-plane body its own on the plane (frame
+    and COM), with ixy, iyz 0."""
+    left, right = ("left_", "right_") if robot.robot == "h1" else ("l_", "r_")
+    spec = mujoco.MjSpec.from_file(str(robot.model_path))
+    for b in spec.bodies[1:]:
+        if b.name.startswith(right):
+            src = spec.body(left + b.name[len(right):])
+            b.mass, b.ipos, b.fullinertia = src.mass, src.ipos * [1, -1, 1], src.fullinertia * [1, 1, 1, -1, 1, -1]
+        elif not b.name.startswith(left):
+            b.pos, b.ipos, b.fullinertia = b.pos * [1, 0, 1], b.ipos * [1, 0, 1], b.fullinertia * [1, 1, 1, 0, 1, 0]
+    path = tmp_path / f"{robot.robot}_symmetric.xml"
+    path.write_text(spec.to_xml())
+    return dataclasses.replace(robot, model=dataclasses.replace(robot.model, file=str(path)))
+
+
 def _mirrored_pair(w, terrain, rng):
     """A random state on a stairs tile and its mirror image about the tile's x-z plane."""
     cx, cy = terrain.tile_centre(np.array([1]), np.array([terrain.kinds.index("stairs_up")]))
@@ -105,11 +123,11 @@ def _mirrored_pair(w, terrain, rng):
 
 
 @pytest.mark.parametrize("robot", ["h1", "gr1"])
-def test_a_mirrored_robot_sees_the_mirrored_observations(robot):
+def test_a_mirrored_robot_sees_the_mirrored_observations(robot, tmp_path):
     """G_o^n, G_o^p and the critic's mirror against physics: the mirrored state's observations, and after
     one step with mirrored actions its next observations, estimator targets and rewards."""
     terrain = build_terrain_world("curriculum", levels=2)
-    w = build_train_world(load_robot_config(robot), terrain)
+    w = build_train_world(_mirror_symmetric(load_robot_config(robot), tmp_path), terrain)
     off = RandomizationConfig(delay_substeps=(0, 0), motor_strength=(1, 1), added_mass=(0, 0), friction=(1, 1))
     cfg = EnvConfig(num_envs=2, nthread=0, terrain="curriculum", terrain_levels=2, randomization=off,
                     obs_noise=ObsNoiseConfig(0, 0, 0, 0), height_noise=HeightNoiseConfig(0, 0, 0, 0, 0, 0))

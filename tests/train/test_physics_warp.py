@@ -147,8 +147,9 @@ def test_the_environment_on_every_terrain_kind_agrees_with_the_cpu_rollout():
         cpu, gpu = (e.step(a) for e in envs)
         diff = np.abs(cpu.obs.history - gpu.obs.history).max(1)
         # MuJoCo Warp's box collisions place foot-on-step-edge contacts a little differently: the stairs-down
-        # and gap envs (kinds 4 and 6, feet at tile edges) drift apart by ~2e-2 in 5 steps, the rest by < 1e-3
-        assert diff.max() < 0.05 and np.delete(diff, [4, 6]).max() < 1e-3
+        # and gap envs (kinds 4 and 6, feet at tile edges) drift apart by up to ~7e-2 in 5 steps (GR-1 from
+        # Fourier's URDF; ~2e-2 on the earlier box model), the rest by < 1e-3
+        assert diff.max() < 0.1 and np.delete(diff, [4, 6]).max() < 1e-3
         assert np.mean(np.abs(cpu.obs.heights - gpu.obs.heights) < 1e-3) > 0.99  # edges can flip a cell
         assert np.abs(cpu.reward - gpu.reward).max() < 0.01 and np.array_equal(cpu.done, gpu.done)
     for e in envs:
