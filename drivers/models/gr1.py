@@ -14,7 +14,7 @@ from types import MappingProxyType
 
 from pimd.drivers.models import gr1_figures as fig
 from pimd.drivers.models.mjcf import Geom, Robot, Site, write
-from pimd.drivers.models.urdf_tree import Extras, JointFigures, LinkFigures, build_tree
+from pimd.drivers.models.urdf_tree import Extras, JointFigures, build_tree
 
 LIGHT_ARMATURE = 0.01  # arms, wrists, head
 LEG_ARMATURE = 0.02  # legs and waist
@@ -33,7 +33,7 @@ JOINT_ORDER = (
 @dataclass(frozen=True)
 class Variant:
     name: str
-    links: MappingProxyType  # URDF link -> LinkFigures
+    links: MappingProxyType  # URDF link -> urdf_tree.LinkFigures
     joints: tuple[JointFigures, ...]
 
     def joint(self, ours: str) -> JointFigures:

@@ -25,7 +25,7 @@ class Extras:
     sites: tuple[Site, ...] = ()
 
 
-def tensor(i: Inertia) -> np.ndarray:
+def _tensor(i: Inertia) -> np.ndarray:
     ixx, iyy, izz, ixy, ixz, iyz = i
     return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
 
@@ -38,7 +38,7 @@ def merge(a: LinkFigures, b: LinkFigures, offset: Vec3) -> LinkFigures:
     c = (ma * ca + mb * cb) / m
 
     def shifted(i: Inertia, mass: float, d: np.ndarray) -> np.ndarray:
-        return tensor(i) + mass * (float(d @ d) * np.eye(3) - np.outer(d, d))
+        return _tensor(i) + mass * (float(d @ d) * np.eye(3) - np.outer(d, d))
 
     t = shifted(ia, ma, ca - c) + shifted(ib, mb, cb - c)
     return m, tuple(float(x) for x in c), (t[0, 0], t[1, 1], t[2, 2], t[0, 1], t[0, 2], t[1, 2])

@@ -18,9 +18,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pimd.drivers.models import gr1, gr1_closed, h1, h1_figures
+from pimd.drivers.models import gr1, h1, h1_figures
 from pimd.drivers.mujoco_world import bundled_model
-from pimd.drivers.models.urdf_tree import tensor
 from pimd.robot_config import load_robot_config
 
 GR1_URDF = {"gr1_t1": "gr1t1.urdf", "gr1_t2": "gr1t2.urdf"}
@@ -254,4 +253,4 @@ def test_config_limits_equal_the_model(robot: str, variant: str | None, name: st
         for p in "lr":
             cranks = sum(m.body(f"{p}_ankle_{rod}_crank").mass[0] for rod in ("upper", "lower"))
             assert m.body(f"{p}_shank_pitch").mass[0] + cranks == pytest.approx(serial.body(f"{p}_shank_pitch").mass[0])
-        assert gr1_closed.CRANK_MASS > 0
+            assert cranks > 0
