@@ -126,7 +126,7 @@ class Emulator:
         self.default_q = np.array([self.pose[j] for j in names])
         self.n = len(names)
         self.cmd = JointCommand.zero_torque(self.n)
-        self._last_target: np.ndarray | None = None  # the command's q at the last period (the hoist's check)
+        self._held_target: np.ndarray | None = None  # where the commanded pose came to rest (the hoist's check)
         # a command the motors cannot take (NaN, past COMMAND_VALUE_MAX, misshapen) is damping, as the
         # robots' drivers send; checked once per command when the physics takes it, off the loop's tick
         self._rows = CommandRows(self.n)
@@ -228,12 +228,16 @@ class Emulator:
 
     def _held_pose_error(self) -> float:
         """How far the joints are from the pose the motors hold: inf unless every motor is stiff
-        and the target has not moved since the last period (the stand-up ramp is over)."""
-        q, last = self.cmd.q, self._last_target
-        self._last_target = q
-        if last is None or not (self.cmd.kp > 0).all() or not np.array_equal(q, last):
+        and the target has stayed within the hoist's tolerance of where it was when it stopped
+        travelling (the stand-up ramp is over; small moves about a pose still count as holding)."""
+        cmd, tol = self.cmd, self.cfg.hoist_pose_tol
+        if not (cmd.kp > 0).all():
+            self._held_target = None
             return np.inf
-        return float(np.max(np.abs(self.data.qpos[self.qadr] - q)))
+        if self._held_target is None or np.max(np.abs(cmd.q - self._held_target)) > tol:
+            self._held_target = cmd.q.copy()
+            return np.inf
+        return float(np.max(np.abs(self.data.qpos[self.qadr] - cmd.q)))
 
     def _hoist_wrench(self) -> np.ndarray:
         d = self.data
