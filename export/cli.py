@@ -3,6 +3,7 @@
   pimd-export CHECKPOINT [-o OUT] [--robot h1|gr1] [--contract FILE.yaml] [--check N] [--recorded FILE.npz]
   pimd-export --from unitree-rl-gym motion.pt --deploy-config h1.yaml --robot h1 [-o OUT] [--gait-period S]
   pimd-export --from torchscript policy.pt --describe DESCRIPTION.yaml --robot NAME [-o OUT]
+  pimd-export --from mjlab policy.onnx --robot NAME [-o OUT]   (writes OUT.onnx only)
   pimd-export --inspect CHECKPOINT_OR_ARTIFACT
   pimd-export --stand --robot h1|gr1 [-o OUT]
 Exit 0 on success, 2 on bad input or a failed parity check (one line on stderr)."""
@@ -18,7 +19,7 @@ from pimd.errors import PimdError
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 MAX_CHECKS = 10_000
-FOREIGN = ("unitree-rl-gym", "torchscript")
+FOREIGN = ("unitree-rl-gym", "torchscript", "mjlab")
 
 
 def _parser() -> OneLineParser:
@@ -33,8 +34,9 @@ def _parser() -> OneLineParser:
     p.add_argument("--check", type=int, default=8, metavar="N", help="random observation batches for parity (default 8)")
     p.add_argument("--recorded", help=".npz with obs_history [N, H*one_step] (and heights) to compare on as well")
     p.add_argument("--seed", type=int, default=0, help="seed of the random parity batches")
-    p.add_argument("--from", dest="source", choices=FOREIGN, help="import another trainer's TorchScript policy: "
-                   "unitree-rl-gym (with --deploy-config) or torchscript (with --describe)")
+    p.add_argument("--from", dest="source", choices=FOREIGN, help="import another trainer's policy: "
+                   "unitree-rl-gym (with --deploy-config), torchscript (with --describe), or mjlab's ONNX (its "
+                   "metadata says the rest)")
     p.add_argument("--deploy-config", help="unitree_rl_gym deploy yaml (deploy_real or deploy_mujoco form)")
     p.add_argument("--describe", help="policy description YAML for a TorchScript module (docs/policies.md)")
     p.add_argument("--gait-period", type=float, metavar="S", help="gait clock period, seconds (unitree-rl-gym: 0.8)")
@@ -76,6 +78,12 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError("--stand needs --robot h1|gr1")
         r = export_stand(args.robot, out_stem(args.out, Path(f"{args.robot}_stand")), checks=args.check, seed=args.seed)
         print(f"wrote {r.onnx_path} {r.pt_path} {r.report_path}")
+    elif args.source == "mjlab":
+        from pimd.export.mjlab import export_mjlab
+
+        m = export_mjlab(args.checkpoint, out_stem(args.out, default_out(Path(args.checkpoint))), robot=args.robot,
+                         checks=args.check, seed=args.seed, recorded=args.recorded)
+        print(f"wrote {m.onnx_path} {m.report_path} (ONNX only: pimd makes no TorchScript module from an ONNX graph)")
     elif args.source is not None:
         from pimd.export.pipeline import export_foreign
 
@@ -103,6 +111,12 @@ def _check_import_flags(args: argparse.Namespace) -> None:
         raise PimdError(f"--from {args.source}: means nothing with {'--inspect' if args.inspect else '--stand'}")
     if args.robot is None:
         raise PimdError(f"--from {args.source} needs --robot (the robot the policy drives)")
+    if args.source == "mjlab":
+        for flag, value in (*needs.values(), ("--contract", args.contract), ("--gait-period", args.gait_period)):
+            if value is not None:
+                raise PimdError(f"{flag} {value}: means nothing with --from mjlab (the ONNX file's metadata says how "
+                                "the policy was trained)")
+        return
     if args.contract is not None:
         raise PimdError(f"--contract {args.contract}: means nothing with --from (the {needs[args.source][0]} file "
                         "says how the policy was trained)")

@@ -178,17 +178,23 @@ def _load_script(pt_path: Path) -> tuple[torch.jit.ScriptModule, str]:
     return scripted, text.decode() if isinstance(text, bytes) else text
 
 
-def _contract_report(contract: PolicyContract, session, ts_text: str, tolerance: float) -> dict[str, Any]:
+def _contract_report(contract: PolicyContract, session, ts_text: str | None, tolerance: float) -> dict[str, Any]:
+    """`ts_text` None: there is no TorchScript artifact."""
     meta = session.get_modelmeta().custom_metadata_map
     want = contract.to_json()
-    return {"tolerance": tolerance, "contract_in_onnx": meta.get(ONNX_CONTRACT_KEY) == want,
-            "contract_in_torchscript": ts_text == want, "sources": {}}
+    report = {"tolerance": tolerance, "contract_in_onnx": meta.get(ONNX_CONTRACT_KEY) == want}
+    if ts_text is not None:
+        report["contract_in_torchscript"] = ts_text == want
+    return {**report, "sources": {}}
+
+
+def _contracts_read_back(report: dict[str, Any]) -> bool:
+    return all(v for k, v in report.items() if k.startswith("contract_in_"))
 
 
 def _finish_report(report: dict[str, Any], worst: dict[str, float], tolerance: float) -> dict[str, Any]:
     report["max_abs_diff"] = worst
-    report["passed"] = (max(worst.values()) <= tolerance and report["contract_in_onnx"]
-                        and report["contract_in_torchscript"])
+    report["passed"] = max(worst.values()) <= tolerance and _contracts_read_back(report)
     return report
 
 
@@ -229,12 +235,36 @@ def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, 
 def format_report(report: dict[str, Any], title: str) -> str:
     lines = [f"parity {title}:"]
     for name, s in report["sources"].items():
-        d = s["max_abs_diff"]
-        lines.append(f"  {name:<9} {s['batches']:>3} batches {s['samples']:>5} samples   max |diff| vs eager: "
-                     f"torchscript {d['torchscript']:.3g}, onnx {d['onnx']:.3g}")
-    if not (report["contract_in_onnx"] and report["contract_in_torchscript"]):
+        lines.append(f"  {name:<9} {s['batches']:>3} batches {s['samples']:>5} samples   max |diff| vs "
+                     f"{report.get('reference', 'eager')}: {_diffs(s['max_abs_diff'])}")
+    if not _contracts_read_back(report):
         lines.append("  the contract read back from an artifact differs from the one written")
-    w = report["max_abs_diff"]
-    lines.append(f"  worst: torchscript {w['torchscript']:.3g}, onnx {w['onnx']:.3g} "
+    lines.append(f"  worst: {_diffs(report['max_abs_diff'])} "
                  f"(tolerance {report['tolerance']:g}): {'PASS' if report['passed'] else 'FAIL'}")
     return "\n".join(lines)
+
+
+def _diffs(d: dict[str, float]) -> str:
+    return ", ".join(f"{backend} {v:.3g}" for backend, v in d.items())
+
+
+def run_onnx_parity(original: Path, original_io: tuple[str, str], contract: PolicyContract, onnx_path: Path,
+                    sources: dict[str, list[Batch]], tolerance: float = TOLERANCE) -> dict[str, Any]:
+    """An artifact that is another trainer's ONNX graph under pimd's names (mjlab's): the original
+    file's session, fed under its own input name, against the artifact's, batch by batch."""
+    import onnxruntime as ort
+
+    reference = ort.InferenceSession(str(original), _one_thread(ort), providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
+    report = {**_contract_report(contract, session, None, tolerance), "reference": original.name}
+    name_in, name_out = original_io
+    worst = {"onnx": 0.0}
+    for name, batches in sources.items():
+        diff = 0.0
+        for feed in batches:
+            want = reference.run([name_out], {name_in: feed["obs_history"]})[0]
+            diff = max(diff, _max_diff(want, session.run(list(contract.output_names[:1]), feed)[0]))
+        report["sources"][name] = {"batches": len(batches), "samples": int(sum(len(f["obs_history"]) for f in batches)),
+                                   "max_abs_diff": {"onnx": diff}}
+        worst["onnx"] = max(worst["onnx"], diff)
+    return _finish_report(report, worst, tolerance)
