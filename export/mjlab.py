@@ -1,10 +1,10 @@
 """mjlab's ONNX policies: `pimd-export --from mjlab policy.onnx --robot NAME`.
 
 mjlab's exporter writes the actor (its observation normaliser inside) with metadata that says how
-it was trained (../shared/facts/mjlab-onnx.md; docs/policies.md). That metadata becomes a policy
-description, and so pimd's contract against the robot config, by joint name. The artifact is
-mjlab's graph itself, its input and output renamed to the contract's, carrying both metadata:
-only OUT.onnx (pimd makes no TorchScript module from an ONNX graph)."""
+it was trained (docs/mjlab.md). That metadata becomes a policy description, and so pimd's contract
+against the robot config, by joint name. The artifact is mjlab's graph itself, its input and output
+renamed to the contract's, carrying both metadata: only OUT.onnx (pimd makes no TorchScript module
+from an ONNX graph)."""
 from __future__ import annotations
 
 import json
@@ -154,7 +154,7 @@ def mjlab_description(meta: dict[str, str], where: str) -> PolicyDescription:
     desc = PolicyDescription(
         joints=tuple(joints), default_pose=tuple(m.per_joint("default_joint_pos", n)),
         kp=tuple(m.per_joint("joint_stiffness", n)), kd=tuple(m.per_joint("joint_damping", n)),
-        observation=ObservationSpec(terms=tuple(terms), clip=_obs_clip(m, names, terms, n), history=1),
+        observation=ObservationSpec(terms=tuple(terms), clip=_obs_clip(m, names, terms), history=1),
         action=ActionSpec(scale=tuple(action_scale)), dt=POLICY_DT)
     desc.validate(where, "")
     return desc
@@ -177,7 +177,7 @@ def _check_history(m: _Meta, names: list[str]) -> None:
                             "first: export the policy without history")
 
 
-def _obs_clip(m: _Meta, names: list[str], terms: list[TermSpec], n: int) -> float:
+def _obs_clip(m: _Meta, names: list[str], terms: list[TermSpec]) -> float:
     """mjlab clips each term to its [min, max], then scales; pimd scales every value, then clips it
     to one +-obs_clip. Equal where every term's clip is symmetric and clip x |scale| is the same
     bound for every value (or no term is clipped): refused otherwise."""
