@@ -5,6 +5,11 @@ Every course starts at the origin with the robot facing +x; the first obstacle i
 boxes stand on the floor plane (z = 0), so a gap's bottom is the floor. Courses that
 begin raised (stairs_down, gap) put the robot on a slab: `Terrain.height(0, 0)` is the
 ground under the spawn point.
+
+Each course has a goal line x = `Terrain.goal_x` (pimd-eval: a trial succeeds when the base
+crosses it): GOAL_BEYOND past the last edge the robot has to get over (the last riser up onto
+the landing, the last step down, the platform's far edge, the gap's far side, the top of the
+slope); on flat ground FLAT_GOAL ahead of the spawn point.
 """
 from __future__ import annotations
 
@@ -23,6 +28,8 @@ BACK = 1.5  # m of raised ground behind the spawn point on courses that begin ra
 # started closer to a riser its first heights rest on the flat start-up prior (bench/perception.py --start-x:
 # 0.5 cm RMSE on those ticks from 2 m, 2.7 cm from 1.2 m)
 START = 2.0
+FLAT_GOAL = 8.0  # m ahead of the spawn point: the flat course's goal line
+GOAL_BEYOND = 0.5  # m past a course's last edge: the base over the ground beyond it, both feet off the edge
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,7 @@ class Box:
 class Terrain:
     name: str
     boxes: tuple[Box, ...]
+    goal_x: float | None = None  # the course's goal line (make_terrain sets it; None: a terrain without one)
     # Non-vertical edges of every box's x-z cross-section: x0, z0, x1, z1, |y| half-width, y centre.
     _edges: np.ndarray = field(init=False, repr=False, compare=False)
     # The same as (1, E) rows for the query (x0, z0, x1 - x0, z1 - z0, half-width, y centre): this
@@ -195,6 +203,27 @@ _BUILDERS: dict[str, Callable[..., list[Box]]] = {
 TERRAIN_NAMES: tuple[str, ...] = tuple(_BUILDERS)
 
 
+def _x_range(box: Box) -> tuple[float, float]:
+    x = box.xz_corners()[:, 0]
+    return float(x.min()), float(x.max())
+
+
+def _onto_last(boxes: list[Box]) -> float:
+    """The course ends on its last box (a landing, the far slab, a slope's top): past its near edge."""
+    return _x_range(boxes[-1])[0] + GOAL_BEYOND
+
+
+def _off_last(boxes: list[Box]) -> float:
+    """The course ends with stepping off its last box (the last step down, the platform): past its far edge."""
+    return _x_range(boxes[-1])[1] + GOAL_BEYOND
+
+
+_GOALS: dict[str, Callable[[list[Box]], float]] = {
+    "flat": lambda boxes: FLAT_GOAL, "stairs_up": _onto_last, "stairs_down": _off_last, "platform": _off_last,
+    "gap": _onto_last, "slope": _onto_last, "mixed": _onto_last,
+}
+
+
 def make_terrain(name: str, **params: float) -> Terrain:
     builder = _BUILDERS.get(name)
     if builder is None:
@@ -207,4 +236,5 @@ def make_terrain(name: str, **params: float) -> Terrain:
             )
     if "steps" in params and (not isinstance(params["steps"], int) or params["steps"] < 2):
         raise ConfigError(f"terrain '{name}': parameter 'steps' must be an integer >= 2, got {params['steps']!r}")
-    return Terrain(name, tuple(builder(**params)))
+    boxes = builder(**params)
+    return Terrain(name, tuple(boxes), _GOALS[name](boxes))

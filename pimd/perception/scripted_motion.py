@@ -160,7 +160,7 @@ def hall(terrain: Terrain, half_width: float = 2.6, x0: float = -5.0, x1: float 
     walls = (Box((xc, half_width, height / 2), (hx, t, height / 2)), Box((xc, -half_width, height / 2), (hx, t, height / 2)),
              Box((x1 + t, 0.0, height / 2), (t, half_width + t, height / 2)),
              Box((x0 - t, 0.0, height / 2), (t, half_width + t, height / 2)))
-    return Terrain(f"{terrain.name}_hall", terrain.boxes + walls)
+    return Terrain(f"{terrain.name}_hall", terrain.boxes + walls, terrain.goal_x)
 
 
 # how far below / above the averaged ground the ground under the soles may be: within the
