@@ -37,6 +37,9 @@ class EmulatorConfig:
     hoist_lower_speed: float = 0.15  # m/s
     hoist_pose_tol: float = 0.05  # rad
     seed: int = 0
+    spawn_xy: tuple[float, float] = (0.0, 0.0)  # m: where the robot hangs, in the terrain's frame
+    spawn_yaw: float = 0.0  # rad, about +z from facing +x
+    friction: float | None = None  # sliding friction of every geom, robot and terrain; None: the models' own
 
 
 class Hoist:
@@ -94,6 +97,8 @@ class Emulator:
         self.cfg = cfg = cfg or EmulatorConfig()
         path = Path(model_path) if model_path is not None else robot.model_path
         self.model = build_world(path, terrain, cfg.physics_dt)
+        if cfg.friction is not None:  # MuJoCo takes the larger of two geoms' frictions: set both sides
+            self.model.geom_friction[:, 0] = cfg.friction
         self.data = mujoco.MjData(self.model)
         self.rng = np.random.default_rng(cfg.seed)
         m = self.model
@@ -164,7 +169,8 @@ class Emulator:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         # hoisted 2 cm above the ground in the default pose
-        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.pose, clearance=0.02)
+        d.qpos[:] = spawn_qpos(m, self.terrain, self.robot.model.base_body, self.pose, xy=self.cfg.spawn_xy,
+                               yaw=self.cfg.spawn_yaw, clearance=0.02)
         mujoco.mj_forward(m, d)
         weight = float(m.body_subtreemass[self.base_id]) * GRAVITY
         self.hoist = Hoist(self.cfg, d.qpos[0:3].copy(), weight)
