@@ -17,8 +17,7 @@ def default_policy(robot: str):
 
 def parser() -> OneLineParser:
     p = OneLineParser(prog="pimd", description="PIM locomotion daemon for Unitree H1 and Fourier GR-1.")
-    p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or a robot config .yaml")
-    p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
+    add_robot_flags(p)
     p.add_argument("--emulate", action="store_true", help="run against the in-process MuJoCo robot")
     p.add_argument("--endpoints", metavar="FILE", help="connection settings written by pimd-emulate --write-endpoints")
     p.add_argument("--transport", help="hardware transport from the robot config (gr1: fsa-udp or can)")
@@ -27,6 +26,22 @@ def parser() -> OneLineParser:
                                      "slope, mixed)")
     p.add_argument("--duration", type=float,
                    help="seconds to run (robot time); default 20 with --emulate, until stopped otherwise")
+    add_policy_flags(p)
+    p.add_argument("--realtime", action="store_true", help="pace the emulator at wall-clock time (default: lockstep)")
+    p.add_argument("--services", metavar="FILE", help="operator bus and recording settings (YAML)")
+    p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR from the start")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    p.add_argument("-v", "--verbose", action="store_true", help="log mode changes and safety events")
+    return p
+
+
+def add_robot_flags(p: OneLineParser) -> None:
+    p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or a robot config .yaml")
+    p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
+
+
+def add_policy_flags(p: OneLineParser) -> None:
+    """The policy, its terrain heights and the velocity command: pimd's and pimd-eval's."""
     p.add_argument("--policy", help="exported policy (.onnx or .pt); default: the bundled stand-only policy")
     p.add_argument("--heights", choices=("perception", "ground-truth"),
                    help="terrain heights for a perceptive policy: the LiDAR pipeline (default when the robot has a "
@@ -35,12 +50,13 @@ def parser() -> OneLineParser:
     p.add_argument("--vx", type=float, default=0.0, help="forward velocity command, m/s")
     p.add_argument("--vy", type=float, default=0.0, help="lateral velocity command, m/s")
     p.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
-    p.add_argument("--realtime", action="store_true", help="pace the emulator at wall-clock time (default: lockstep)")
-    p.add_argument("--services", metavar="FILE", help="operator bus and recording settings (YAML)")
-    p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR from the start")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
-    p.add_argument("-v", "--verbose", action="store_true", help="log mode changes and safety events")
-    return p
+
+
+def heights_source(requested: str | None, robot) -> str:
+    """--heights, or its default: the LiDAR pipeline when the robot config has a LiDAR mount."""
+    if requested == "perception" and robot.lidar is None:
+        raise PimdError(f"{robot.source}: --heights perception needs a 'lidar' mount in the robot config")
+    return requested or ("perception" if robot.lidar is not None else "ground-truth")
 
 
 class StatusLine:
@@ -130,9 +146,7 @@ def run(args) -> int:
     if args.transport is not None and args.emulate:
         raise PimdError(f"--transport {args.transport} is for a robot (or pimd-emulate's wire face); --emulate runs "
                         "the robot in this process")
-    if args.heights == "perception" and robot.lidar is None:
-        raise PimdError(f"{robot.source}: --heights perception needs a 'lidar' mount in the robot config")
-    heights = args.heights or ("perception" if robot.lidar is not None else "ground-truth")
+    heights = heights_source(args.heights, robot)
     sequence = Sequence.parse(args.sequence) if args.sequence else None
     duration = args.duration if args.duration is not None else (20.0 if args.emulate else None)
     if sequence is not None and duration is not None and sequence.steps and sequence.steps[-1][0] >= duration:

@@ -83,7 +83,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
         raise PimdError("--realtime with in-process perception would run KISS-ICP inside the tick's wait: "
                         "use --heights ground-truth")
     # LiDAR odometry needs walls to see motion along a floor plane and a few boxes
-    emu = Emulator(robot, hall(terrain) if perceive else terrain, _paced_like_training(policy, emulator_cfg))
+    emu = Emulator(robot, hall(terrain) if perceive else terrain, paced_like_training(policy, emulator_cfg))
     driver = EmulatedDriver(emu)
     period = policy.contract.dt
     source = None
@@ -104,7 +104,7 @@ def build_emulated_loop(robot: RobotConfig, terrain: Terrain, policy: Policy, *,
     return loop, emu
 
 
-def _paced_like_training(policy: Policy, cfg: EmulatorConfig | None) -> EmulatorConfig:
+def paced_like_training(policy: Policy, cfg: EmulatorConfig | None) -> EmulatorConfig:
     """A tick is the policy's dt of robot time, as on the robot; by default in the contract's
     decimation physics steps of dt / decimation, the split training used."""
     c = policy.contract
