@@ -15,6 +15,7 @@ def test_an_empty_flag_value_is_refused_not_the_default(flag, capsys):
 
 def test_empty_values_for_the_other_commands(capsys):
     from pimd.drivers.emulate_cli import main as emulate
+    from pimd.eval_cli import main as evaluate
     from pimd.export.cli import main as export
     from pimd.train.cli import main as train
 
@@ -22,7 +23,9 @@ def test_empty_values_for_the_other_commands(capsys):
                             (emulate, ["--robot", "h1", "--summary", ""], "pimd-emulate: argument --summary"),
                             (export, ["", "--robot", "h1"], "pimd-export: argument checkpoint"),
                             (export, ["--stand", "--robot", "h1", "-o", ""], "pimd-export: argument -o/--out"),
-                            (train, ["--robot", "h1", "--out", ""], "pimd-train: argument --out")):
+                            (train, ["--robot", "h1", "--out", ""], "pimd-train: argument --out"),
+                            (evaluate, ["--robot", "h1", "--policy", ""], "pimd-eval: argument --policy"),
+                            (evaluate, ["--robot", "h1", "--terrain", ""], "pimd-eval: argument --terrain")):
         with pytest.raises(SystemExit) as e:
             cli(argv)
         err = capsys.readouterr().err.strip()
