@@ -87,11 +87,10 @@ def _log_level(verbose: bool) -> int:
     return logging.WARNING if verbose else logging.CRITICAL  # trips are each trial's verdict, printed once
 
 
-def _finite(name: str, value: float, low: float, high: float, low_open: bool = False) -> float:
+def _in_range(name: str, value: float, low: float, high: float, low_open: bool = False) -> None:
     if not (low < value if low_open else low <= value) or not value <= high:  # NaN fails too
         raise PimdError(f"--{name} {value:g}: needs a number {'above' if low_open else 'from'} {low:g} "
                         f"{'up to' if low_open else 'to'} {high:g}")
-    return value
 
 
 def check_args(args) -> tuple[list[Terrain], int, float | None]:
@@ -102,16 +101,16 @@ def check_args(args) -> tuple[list[Terrain], int, float | None]:
         raise PimdError(f"--trials {args.trials}: needs an integer from 1 to {MAX_TRIALS}")
     if not 0 <= args.seed < 2**63:
         raise PimdError(f"--seed {args.seed}: needs an integer from 0 to 2**63 - 1")
-    _finite("push", args.push, 0.0, 1e5)
+    _in_range("push", args.push, 0.0, 1e5)
     if args.time is not None:
-        _finite("time", args.time, 0.0, MAX_WALK_S, low_open=True)
+        _in_range("time", args.time, 0.0, MAX_WALK_S, low_open=True)
     names = args.terrain or ["flat"]
     twice = next((n for i, n in enumerate(names) if n in names[:i]), None)
     if twice is not None:
         raise PimdError(f"--terrain {twice}: given twice")
     terrains = [make_terrain(n) for n in names]
     if args.goal_m is not None:
-        _finite("goal-m", args.goal_m, 2 * START_XY_M, 100.0, low_open=True)  # ahead of every randomised start
+        _in_range("goal-m", args.goal_m, 2 * START_XY_M, 100.0, low_open=True)  # ahead of every randomised start
         terrains = [replace(t, goal_x=args.goal_m) for t in terrains]
     cpus = cpu_count()
     if args.jobs is not None and not 1 <= args.jobs <= JOBS_PER_CPU * cpus:
@@ -180,15 +179,12 @@ class Progress:
             print(file=self.stream)
 
 
-def run_all(setup: Setup, trials: list[Trial], jobs: int, on_done, robot=None, policy=None) -> list[TrialResult]:
-    """Results in the order of `trials`. With one job they run in this process, on `robot` and `policy`
-    when given (else loaded as a worker would)."""
+def run_all(setup: Setup, trials: list[Trial], jobs: int, on_done, robot, policy) -> list[TrialResult]:
+    """Results in the order of `trials`. With one job they run in this process, on `robot` and `policy`;
+    with more, in worker processes that load their own from `setup`."""
     results: list[TrialResult | None] = [None] * len(trials)
     if jobs == 1:
-        if robot is None or policy is None:
-            _start_worker(setup)
-        else:
-            _worker.update(robot=robot, policy=policy, setup=setup)
+        _worker.update(robot=robot, policy=policy, setup=setup)
         for i, t in enumerate(trials):
             results[i] = _run(t)
             on_done(t, results[i])
