@@ -45,8 +45,8 @@ def parser() -> OneLineParser:
                    help=f"course ({', '.join(TERRAIN_NAMES)}); repeat for several; default flat")
     p.add_argument("--trials", type=int, default=20, help="trials per terrain (default 20)")
     p.add_argument("--push", type=float, default=0.0, metavar="N",
-                   help=f"pushes of N newtons on the base, horizontal, in a random direction, each held "
-                        f"{PUSH_S:g} s (an impulse of {PUSH_S:g}*N N*s): the first {PUSH_FIRST_S[0]:g}-"
+                   help=f"pushes of N newtons on the base (at its centre of mass), horizontal, in a random direction, "
+                        f"each held {PUSH_S:g} s (an impulse of {PUSH_S:g}*N N*s): the first {PUSH_FIRST_S[0]:g}-"
                         f"{PUSH_FIRST_S[1]:g} s into the walk, then every {PUSH_EVERY_S[0]:g}-{PUSH_EVERY_S[1]:g} s "
                         "(uniform); default 0, none")
     p.add_argument("--time", type=float, metavar="S",
@@ -83,8 +83,10 @@ class Setup:
     verbose: bool
 
 
-def _log_level(verbose: bool) -> int:
-    return logging.WARNING if verbose else logging.CRITICAL  # trips are each trial's verdict, printed once
+def _configure_logging(verbose: bool) -> None:
+    """The daemon's log lines only with -v: a trip is a trial's verdict, in the progress and the table."""
+    logging.basicConfig(level=logging.WARNING if verbose else logging.CRITICAL,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
 def _in_range(name: str, value: float, low: float, high: float, low_open: bool = False) -> None:
@@ -139,7 +141,7 @@ def _start_worker(setup: Setup) -> None:
     from pimd.robot_config import load_robot_config
     from pimd.runtime import load_policy
 
-    logging.basicConfig(level=_log_level(setup.verbose), format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    _configure_logging(setup.verbose)
     _worker["robot"] = load_robot_config(setup.robot, setup.variant)
     _worker["policy"] = load_policy(setup.policy, setup.backend)
     _worker["setup"] = setup
@@ -172,7 +174,8 @@ class Progress:
             return
         why = f", first trip {r.first_trip}" if r.first_trip else ""
         print(f"pimd-eval: {trial.terrain.name} trial {trial.index + 1}/{n_per_terrain}: {r.outcome} (walked "
-              f"{r.walked_s:.1f} s, {r.distance_x:+.2f} m{why}) [{self.done}/{self.total}]", file=self.stream, flush=True)
+              f"{r.walked_s:.1f} s, {r.distance_x:+.2f} m{why}) [{self.done}/{self.total}]", file=self.stream,
+              flush=True)
 
     def close(self) -> None:
         if self.tty and self.done:
@@ -239,7 +242,7 @@ def print_table(rows: list[dict]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    logging.basicConfig(level=_log_level(args.verbose), format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    _configure_logging(args.verbose)
     try:
         return run(args)
     except PimdError as e:

@@ -153,6 +153,7 @@ def run_trial(robot: RobotConfig, terrain: Terrain, policy: Policy, conditions: 
     outcome = judge.outcome or "timeout"
     if outcome != "success" and (truth.fell or any(t.monitor == "fall_tilt" for t in trips)):
         outcome = "fall"  # seen by ground truth or by the daemon's own fall monitor, as pimd's summary counts one
-    return TrialResult(outcome=outcome, first_trip=trips[0].monitor if trips else None, walked_s=round(judge.walked_s, 3),
+    return TrialResult(outcome=outcome, first_trip=trips[0].monitor if trips else None,
+                       walked_s=round(judge.walked_s, 3),
                        distance_x=round(float(emu.base_pos[0]) - truth.start_x, 4),
                        mean_vx=round(float(judge.v_sum / judge.v_n), 4) if judge.v_n else None, conditions=conditions)

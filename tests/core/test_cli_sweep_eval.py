@@ -37,4 +37,5 @@ def test_bad_flags_are_one_line_exit_2(argv, says, capsys):
 
 def test_a_bad_robot_is_one_line(capsys):
     assert refused(capsys, main, ["--robot", "nope"]).startswith("pimd-eval: unknown robot 'nope'")
-    assert refused(capsys, main, ["--trials", "2"]).startswith("pimd-eval: the following arguments are required: --robot")
+    err = refused(capsys, main, ["--trials", "2"])
+    assert err.startswith("pimd-eval: the following arguments are required: --robot"), err

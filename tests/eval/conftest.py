@@ -38,5 +38,6 @@ def h1_stand():
 def nan_policy_file(h1, tmp_path_factory):
     """An exported H1 policy (stand contract) that outputs NaN: it loads and passes the start-up probe."""
     contract = stand_contract(h1)
-    onnx_path, _ = write_artifacts(NanPolicy(contract.n_actions).eval(), contract, tmp_path_factory.mktemp("nan") / "h1_nan")
+    stem = tmp_path_factory.mktemp("nan") / "h1_nan"
+    onnx_path, _ = write_artifacts(NanPolicy(contract.n_actions).eval(), contract, stem)
     return onnx_path
