@@ -66,3 +66,19 @@ def test_a_world_model_without_a_config_joint_is_one_line_and_exit_2(tmp_path: P
                           "--duration", "1", "--lidar", "off"], capture_output=True, text=True, timeout=120)
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1 and "has no joint 'left_knee_joint'" in lines[0], run.stderr
+
+
+def test_pimd_eval_runs_its_trials_on_the_world_model(tmp_path: Path, capsys) -> None:
+    import json
+
+    from pimd.eval_cli import main as pimd_eval
+
+    world = capsule_footed_h1(tmp_path / "h1_capsules.xml")
+    assert pimd_eval(["--robot", "h1", "--world-model", str(world), "--trials", "2", "--jobs", "2", "--time", "3",
+                      "--json"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["trials"] == 2 and row["falls"] == 0 and row["trips"] == {} and row["timeouts"] == 2  # it stands
+    bad = capsule_footed_h1(tmp_path / "h1_renamed.xml", rename=("left_knee_joint", "left_knee"))
+    assert pimd_eval(["--robot", "h1", "--world-model", str(bad), "--trials", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "h1_renamed.xml: model has no joint 'left_knee_joint'" in err[0]
