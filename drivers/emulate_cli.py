@@ -25,6 +25,9 @@ def parser() -> OneLineParser:
     p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or config .yaml")
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--transport", help="h1: zenoh (default); gr1: fsa-udp (default) or can")
+    p.add_argument("--imu", choices=("udp", "hipnuc"),
+                   help="gr1: the IMU over a UDP request/reply (default), or as the robot's HiPNUC unit: "
+                        "0x91 frames at 500 Hz on a serial pty (the endpoints file names the device)")
     p.add_argument("--terrain", default="flat")
     p.add_argument("--lidar", choices=("auto", "off"), default="auto",
                    help="serve the simulated Mid-360 (auto: when the robot config has a LiDAR mount; "
@@ -55,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
             if path:  # checked before the faces' servers start: a failure later would leave them running
                 output_file(path, flag)
         robot = load_robot_config(args.robot, args.variant)
+        if args.imu and robot.robot != "gr1":
+            raise PimdError(f"--imu {args.imu}: only the gr1 faces serve a choice of IMU, not {robot.robot}")
         faces = FACES[robot.robot]
         transport = args.transport or next(iter(faces))
         if transport not in faces:

@@ -2,7 +2,7 @@
 presented as an slcan (Lawicel) serial adapter on its own pseudo-terminal, the way USB-CAN
 adapters appear on a robot; the driver opens the slave side with python-can's ``slcan``
 interface. Behind each adapter the bus's MIT-mode motors (ids and ranges from the config), and
-the emulated IMU over UDP (see :mod:`imu`).
+the emulated IMU (over UDP, :mod:`imu`, or as HiPNUC frames on a pty, :mod:`hipnuc_face`).
 
 Motors emulated: out of motor mode -> no torque; enter / exit motor mode; set zero (the present
 position becomes 0); in motor mode a command sets the PD law tau = kp (p - q) + kd (v - dq) + t.
@@ -14,16 +14,16 @@ from __future__ import annotations
 import os
 import threading
 import time
-import tty
 
 import numpy as np
 
 from pimd.drivers.base import JointCommand
 from pimd.drivers.gr1.config import load_can_config
 from pimd.drivers.gr1.errors import ProtocolError
-from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, MotorFace
+from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, ImuKind, MotorFace, make_imu_face
 from pimd.drivers.gr1.imu import ImuServer
 from pimd.drivers.gr1.mit_can import MitSpecial, pack_reply, special_frame, unpack_command
+from pimd.drivers.gr1.pty_port import PtyPort
 from pimd.drivers.gr1.slcan import ERROR, SlcanFrame, command_reply, encode_frame, parse_line
 
 REPLY_ID = 0x000  # the host's id: where MIT motors answer
@@ -31,31 +31,8 @@ USB_FRAME_S = 0.001  # a USB adapter moves data once per (full-speed) USB frame:
 MAX_LINE = 64  # an slcan line is at most 27 characters; longer is garbage
 
 
-class _Adapter:
-    """One pseudo-terminal: the master end is the adapter, the slave end the serial port."""
-
-    def __init__(self, name: str):
-        self.name = name
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)  # no echo, no CR translation, before anyone opens it
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self.slave)
-        self.buffer = b""
-        self.dropped = 0  # bytes the host did not take (its side full or closed)
-
-    def write(self, data: bytes) -> None:
-        try:
-            os.write(self.master, data)
-        except (BlockingIOError, OSError):
-            self.dropped += len(data)
-
-    def close(self) -> None:
-        os.close(self.master)
-        os.close(self.slave)
-
-
 class CanFace(MotorFace):
-    def __init__(self, robot, ankles: AnkleSpace = "joint"):
+    def __init__(self, robot, ankles: AnkleSpace = "joint", imu: ImuKind = "udp"):
         self.cfg = load_can_config(robot)
         self.motors = EmulatedMotors(robot, ankles)
         joints = self.motors.joints
@@ -74,8 +51,9 @@ class CanFace(MotorFace):
         self.zero = np.zeros(n)  # motor-side position that reads as 0 after SET_ZERO
         self.target = np.zeros((n, 5))  # p, v, kp, kd, t: motor side
         self._changed = False
-        self.adapters: list[_Adapter] = []
-        self.imu = ImuServer()
+        self.adapters: list[PtyPort] = []
+        self.imu = make_imu_face(imu)
+        self._imu_udp = isinstance(self.imu, ImuServer)  # served from this face's thread
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.counts = dict.fromkeys(("frames", "replies", "commands", "enter", "exit", "zero", "rejected_lines",
@@ -84,16 +62,17 @@ class CanFace(MotorFace):
 
     def open(self) -> dict:
         for name in self.bus_names:
-            self.adapters.append(_Adapter(name))
+            self.adapters.append(PtyPort(name))
         self._thread = threading.Thread(target=self._serve, name="gr1-can-face", daemon=True)
         self._thread.start()
-        ip, port = self.imu.address
+        if not self._imu_udp:
+            self.imu.start()
         # python-can reads slcan one byte per read call: pyserial's VTIME port class makes that one
         # system call each, and answers to the previous tick's commands (no poll) halve the frames
         return {"poll": False,
                 "buses": {a.name: {"interface": "slcan", "channel": f"alt://{a.path}?class=VTIMESerial",
                                    "options": {"sleep_after_open": 0.0, "timeout": 0.0}} for a in self.adapters},
-                "imu": {"kind": "udp", "ip": ip, "port": port}}
+                "imu": self.imu.endpoint()}
 
     # -- serving -------------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -105,9 +84,10 @@ class CanFace(MotorFace):
             time.sleep(max(0.0, next_at - time.monotonic()))
             for a in self.adapters:
                 self._serve_adapter(a)
-            self.imu.serve()
+            if self._imu_udp:
+                self.imu.serve()
 
-    def _serve_adapter(self, a: _Adapter) -> None:
+    def _serve_adapter(self, a: PtyPort) -> None:
         try:
             data = os.read(a.master, 65536)
         except (BlockingIOError, InterruptedError):
@@ -191,7 +171,7 @@ class CanFace(MotorFace):
 
     def stats(self) -> dict:
         with self.motors.lock:
-            return {**self.counts, "imu_replies": self.imu.replies, "motor_mode_at_exit": int(self.motor_mode.sum()),
+            return {**self.counts, **self.imu.stats(), "motor_mode_at_exit": int(self.motor_mode.sum()),
                     "max_tilt_controlled": round(self.motors.max_tilt_controlled, 4),
                     "bytes_dropped": sum(a.dropped for a in self.adapters), "last_error": self.last_error}
 
@@ -208,5 +188,5 @@ class CanFace(MotorFace):
 
 def make_face(robot, args=None) -> CanFace:
     """``pimd-emulate --robot gr1 --transport can``: one slcan pty per configured bus, the
-    closed-chain ankle model behind them."""
-    return CanFace(robot, ankles="motor")
+    closed-chain ankle model behind them, the IMU per ``--imu``."""
+    return CanFace(robot, ankles="motor", imu=getattr(args, "imu", None) or "udp")

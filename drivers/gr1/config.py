@@ -39,15 +39,23 @@ def _direction(where: str, path: str, direction: int) -> None:
 
 @dataclass(frozen=True)
 class ImuLinkConfig:
-    """Where the IMU comes from. ``hipnuc``: the robot's USB serial IMU (the reader is not part
-    of pimd yet); ``udp``: pimd-emulate's IMU server (base frame already)."""
+    """Where the IMU comes from. ``hipnuc``: the robot's USB serial IMU at ``device``; its
+    ``baudrate`` is not in the facts: a 500 Hz stream of 82-byte frames needs 460800 or more
+    (921600 assumed; check the unit's setting). ``udp``: pimd-emulate's IMU server (base frame
+    already)."""
 
     kind: Literal["hipnuc", "udp"] = "hipnuc"
     device: str = "/dev/ttyUSB0"
+    baudrate: int = 921600
     ip: str = "127.0.0.1"
     port: int = 0
 
     def validate(self, where: str, path: str = "") -> None:
+        if self.kind == "hipnuc":
+            if not self.device:
+                raise _fail(where, path, "device", "the HiPNUC serial port is required, got ''")
+            if self.baudrate <= 0:
+                raise _fail(where, path, "baudrate", f"must be positive, got {self.baudrate!r}")
         if self.kind == "udp":
             _check_ip(where, path, self.ip)
             if not 0 < self.port < 65536:

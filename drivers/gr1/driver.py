@@ -9,8 +9,9 @@ is fresh. An actuator (or the IMU) that misses ``loss_limit`` ticks in a row is 
 ``timeout_streak`` on every tick until it answers again; safety damps on that kind. A target
 outside the ankle workspace is clamped and reported (``ankle_clamped``), never raised.
 
-IMU: the real robot's HiPNUC serial IMU needs a reader pimd does not have yet
-(:func:`imu.remap_upside_down` is its frame remap); pimd-emulate serves its IMU over UDP.
+IMU: the robot's HiPNUC unit on its USB serial port (:mod:`imu_serial`; ``imu.kind: hipnuc``),
+or pimd-emulate's UDP IMU (``kind: udp``). A port that does not open, or no sample within the
+start-up tries, stops ``start`` with one line naming the device and what did arrive.
 """
 from __future__ import annotations
 
@@ -22,23 +23,19 @@ import numpy as np
 from pimd.drivers.base import COMMAND_VALUE_MAX, CommandRows, Driver, Fault, ImuState, JointCommand, RobotState
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.can_transport import BusFactory, CanTransport
-from pimd.drivers.gr1.config import load_can_config, load_fsa_config
+from pimd.drivers.gr1.config import ImuLinkConfig, load_can_config, load_fsa_config
 from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.fsa_transport import FsaTransport, MotorReadings
-from pimd.drivers.gr1.imu import IMU_SOURCE, ImuUdpClient, make_imu
+from pimd.drivers.gr1.imu import IMU_SOURCE, GR1ImuError, ImuLink, ImuUdpClient
+from pimd.drivers.gr1.imu_serial import HipnucSerialImu
 from pimd.drivers.gr1.motor_space import MotorSpace
 from pimd.drivers.gr1.polling import wait_readable
-from pimd.errors import PimdError
 
 STOP_PERIOD_S = 0.02
 # Measured motor angles this far from the workspace are reported (closer is encoder and float32
 # rounding at the edge of the joint-limit box).
 UNREACHABLE_TOL = 1e-4
 SIDES = ("left", "right")
-
-
-class GR1ImuError(PimdError):
-    """The IMU did not answer when the driver started."""
 
 
 class Transport(Protocol):
@@ -60,7 +57,7 @@ class Transport(Protocol):
 
 
 class GR1Driver(Driver):
-    def __init__(self, joint_names: tuple[str, ...], transport: Transport, imu: ImuUdpClient, geometry: AnkleGeometry,
+    def __init__(self, joint_names: tuple[str, ...], transport: Transport, imu: ImuLink, geometry: AnkleGeometry,
                  faults: FaultLog, *, source: str, reply_timeout_s: float, loss_limit: int, stop_damping_s: float,
                  damping_kd: float, beyond_limits_rad: float, imu_timeout_s: float = 0.2, imu_tries: int = 3):
         self.joint_names = tuple(joint_names)
@@ -112,8 +109,8 @@ class GR1Driver(Driver):
                     return
                 if not wait_readable([self.imu.fileno()], deadline) and time.monotonic() >= deadline:
                     break
-        raise GR1ImuError(f"GR-1 IMU: no reply from {self.imu.address[0]}:{self.imu.address[1]} "
-                          f"after {self._imu_tries} tries")
+        raise GR1ImuError(f"GR-1 IMU: {self.imu.silence()} after {self._imu_tries} tries of "
+                          f"{self._imu_timeout_s * 1e3:.0f} ms")
 
     def stop(self) -> None:
         """Damping for ``stop_damping_s`` (the state read each time: v1 FSA damps from the
@@ -214,6 +211,12 @@ class GR1Driver(Driver):
                 "fault_totals": dict(self.faults.totals)}
 
 
+def make_imu(cfg: ImuLinkConfig, faults: FaultLog) -> ImuLink:
+    if cfg.kind == "hipnuc":
+        return HipnucSerialImu(cfg.device, cfg.baudrate, faults)
+    return ImuUdpClient(cfg.ip, cfg.port, faults)
+
+
 def _geometry(robot) -> AnkleGeometry:
     return AnkleGeometry.for_variant(robot.variant or "T1")
 
@@ -222,8 +225,7 @@ def make_fsa_driver(robot, endpoints: dict | None = None) -> GR1Driver:
     """``transports.fsa-udp`` of the robot config, the endpoints file's keys merged on top."""
     cfg = load_fsa_config(robot, endpoints)
     faults = FaultLog()
-    where = f"{robot.source or 'gr1 robot config'}: transports.fsa-udp"
-    imu = make_imu(cfg.imu, faults, where)
+    imu = make_imu(cfg.imu, faults)
     transport = FsaTransport(robot.joint_names, cfg, faults)
     return GR1Driver(robot.joint_names, transport, imu, _geometry(robot), faults, source="fsa",
                      reply_timeout_s=cfg.reply_timeout_s, loss_limit=cfg.loss_limit, stop_damping_s=cfg.stop_damping_s,
@@ -236,8 +238,7 @@ def make_can_driver(robot, endpoints: dict | None = None, bus_factory: BusFactor
     """``transports.can`` of the robot config, the endpoints file's keys merged on top."""
     cfg = load_can_config(robot, endpoints)
     faults = FaultLog()
-    where = f"{robot.source or 'gr1 robot config'}: transports.can"
-    imu = make_imu(cfg.imu, faults, where)
+    imu = make_imu(cfg.imu, faults)
     transport = CanTransport(robot.joint_names, cfg, faults, **({"bus_factory": bus_factory} if bus_factory else {}))
     return GR1Driver(robot.joint_names, transport, imu, _geometry(robot), faults, source="can",
                      reply_timeout_s=cfg.reply_timeout_s, loss_limit=cfg.loss_limit, stop_damping_s=cfg.stop_damping_s,

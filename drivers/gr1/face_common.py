@@ -19,10 +19,19 @@ from pimd.drivers.emulator import Emulator
 from pimd.drivers.wire_emulator import WireFace
 from pimd.drivers.gr1.ankle import AnkleGeometry
 from pimd.drivers.gr1.closed_chain import closed_chain_emulator
+from pimd.drivers.gr1.hipnuc_face import HipnucPty
+from pimd.drivers.gr1.imu import ImuServer
 from pimd.drivers.gr1.motor_space import MotorSpace
 from pimd.terrain import Terrain
 
 AnkleSpace = Literal["joint", "motor"]
+ImuKind = Literal["udp", "hipnuc"]  # pimd-emulate --imu: the UDP link, or HiPNUC frames on a serial pty
+
+
+def make_imu_face(kind: ImuKind, ip: str = "127.0.0.1") -> ImuServer | HipnucPty:
+    """The emulated IMU's end for a face: an ImuServer (the face serves it from its own
+    thread), or a HipnucPty (a thread of its own, from ``start``)."""
+    return HipnucPty() if kind == "hipnuc" else ImuServer(ip)
 
 
 def tilt(quat: np.ndarray) -> float:

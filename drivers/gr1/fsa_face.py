@@ -1,5 +1,6 @@
 """GR-1's FSA face for ``pimd-emulate --transport fsa-udp``: every actuator an FSA fast-protocol
-server on its own loopback port, plus the emulated IMU (see :mod:`imu`).
+server on its own loopback port, plus the emulated IMU (over UDP, :mod:`imu`, or as HiPNUC
+frames on a pty, :mod:`hipnuc_face`).
 
 Actuator behaviour emulated (units and direction from the robot config, like the driver's):
 disabled -> no torque; enable / disable / clear fault; modes: position (v1: the actuator's own
@@ -23,7 +24,7 @@ import numpy as np
 from pimd.drivers.base import JointCommand
 from pimd.drivers.gr1.config import load_fsa_config
 from pimd.drivers.gr1.errors import ProtocolError
-from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, MotorFace
+from pimd.drivers.gr1.face_common import AnkleSpace, EmulatedMotors, ImuKind, MotorFace, make_imu_face
 from pimd.drivers.gr1.fsa_protocol import FsaCommand, decode_request, encode_error_reply
 from pimd.drivers.gr1.imu import ImuServer
 
@@ -38,7 +39,8 @@ _V2_ONLY = frozenset((FsaCommand.PD_MODE, FsaCommand.PD_SETPOINT, FsaCommand.PD_
 
 
 class FsaFace(MotorFace):
-    def __init__(self, robot, ip: str = "127.0.0.1", ankles: AnkleSpace = "joint", firmware: str | None = None):
+    def __init__(self, robot, ip: str = "127.0.0.1", ankles: AnkleSpace = "joint", firmware: str | None = None,
+                 imu: ImuKind = "udp"):
         self.cfg = load_fsa_config(robot)
         self.firmware = firmware or self.cfg.firmware
         self._v2 = self.firmware == "v2"
@@ -61,7 +63,7 @@ class FsaFace(MotorFace):
         self._changed = False
         self.socks: list[socket.socket] = []
         self._slot: dict[int, int] = {}
-        self.imu = ImuServer(ip)
+        self.imu = make_imu_face(imu, ip)
         self._sel = selectors.DefaultSelector()
         self._wake_r, self._wake_w = os.pipe()
         self._thread: threading.Thread | None = None
@@ -79,14 +81,16 @@ class FsaFace(MotorFace):
             self.socks.append(s)
             self._slot[s.fileno()] = i
             self._sel.register(s, selectors.EVENT_READ, i)
-        self._sel.register(self.imu.sock, selectors.EVENT_READ, "imu")
+        if isinstance(self.imu, ImuServer):
+            self._sel.register(self.imu.sock, selectors.EVENT_READ, "imu")
+        else:
+            self.imu.start()
         self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
         self._thread = threading.Thread(target=self._serve, name="gr1-fsa-face", daemon=True)
         self._thread.start()
-        ip, port = self.imu.address
         return {"firmware": self.firmware,
                 "actuators": {j: {"ip": s.getsockname()[0], "port": s.getsockname()[1]} for j, s in zip(self.motors.joints, self.socks)},
-                "imu": {"kind": "udp", "ip": ip, "port": port}}
+                "imu": self.imu.endpoint()}
 
     def _serve(self) -> None:
         while not self._stop.is_set():
@@ -197,7 +201,7 @@ class FsaFace(MotorFace):
 
     def stats(self) -> dict:
         with self.motors.lock:
-            return {**self.counts, "imu_replies": self.imu.replies, "imu_rejected": self.imu.rejected,
+            return {**self.counts, **self.imu.stats(),
                     "enabled_at_exit": int(self.enabled.sum()), "max_tilt_controlled": round(self.motors.max_tilt_controlled, 4),
                     "last_error": self.last_error}
 
@@ -219,5 +223,5 @@ class FsaFace(MotorFace):
 
 def make_face(robot, args=None) -> FsaFace:
     """``pimd-emulate --robot gr1 --transport fsa-udp``: actuators on free ports of 127.0.0.1,
-    the closed-chain ankle model behind them."""
-    return FsaFace(robot, ankles="motor")
+    the closed-chain ankle model behind them, the IMU per ``--imu``."""
+    return FsaFace(robot, ankles="motor", imu=getattr(args, "imu", None) or "udp")

@@ -1,12 +1,14 @@
-"""GR-1 IMU: the upside-down mounting remap, and the emulator's IMU link over UDP.
+"""GR-1 IMU: the upside-down mounting remap, what the driver needs of an IMU link, and the
+emulator's IMU link over UDP.
 
 The robot's IMU is a HiPNUC-family USB serial unit mounted upside down (facts:
-fourier-gr1.md, "IMU"); :func:`remap_upside_down` turns its reading into the base frame and
-is what a serial reader would call. The serial reader itself is not part of pimd yet.
+fourier-gr1.md, "IMU"); :func:`remap_upside_down` turns its reading into the base frame, and
+:func:`reading_upside_down` is its inverse (what the unit reports for a base-frame state: the
+emulator's HiPNUC face). The serial reader is :mod:`imu_serial`.
 
-pimd-emulate has no serial IMU to offer, so its faces serve the emulated IMU, already in the
-base frame, over a one-datagram request/reply on loopback (:class:`ImuServer`,
-:class:`ImuUdpClient`).
+pimd-emulate's faces can also serve the emulated IMU, already in the base frame, over a
+one-datagram request/reply on loopback (:class:`ImuServer`, :class:`ImuUdpClient`;
+``pimd-emulate --imu udp``).
 """
 from __future__ import annotations
 
@@ -14,34 +16,79 @@ import math
 import socket
 import struct
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
 from pimd.drivers.base import ImuState
-from pimd.drivers.gr1.config import ImuLinkConfig
 from pimd.drivers.gr1.errors import ProtocolError
 from pimd.drivers.gr1.faults import FaultLog
-from pimd.errors import ConfigError
+from pimd.errors import PimdError
 
 G = 9.81
 _DEG = math.pi / 180.0
 IMU_SOURCE = "gr1:imu"
 
 
+class GR1ImuError(PimdError):
+    """The IMU could not be opened, or sent no sample when the driver started."""
+
+
+class ImuLink(Protocol):
+    """What the GR-1 driver asks of an IMU: per tick ``request``, then ``take`` until it has a
+    sample or the deadline passes (``fileno`` to wait on), then ``finish``."""
+
+    counts: dict
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def waiting(self) -> bool: ...
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def fileno(self) -> int: ...
+
+    def request(self) -> None: ...
+
+    def take(self) -> ImuState | None: ...
+
+    def finish(self) -> None: ...
+
+    def silence(self) -> str:
+        """What arrived instead of a sample (for the start-up error)."""
+
+
 def remap_upside_down(quat_xyzw: Sequence[float], gyro_dps: Sequence[float], acc_g: Sequence[float]) -> ImuState:
     """The IMU's reading in the base frame: quat' = [-q3, -q2, q0, -q1], gyro' = [-g1, -g0, -g2]
-    (deg/s -> rad/s), acc' = -9.81 [-a1, -a0, -a2] (g -> m/s^2, specific force).
+    (deg/s -> rad/s), acc' = +9.81 [-a1, -a0, -a2] (g -> m/s^2, specific force).
 
     The quaternion figures hold in (x, y, z, w) component order: read that way, the quaternion
     remap is the gyro's body-frame change (a half turn about (1, -1, 0)/sqrt 2) composed with a
     quarter turn of the reference frame about the vertical, so gravity, tilt and rates agree;
-    read as (w, x, y, z) they would not. The result is (w, x, y, z), as in ImuState."""
+    read as (w, x, y, z) they would not. The result is (w, x, y, z), as in ImuState.
+    The facts' acceleration remap has -9.81: still and upright the unit reads (0, 0, -1) g,
+    which that turns into the gravity vector (0, 0, -9.81); ImuState holds the specific force
+    (+9.81 up), so the sign here is the other one."""
     q0, q1, q2, q3 = (float(v) for v in quat_xyzw)
     x, y, z, w = -q3, -q2, q0, -q1
     g0, g1, g2 = (float(v) for v in gyro_dps)
     a0, a1, a2 = (float(v) for v in acc_g)
     return ImuState(quat=np.array((w, x, y, z)), gyro=np.array((-g1, -g0, -g2)) * _DEG,
-                    acc=-G * np.array((-a1, -a0, -a2)))
+                    acc=G * np.array((-a1, -a0, -a2)))
+
+
+def reading_upside_down(imu: ImuState) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """What the unit reports for a base-frame state: (quaternion (w, x, y, z) as HiPNUC sends it,
+    gyro deg/s, acceleration g), the inverse of :func:`remap_upside_down`."""
+    w, x, y, z = (float(v) for v in imu.quat)
+    gx, gy, gz = (float(v) / _DEG for v in imu.gyro)
+    fx, fy, fz = (float(v) / G for v in imu.acc)
+    q0, q1, q2, q3 = z, -w, -y, -x  # (x, y, z, w) order, solving x = -q3, y = -q2, z = q0, w = -q1
+    return (q3, q0, q1, q2), (-gy, -gx, -gz), (-fy, -fx, -fz)
 
 
 # -- the emulator's IMU link -------------------------------------------------------------------
@@ -114,6 +161,13 @@ class ImuServer:
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()
 
+    def endpoint(self) -> dict:
+        ip, port = self.address
+        return {"kind": "udp", "ip": ip, "port": port}
+
+    def stats(self) -> dict:
+        return {"imu_replies": self.replies, "imu_rejected": self.rejected}
+
     def set(self, imu: ImuState) -> None:
         self._seq += 1
         self._sample = encode_imu_sample(self._seq, imu)
@@ -150,6 +204,14 @@ class ImuUdpClient:
         self._token = 0
         self._last_seq: int | None = None
         self.counts = dict.fromkeys(("requests", "replies", "late", "rejected", "timeouts", "stale_samples"), 0)
+
+    @property
+    def name(self) -> str:
+        return f"{self.address[0]}:{self.address[1]}"
+
+    def silence(self) -> str:
+        c = self.counts
+        return f"no reply from {self.name} ({c['rejected']} bad replies, {c['late']} late ones)"
 
     def open(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -214,7 +276,7 @@ class ImuUdpClient:
         if self._pending:
             self._pending = False
             self.counts["timeouts"] += 1
-            self.faults.note(IMU_SOURCE, "timeout", f"IMU: no reply from {self.address[0]}:{self.address[1]} by the tick deadline")
+            self.faults.note(IMU_SOURCE, "timeout", f"IMU: no reply from {self.name} by the tick deadline")
 
     def _receive(self) -> bytes | None:
         """The next datagram from the IMU; None when there is none (or only strangers' so far)."""
@@ -232,11 +294,3 @@ class ImuUdpClient:
                 continue
             return data
         return None
-
-
-def make_imu(cfg: ImuLinkConfig, faults: FaultLog, where: str) -> ImuUdpClient:
-    if cfg.kind != "udp":
-        raise ConfigError(f"{where}: field 'imu.kind': {cfg.kind!r} ({cfg.device}): pimd has no HiPNUC serial IMU reader "
-                          "yet (remap_upside_down is ready for one); only pimd-emulate's 'udp' IMU can be used")
-    return ImuUdpClient(cfg.ip, cfg.port, faults)
-

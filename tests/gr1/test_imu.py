@@ -13,12 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pimd.drivers.base import ImuState
-from pimd.drivers.gr1.config import ImuLinkConfig
 from pimd.drivers.gr1.errors import ProtocolError
 from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.imu import (IMU_READ, REPLY_LENGTH, ImuServer, ImuUdpClient, decode_imu_reply, decode_imu_request,
-                                  encode_imu_reply, encode_imu_request, make_imu, remap_upside_down)
-from pimd.errors import ConfigError
+                                  encode_imu_reply, encode_imu_request, reading_upside_down, remap_upside_down)
 
 # The mounting, written independently of the remap's formulas: body vectors v_base = M v_imu
 # (a half turn about (1, -1, 0)/sqrt 2); the IMU's reference frame (z up, like the world's) is
@@ -61,10 +59,11 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 def imu_reading(r_base: np.ndarray, omega_base: np.ndarray, f_base: np.ndarray):
     """What the upside-down IMU reports for a base orientation, rate (rad/s) and specific force:
-    quaternion in (x, y, z, w) order, gyro in deg/s, acceleration in g (gravity-pointing)."""
+    quaternion in (x, y, z, w) order, gyro in deg/s, acceleration in g (the specific force in its
+    own frame: still and upright, (0, 0, -1) g, as the facts say)."""
     r_imu = YAW90.T @ r_base @ M
     w, x, y, z = quat(r_imu)
-    return (x, y, z, w), np.degrees(M.T @ omega_base), -(M.T @ f_base) / 9.81
+    return (x, y, z, w), np.degrees(M.T @ omega_base), (M.T @ f_base) / 9.81
 
 
 def random_rotation(rng) -> np.ndarray:
@@ -78,7 +77,8 @@ def test_remap_formula_literally():
     out = remap_upside_down(q, (10.0, 20.0, 30.0), (0.1, 0.2, 0.3))
     assert np.allclose(out.quat, [-q[1], -q[3], -q[2], q[0]])  # (w, x, y, z) of [-q3, -q2, q0, -q1] read as x, y, z, w
     assert np.allclose(out.gyro, np.radians([-20.0, -10.0, -30.0]))
-    assert np.allclose(out.acc, -9.81 * np.array([-0.2, -0.1, -0.3]))
+    # the facts' -9.81 [-a1, -a0, -a2] is the gravity vector; ImuState holds the specific force: its negative
+    assert np.allclose(out.acc, 9.81 * np.array([-0.2, -0.1, -0.3]))
 
 
 def test_upright_robot_reads_upright():
@@ -86,7 +86,26 @@ def test_upright_robot_reads_upright():
     out = remap_upside_down(q, g, a)
     assert np.allclose(-rot(out.quat)[2], [0.0, 0.0, -1.0], atol=1e-12)
     assert np.allclose(out.acc, [0.0, 0.0, 9.81]) and np.allclose(out.gyro, 0.0)
-    assert np.allclose(a, [0.0, 0.0, 1.0])  # the IMU's own z points down: it reports gravity along it
+    assert np.allclose(a, [0.0, 0.0, -1.0])  # the facts: still and upright the unit reads (0, 0, -1) g
+    x, y, z, w = q
+    assert np.allclose(np.abs((w, x, y, z)), (0.0, 0.0, 1.0, 0.0))  # the facts: (0, 0, -1, 0) in wire order, up to sign
+
+
+def test_reading_upside_down_inverts_the_remap():
+    """The emulator's HiPNUC face reports what the unit would: its reading remaps to the state."""
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        r_base, omega, force = random_rotation(rng), rng.normal(size=3), rng.normal(size=3) * 5
+        state = ImuState(quat(r_base), omega, force)
+        (w, x, y, z), gyro, acc = reading_upside_down(state)
+        back = remap_upside_down((x, y, z, w), gyro, acc)
+        assert np.allclose(rot(back.quat), r_base, atol=1e-9)
+        assert np.allclose(back.gyro, omega) and np.allclose(back.acc, force)
+        q_model, g_model, a_model = imu_reading(r_base, omega, force)  # and agrees with the mounting model here
+        assert np.allclose(gyro, g_model) and np.allclose(acc, a_model)
+        assert np.allclose(rot((w, x, y, z)), rot((q_model[3], *q_model[:3])), atol=1e-9)
+    upright = reading_upside_down(ImuState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])))
+    assert np.allclose(upright[0], (0.0, 0.0, -1.0, 0.0)) and np.allclose(upright[2], (0.0, 0.0, -1.0))
 
 
 def test_remap_recovers_base_orientation_rates_and_force():
@@ -147,11 +166,6 @@ def test_imu_decoder_fuzzed(data):
     except ProtocolError:
         return
     assert len(data) == 49 and np.isfinite(imu.quat).all() and abs(np.linalg.norm(imu.quat) - 1) < 1e-9
-
-
-def test_hipnuc_imu_is_refused_with_one_line():
-    with pytest.raises(ConfigError, match="no HiPNUC serial IMU reader"):
-        make_imu(ImuLinkConfig(kind="hipnuc"), FaultLog(), "gr1.yaml")
 
 
 def test_imu_client_counts_bad_replies_late_replies_and_timeouts():

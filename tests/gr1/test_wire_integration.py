@@ -1,5 +1,6 @@
-"""`pimd --robot gr1 --endpoints FILE` against `pimd-emulate --robot gr1` as two processes, over
-FSA-UDP and over CAN (slcan on pseudo-terminals): stand up, hold 10 s, damp; the same summary
+"""`pimd --robot gr1 --endpoints FILE` against `pimd-emulate --robot gr1 --imu hipnuc` as two
+processes, over FSA-UDP and over CAN (slcan on pseudo-terminals), the IMU as the robot's HiPNUC
+unit (0x91 frames at 500 Hz on a pseudo-terminal): stand up, hold 10 s, damp; the same summary
 as the in-process emulated run, and the emulated robot (closed-chain ankles) stood."""
 from __future__ import annotations
 
@@ -35,10 +36,11 @@ def baseline() -> dict:
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("transport", ["fsa-udp", "can"])
 def test_pimd_against_pimd_emulate(tmp_path, baseline, transport):
-    with pimd_emulate("gr1", tmp_path, "--transport", transport) as emulator:
+    with pimd_emulate("gr1", tmp_path, "--transport", transport, "--imu", "hipnuc") as emulator:
         served = emulator.served()
         assert served["transport"] == transport and all(
             ep["ip"].startswith("127.") for ep in served.get("actuators", {}).values())
+        assert served["imu"]["kind"] == "hipnuc" and served["imu"]["device"].startswith("/dev/pts/")
         run = pimd("--endpoints", str(emulator.endpoints), "--duration", str(DURATION_S), "--sequence", SEQUENCE,
                    timeout=DURATION_S + 60)
     assert emulator.exit_code == 0  # serve() stopped, wrote the summary
@@ -60,6 +62,10 @@ def test_pimd_against_pimd_emulate(tmp_path, baseline, transport):
     assert drv["transport"] == transport and {k: drv[k] for k in CLEAN[transport]} == dict.fromkeys(CLEAN[transport], 0)
     assert drv["timeout_streaks"] == 0 and drv["bad_commands"] == 0 and drv["ankle_clamped"] == 0
     assert drv["replies"] > 0.95 * 32 * wire["ticks"]
+    imu = drv["imu"]  # the serial IMU: clean frames, about ten a tick (500 Hz against 50 Hz; a busy machine lags)
+    assert imu["bad_crc"] == imu["bad_length"] == imu["bad_values"] == imu["read_errors"] == 0
+    assert imu["frames"] > 3 * wire["ticks"] and imu["timeouts"] < 0.05 * wire["ticks"]
+    assert truth["imu_frames"] >= imu["frames"]
     assert truth["commands"] > 0 and not truth["hoist_attached"]  # lowered and let go, seconds before the damp
     assert truth["max_tilt_controlled"] < 0.2  # stood while the joints held a pose (the robot falls once disabled)
     if transport == "fsa-udp":
