@@ -14,13 +14,19 @@ Each bus's python-can calls run on its own thread (:class:`BusWorker`): the cont
 queues frames and handles what arrived. python-can's slcan interface spends tens of
 microseconds per byte, which would otherwise be spent inside the tick.
 
+Between two ticks a bus's inbox holds at most what the bus can carry in one 20 ms tick at its
+bitrate (about 160 frames at 1 Mbit/s), as a controller's receive queue is bounded: frames past
+that are dropped, counted (``inbox_dropped``) and noted as ``inbox_overflow`` (a babbling node,
+a stalled control thread).
+
 Nothing here raises after ``open``: lost replies, unknown ids, wrong lengths and error frames
 are counted and noted (``can:<joint>`` / ``can:<bus>``); a failed send or receive is a
-``bus_error``, which makes safety damp.
+``bus_error``, which makes safety damp. Lines about a missing reply say what came instead.
 """
 from __future__ import annotations
 
 import collections
+import math
 import os
 import select
 import threading
@@ -32,7 +38,7 @@ import numpy as np
 
 from pimd.drivers.gr1.config import CanTransportConfig
 from pimd.drivers.gr1.faults import FaultLog
-from pimd.drivers.gr1.fsa_transport import MotorReadings
+from pimd.drivers.gr1.fsa_transport import MotorReadings, tally
 from pimd.drivers.gr1.mit_can import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, POSITION_BITS, REPLY_LENGTH, SET_ZERO,
                                       TORQUE_BITS, VELOCITY_BITS, pack_command)
 from pimd.errors import PimdError
@@ -41,6 +47,8 @@ BusFactory = Callable[..., can.BusABC]
 POLL_SLICE_S = 0.0005  # a bus without a file descriptor (virtual) is polled this often
 IDLE_WAIT_S = 0.1  # a worker with nothing to do wakes this often to notice a stop
 CLOSE_FLUSH_S = 0.5  # close(): how long queued frames (exit motor mode) may take to go out
+TICK_S = 0.02  # the control period (policies run at 50 Hz): the inbox's window
+FRAME_BITS = 125  # a standard-id frame with 8 data bytes and typical bit stuffing, with its inter-frame space
 _FIELDS = ("position", "velocity", "kp", "kd", "torque")
 _BITS = np.array([16, 12, 12, 12, 12])
 _TOP = (1 << _BITS) - 1
@@ -50,14 +58,22 @@ class CanTransportError(PimdError):
     """A bus could not be opened, or motors did not answer when entering motor mode."""
 
 
+def inbox_limit(bitrate: int) -> int:
+    """Frames a bus at ``bitrate`` carries in one tick, at most."""
+    return max(1, math.ceil(bitrate * TICK_S / FRAME_BITS))
+
+
 class BusWorker:
     """One bus's I/O: frames queued by the control thread go out in order; frames and errors that
-    come in are queued for it (``inbox``: can.Message, or (where, exception))."""
+    come in are queued for it (``inbox``: can.Message, or (where, exception)), ``limit`` at most:
+    past that they are dropped and counted (``dropped``, written by this thread only)."""
 
-    def __init__(self, name: str, bus: can.BusABC, arrived: threading.Event):
+    def __init__(self, name: str, bus: can.BusABC, arrived: threading.Event, limit: int):
         self.name = name
         self.bus = bus
         self.arrived = arrived
+        self.limit = limit
+        self.dropped = 0
         self.outbox: collections.deque = collections.deque()
         self.inbox: collections.deque = collections.deque()
         try:
@@ -134,6 +150,9 @@ class BusWorker:
             timeout = 0.0
 
     def _put(self, item) -> None:
+        if len(self.inbox) >= self.limit:  # a full receive queue loses the new frame, as a controller's does
+            self.dropped += 1
+            return
         self.inbox.append(item)
         self.arrived.set()
 
@@ -170,11 +189,16 @@ class CanTransport:
         self._fresh = np.zeros(n, dtype=bool)
         self._waiting = np.zeros(n, dtype=bool)
         self._commanded = False  # send() since the last finish(): its answers are awaited
+        self._dropped_seen = [0] * len(self.bus_names)  # per bus: the worker's drop count already reported
+        # what came since the tick's request that was no reply: per motor (its id, wrong length), per bus
+        self._heard: list[collections.Counter] = [collections.Counter() for _ in range(n)]
+        self._bus_heard: list[collections.Counter] = [collections.Counter() for _ in self.bus_names]
         self.counts = dict.fromkeys(("requests", "replies", "drained", "timeouts", "short", "long", "unknown_id",
-                                     "error_frames", "bus_errors", "sent", "command_clamped"), 0)
+                                     "error_frames", "bus_errors", "sent", "command_clamped", "inbox_dropped"), 0)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def open(self) -> None:
+        self._dropped_seen = [0] * len(self.bus_names)
         for name in self.bus_names:
             kw = self.cfg.buses[name].bus_kwargs()
             try:
@@ -182,23 +206,31 @@ class CanTransport:
             except (can.CanError, OSError, ValueError) as e:
                 self.close(exit_mode=False)
                 raise CanTransportError(f"GR-1 CAN: cannot open bus {name} ({kw}): {e}") from None
-            self.workers.append(BusWorker(name, bus, self._arrived))
+            self.workers.append(BusWorker(name, bus, self._arrived, inbox_limit(self.cfg.buses[name].bitrate)))
         missing = np.ones(self.n, dtype=bool)
+        heard = [collections.Counter() for _ in range(self.n)]
+        bus_heard = [collections.Counter() for _ in self.bus_names]
         for _ in range(self.cfg.discovery_tries):
             self._take(stale=True)
+            self._forget()
             self._fresh[:] = False
             for i in range(self.n):
                 self._send(i, ENTER_MOTOR_MODE)
             self._waiting[:] = True
             self.wait(time.monotonic() + self.cfg.discovery_timeout_s)
             missing &= ~self.finish(quiet=True).fresh
+            for mine, theirs in zip((*heard, *bus_heard), (*self._heard, *self._bus_heard)):
+                mine += theirs
             if not missing.any():
                 break
         if missing.any():
-            names = [f"{self.joints[i]} ({self.bus_names[self._bus_of[i]]} id {self._ids[i]})" for i in np.flatnonzero(missing)]
+            names = [f"{self.joints[i]} ({self.bus_names[self._bus_of[i]]} id {self._ids[i]}: {tally(heard[i]) or 'nothing'})"
+                     for i in np.flatnonzero(missing)]
+            buses = "; ".join(f"on {name}: {tally(h)}" for name, h in zip(self.bus_names, bus_heard) if h)
             self.close()
             raise CanTransportError(f"GR-1 CAN: no answer to 'enter motor mode' from {len(names)} of {self.n} motors "
-                                    f"after {self.cfg.discovery_tries} tries: {', '.join(names[:6])}{' ...' if len(names) > 6 else ''}")
+                                    f"after {self.cfg.discovery_tries} tries: {', '.join(names[:6])}{' ...' if len(names) > 6 else ''}"
+                                    + (f"; {buses}" if buses else ""))
 
     def close(self, exit_mode: bool = True) -> None:
         if not self.workers:  # never opened, or closed already
@@ -225,10 +257,16 @@ class CanTransport:
             self._send(self.joints.index(j), SET_ZERO)
 
     # -- reading -------------------------------------------------------------------------------
+    def _forget(self) -> None:
+        for h in (*self._heard, *self._bus_heard):
+            h.clear()
+
     def request_state(self) -> None:
         self._fresh[:] = False
         if self._commanded and not self.cfg.poll:
+            self._forget()
             return  # the answers to the last commands are this tick's state
+        self._forget()
         self._take(stale=True)
         for i in range(self.n):
             self._send(i, self._last[i])
@@ -255,8 +293,12 @@ class CanTransport:
         if not quiet:
             self.counts["timeouts"] += len(lost)
             for i in lost:
+                b = self._bus_of[i]
+                got = tally(self._heard[i]) or "nothing from it"
+                if self._bus_heard[b]:
+                    got += f"; on the bus: {tally(self._bus_heard[b])}"
                 self.faults.note(self._sources[i], "timeout", f"CAN {self.joints[i]}: no reply from id {self._ids[i]} on "
-                                 f"{self.bus_names[self._bus_of[i]]} within {self.cfg.reply_timeout_s * 1e3:.1f} ms")
+                                 f"{self.bus_names[b]} within {self.cfg.reply_timeout_s * 1e3:.1f} ms ({got})")
         self._waiting[:] = False
         self._commanded = False
         return MotorReadings(self.q, self.dq, self.tau, self._fresh.copy())
@@ -271,12 +313,21 @@ class CanTransport:
                 else:
                     what, e = item
                     self.counts["bus_errors"] += 1
+                    self._bus_heard[b][f"{what} failed: {e}"] += 1
                     self.faults.note(f"can:{w.name}", "bus_error", f"CAN {w.name}: {what} failed: {e}")
+            dropped = w.dropped - self._dropped_seen[b]
+            if dropped:
+                self._dropped_seen[b] = w.dropped
+                self.counts["inbox_dropped"] += dropped
+                self._bus_heard[b][f"{dropped} frames dropped past the inbox's {w.limit}"] += 1
+                self.faults.note(f"can:{w.name}", "inbox_overflow", f"CAN {w.name}: {dropped} frames dropped: more than "
+                                 f"the {w.limit} the bus carries in a tick arrived between two reads", float(dropped))
 
     def _handle(self, b: int, msg: can.Message, stale: bool) -> None:
         bus = self.bus_names[b]
         if msg.is_error_frame:
             self.counts["error_frames"] += 1
+            self._bus_heard[b]["error frame"] += 1
             self.faults.note(f"can:{bus}", "error_frame", f"CAN {bus}: error frame (id 0x{msg.arbitration_id:X}, "
                              f"data {bytes(msg.data).hex()})")
             return
@@ -284,17 +335,20 @@ class CanTransport:
         if msg.is_remote_frame or msg.is_extended_id or not data:  # the protocol's frames have 11-bit ids
             self.counts["unknown_id"] += 1
             what = "remote" if msg.is_remote_frame else "extended-id" if msg.is_extended_id else "empty"
+            self._bus_heard[b][f"{what} frame"] += 1
             self.faults.note(f"can:{bus}", "unknown_id", f"CAN {bus}: {what} frame id 0x{msg.arbitration_id:X}, not a reply")
             return
         i = self._index.get((b, data[0]))
         if i is None:
             self.counts["unknown_id"] += 1
+            self._bus_heard[b][f"frame naming motor {data[0]}"] += 1
             self.faults.note(f"can:{bus}", "unknown_id", f"CAN {bus}: {len(data)}-byte frame id 0x{msg.arbitration_id:X} "
                              f"names motor {data[0]}, not one on this bus")
             return
         if len(data) != REPLY_LENGTH:
             kind = "short" if len(data) < REPLY_LENGTH else "long"
             self.counts[kind] += 1
+            self._heard[i][f"{len(data)}-byte reply"] += 1
             self.faults.note(self._sources[i], kind, f"CAN {self.joints[i]}: {len(data)}-byte reply, expected {REPLY_LENGTH}")
             return
         if stale or not self._waiting[i]:

@@ -4,7 +4,9 @@ Per tick: ``request_state`` sends every actuator its read request, ``take`` hand
 has arrived (non-blocking; True once every actuator answered), ``finish`` closes the tick at
 its deadline and returns the readings, marking who did not answer; ``send`` sends setpoints.
 Replies are matched to actuators by source address; one that arrives after its tick's deadline
-is dropped as stale (the next tick asks again). Values are SI in motor space (see
+is dropped as stale (the next tick asks again). A state reply longer than its layout is taken,
+its trailing bytes ignored and counted (``trailing``), as Fourier's SDK reads the first 13 bytes
+of a 0x1A reply; lines about a missing reply say what came from that actuator instead. Values are SI in motor space (see
 :mod:`motor_space`): degrees, amperes and the actuator's direction/offset stay in here.
 
 Nothing here raises after ``open``: bad datagrams, lost replies and actuator error codes are
@@ -12,6 +14,7 @@ counted and noted in the FaultLog, source ``fsa:<joint>``.
 """
 from __future__ import annotations
 
+import collections
 import math
 import socket
 import struct
@@ -48,6 +51,12 @@ _SETPOINTS = {FsaCommand.POSITION_SETPOINT: _POSITION_SETPOINT, FsaCommand.CURRE
 _MODE = {FsaCommand.POSITION_MODE: encode_request(FsaCommand.POSITION_MODE),
          FsaCommand.CURRENT_MODE: encode_request(FsaCommand.CURRENT_MODE),
          FsaCommand.PD_MODE: encode_request(FsaCommand.PD_MODE)}
+
+
+def tally(seen: collections.Counter) -> str:
+    """'9-byte reply x3, error code 0' (most frequent first, at most four kinds)."""
+    parts = [f"{what} x{n}" if n > 1 else what for what, n in seen.most_common(4)]
+    return ", ".join(parts) + (" ..." if len(seen) > 4 else "")
 
 
 class FsaTransportError(PimdError):
@@ -89,8 +98,11 @@ class FsaTransport:
         self._gains: list[tuple[float, float] | None] = [None] * n
         self.ticks = 0
         self.error_codes: dict[str, int] = {}
-        self.counts = dict.fromkeys(("requests", "replies", "late", "timeouts", "short", "long", "nan", "implausible",
-                                     "unknown_source", "error_replies", "sent", "send_errors"), 0)
+        # what came from each actuator since the tick's request that was not its state, and from strangers
+        self._heard: list[collections.Counter] = [collections.Counter() for _ in range(n)]
+        self._strangers: collections.Counter = collections.Counter()
+        self.counts = dict.fromkeys(("requests", "replies", "late", "timeouts", "short", "trailing", "nan",
+                                     "implausible", "unknown_source", "error_replies", "sent", "send_errors"), 0)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def open(self) -> None:
@@ -107,17 +119,27 @@ class FsaTransport:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock = sock
         missing = np.ones(self.n, dtype=bool)
+        heard = [collections.Counter() for _ in range(self.n)]
+        strangers: collections.Counter = collections.Counter()
         for _ in range(self.cfg.discovery_tries):
             self.request_state()
             self.wait(time.monotonic() + self.cfg.discovery_timeout_s)
             missing &= ~self.finish(quiet=True).fresh
+            for i in range(self.n):
+                heard[i] += self._heard[i]
+            strangers += self._strangers
             if not missing.any():
                 break
         if missing.any():
-            names = [f"{self.joints[i]} ({self.addresses[i][0]}:{self.addresses[i][1]})" for i in np.flatnonzero(missing)]
+            names = [f"{self.joints[i]} ({self.addresses[i][0]}:{self.addresses[i][1]}: {tally(heard[i]) or 'nothing'})"
+                     for i in np.flatnonzero(missing)]
+            others = (f"; from addresses that are no actuator: {tally(strangers)}" if strangers
+                      else "; nothing came from any other address" if not any(heard) else "")
+            bound = f"{bind}:{sock.getsockname()[1]}"
             self.close(disable=False)
-            raise FsaTransportError(f"GR-1 FSA: no reply from {len(names)} of {self.n} actuators after "
-                                    f"{self.cfg.discovery_tries} tries: {', '.join(names[:6])}{' ...' if len(names) > 6 else ''}")
+            raise FsaTransportError(f"GR-1 FSA: no state reply from {len(names)} of {self.n} actuators after "
+                                    f"{self.cfg.discovery_tries} tries, bound to {bound}: "
+                                    f"{', '.join(names[:6])}{' ...' if len(names) > 6 else ''}{others}")
         zero_torque = (self.q, np.zeros(self.n), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n))
         for i in range(self.n):
             self._sendto(i, encode_request(FsaCommand.CLEAR_FAULT))
@@ -138,7 +160,10 @@ class FsaTransport:
 
     # -- reading -------------------------------------------------------------------------------
     def request_state(self) -> None:
-        self._receive_all(stale=True)  # what came after the last deadline: too old now
+        for h in self._heard:
+            h.clear()
+        self._strangers.clear()
+        self._receive_all(stale=True)  # what came after the last deadline: too old now (and told if this tick's is lost)
         poll_errors = self.ticks % self.cfg.error_poll_ticks == 0
         self.ticks += 1
         self._fresh[:] = False
@@ -165,8 +190,10 @@ class FsaTransport:
         if not quiet:
             self.counts["timeouts"] += len(lost)
             for i in lost:
-                self.faults.note(self._sources[i], "timeout", f"FSA {self.joints[i]}: no reply from "
-                                 f"{self.addresses[i][0]}:{self.addresses[i][1]} within {self.cfg.reply_timeout_s * 1e3:.1f} ms")
+                got = tally(self._heard[i])
+                self.faults.note(self._sources[i], "timeout", f"FSA {self.joints[i]}: no state reply from "
+                                 f"{self.addresses[i][0]}:{self.addresses[i][1]} within {self.cfg.reply_timeout_s * 1e3:.1f} ms"
+                                 f" ({'it sent: ' + got if got else 'nothing from it'})")
         self._waiting[:] = False
         return MotorReadings(self.q, self.dq, self.tau, self._fresh.copy())
 
@@ -183,6 +210,7 @@ class FsaTransport:
             i = self._index.get(addr)
             if i is None:
                 self.counts["unknown_source"] += 1
+                self._strangers[f"{len(data)} bytes from {addr[0]}:{addr[1]}"] += 1
                 self.faults.note("fsa:socket", "unknown_source", f"FSA: {len(data)}-byte datagram from {addr[0]}:{addr[1]}, "
                                  "not a configured actuator")
                 continue
@@ -193,28 +221,32 @@ class FsaTransport:
         if len(data) == _ERROR_LENGTH:  # error codes are news whenever they come
             code = decode_error_reply(data)
             self.counts["error_replies"] += 1
+            self._heard[i][f"error code {code}"] += 1
             if code != self.error_codes.get(name, 0):
                 self.error_codes[name] = code
             if code:
                 self.faults.note(src, "error_code", f"FSA {name}: error code {code} (0x{code & 0xFFFFFFFF:08X})", float(code))
             return
-        if len(data) != self._state_length:
-            kind = "short" if len(data) < self._state_length else "long"
-            self.counts[kind] += 1
-            self.faults.note(src, kind, f"FSA {name}: {len(data)}-byte reply, expected {self._state_length} "
+        if len(data) < self._state_length:
+            self.counts["short"] += 1
+            self._heard[i][f"{len(data)}-byte reply"] += 1
+            self.faults.note(src, "short", f"FSA {name}: {len(data)}-byte reply, expected {self._state_length} "
                              f"(state) or {_ERROR_LENGTH} (error code)")
             return
         if stale or not self._waiting[i]:
             self.counts["late"] += 1
+            self._heard[i]["late or repeated state reply"] += 1
             return
-        values = self._layout.unpack(data)[1:]
+        values = self._layout.unpack_from(data)[1:]
         for field, v in zip(PLAUSIBLE, values):
             if not math.isfinite(v):
                 self.counts["nan"] += 1
+                self._heard[i][f"state reply with {field} {v!r}"] += 1
                 self.faults.note(src, "nan", f"FSA {name}: reply {field} is {v!r}, not a finite number")
                 return
             if abs(v) > PLAUSIBLE[field]:
                 self.counts["implausible"] += 1
+                self._heard[i][f"state reply with {field} {v:.3g}"] += 1
                 self.faults.note(src, "implausible", f"FSA {name}: reply {field} {v:.6g} is beyond {PLAUSIBLE[field]:g}: garbled")
                 return
         s = self._sign[i]
@@ -224,6 +256,8 @@ class FsaTransport:
         self._fresh[i] = True
         self._waiting[i] = False
         self.counts["replies"] += 1
+        if len(data) > self._state_length:
+            self.counts["trailing"] += 1
 
     # -- writing -------------------------------------------------------------------------------
     def send(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray, tau: np.ndarray,

@@ -66,7 +66,7 @@ def test_a_silent_motor_fails_start_by_name(rig):
     make, motors = rig
     motors.inject("l_knee_pitch", ["silent"] * 10)
     d = make(discovery_tries=2)
-    with pytest.raises(CanTransportError, match=r"from 1 of 32 motors after 2 tries: l_knee_pitch \(can0 id 4\)"):
+    with pytest.raises(CanTransportError, match=r"from 1 of 32 motors after 2 tries: l_knee_pitch \(can0 id 4: nothing\)$"):
         d.start()
     assert d.transport.workers == [] and d.imu.sock is None
 
@@ -140,8 +140,51 @@ def test_replies_matched_by_id_bad_frames_counted_and_reported(rig, gr1):
                 ("can:can0", "error_frame"), ("can:l_hip_pitch", "timeout")} <= set(faults)
         assert "names motor 200" in faults[("can:can0", "unknown_id")].message
         assert faults[("can:l_hip_pitch", "timeout")].value == len(kinds)
+        # the last lost tick's line (silent): nothing from the motor; the others said what came instead
+        assert faults[("can:l_hip_pitch", "timeout")].message.endswith("ms (nothing from it)")
         assert not any(k == "timeout_streak" for _, k in faults)
     finally:
+        d.stop()
+
+
+def test_start_says_what_came_instead_of_answers(rig):
+    """Every answer of one motor cut short, and a stranger's frames on its bus: the start-up line
+    names both, not a bare 'no answer'."""
+    make, motors = rig
+    motors.inject("l_knee_pitch", ["short", "wrong_id"])  # one answer per try
+    d = make(discovery_tries=2)
+    with pytest.raises(CanTransportError) as e:
+        d.start()
+    msg = str(e.value)
+    assert "from 1 of 32 motors after 2 tries: l_knee_pitch (can0 id 4: 4-byte reply)" in msg
+    assert msg.endswith("; on can0: frame naming motor 200") and "\n" not in msg
+
+
+def test_the_inbox_holds_what_the_bus_carries_in_a_tick(rig, gr1):
+    """A node babbling between two ticks: the inbox keeps what a 1 Mbit/s bus carries in 20 ms (160
+    frames), the rest is dropped, counted and reported, and the next tick reads the motors."""
+    from pimd.drivers.gr1.can_transport import inbox_limit
+
+    assert inbox_limit(1_000_000) == 160 and inbox_limit(500_000) == 80
+    make, motors = rig
+    d = make()
+    d.start()
+    d.poll_faults()
+    babbler = can.Bus(interface="virtual", channel=motors.channels["can0"])
+    try:
+        worker = d.transport.workers[0]
+        for k in range(1000):  # frames naming no motor
+            babbler.send(can.Message(arbitration_id=0x700, data=bytes((250, k & 0xFF)), is_extended_id=False))
+        assert wait_for(lambda: len(worker.inbox) + worker.dropped >= 1000)
+        assert len(worker.inbox) == 160 and worker.dropped == 840
+        assert d.read() is not None
+        faults = {(f.source, f.kind): f for f in d.poll_faults()}
+        assert faults[("can:can0", "inbox_overflow")].value == 840 and "160" in faults[("can:can0", "inbox_overflow")].message
+        st_ = d.stats()
+        assert st_["inbox_dropped"] == 840 and st_["unknown_id"] == 160 and st_["timeouts"] == 0
+        assert d.read() is not None and d.stats()["inbox_dropped"] == 840  # reported once
+    finally:
+        babbler.shutdown()
         d.stop()
 
 

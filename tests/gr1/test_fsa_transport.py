@@ -72,12 +72,48 @@ def test_a_missing_actuator_fails_start_by_name(fsa_face, gr1):
     mute.bind(("127.0.0.1", 0))  # takes the datagrams, never answers
     try:
         d = driver_for(face, gr1, discovery_tries=2, actuators={"l_knee_pitch": {"port": mute.getsockname()[1]}})
-        with pytest.raises(FsaTransportError, match=r"no reply from 1 of 32 actuators after 2 tries: l_knee_pitch \(127\.0\.0\.1:"):
+        with pytest.raises(FsaTransportError, match=r"no state reply from 1 of 32 actuators after 2 tries, bound to "
+                           r"127\.0\.0\.1:\d+: l_knee_pitch \(127\.0\.0\.1:\d+: nothing\)$"):
             d.start()
         assert d.imu.sock is None and d.transport.sock is None
         assert not face.enabled.any()
     finally:
         mute.close()
+
+
+def test_replies_longer_than_13_bytes_are_taken_and_counted(fsa_face, gr1):
+    """Firmware that pads its 0x1A reply: Fourier's SDK reads the first 13 bytes, and so does the
+    driver (start-up too), counting each such reply."""
+    face = fsa_face()
+    for j in gr1.joint_names:
+        face.inject(j, ["long"] * 4)
+    d = driver_for(face, gr1)
+    d.start()
+    try:
+        for _ in range(3):
+            s = d.read()
+            assert s is not None and np.allclose(s.q, [gr1.default_pose[j] for j in gr1.joint_names], atol=1e-5)
+        st_ = d.stats()
+        assert st_["trailing"] == 4 * 32 and st_["timeouts"] == 0 and st_["short"] == 0
+        assert d.poll_faults() == []
+    finally:
+        d.stop()
+
+
+def test_start_says_what_came_instead_of_state_replies(fsa_face, gr1):
+    """Every actuator answers with a cut reply: the start-up line says so, per actuator, instead
+    of a bare 'no reply'."""
+    face = fsa_face()
+    for j in gr1.joint_names:
+        face.inject(j, ["short"] * 2)
+    d = driver_for(face, gr1, discovery_tries=2)
+    with pytest.raises(FsaTransportError) as e:
+        d.start()
+    msg = str(e.value)
+    assert msg.startswith("GR-1 FSA: no state reply from 32 of 32 actuators after 2 tries, bound to 127.0.0.1:")
+    first = gr1.joint_names[0]
+    assert f"{first} (127.0.0.1:" in msg and ": 10-byte reply x2, error code 0)" in msg and "\n" not in msg
+    assert not face.enabled.any()
 
 
 def test_units_direction_offset_and_torque_constant(fsa_face, gr1, make_state):
@@ -167,7 +203,8 @@ def test_bad_replies_counted_and_reported_while_the_tick_goes_on(fsa_face, gr1):
     d.start()
     d.poll_faults()
     try:
-        kinds = ["short", "long", "nan", "garbled", "stranger", "silent"]
+        # long: 2 bytes past the 13 of a 0x1A reply, taken as Fourier's SDK takes it; the others are refused
+        kinds = ["long", "short", "nan", "garbled", "stranger", "silent"]
         face.inject("l_hip_pitch", kinds)
         hip = gr1.joint_names.index("l_hip_pitch")
         for _ in kinds:
@@ -176,16 +213,20 @@ def test_bad_replies_counted_and_reported_while_the_tick_goes_on(fsa_face, gr1):
             assert math.isclose(s.q[hip], gr1.default_pose["l_hip_pitch"], abs_tol=1e-6)
         assert face.pending() == 0
         st_ = d.stats()
-        assert (st_["short"], st_["long"], st_["nan"], st_["implausible"], st_["unknown_source"]) == (1, 1, 1, 1, 1)
-        assert st_["timeouts"] == len(kinds) and st_["replies"] == (len(kinds) + 1) * 32 - len(kinds)  # +1: discovery
+        assert (st_["trailing"], st_["short"], st_["nan"], st_["implausible"], st_["unknown_source"]) == (1, 1, 1, 1, 1)
+        lost = len(kinds) - 1
+        assert st_["timeouts"] == lost and st_["replies"] == (len(kinds) + 1) * 32 - lost  # +1: discovery
         faults = {(f.source, f.kind): f for f in d.poll_faults()}
-        for kind in ("short", "long", "nan", "implausible", "timeout"):
+        for kind in ("short", "nan", "implausible", "timeout"):
             assert ("fsa:l_hip_pitch", kind) in faults, kind
-        assert ("fsa:socket", "unknown_source") in faults and faults[("fsa:l_hip_pitch", "timeout")].value == len(kinds)
+        assert ("fsa:socket", "unknown_source") in faults and faults[("fsa:l_hip_pitch", "timeout")].value == lost
+        assert not any(k == "long" for _, k in faults)
         assert "expected 13" in faults[("fsa:l_hip_pitch", "short")].message
-        assert d.stats()["max_streak"] == len(kinds)
-        assert not any(f.kind == "timeout_streak" for f in faults.values())  # 6 < loss_limit 10
-        assert np.isfinite(d.read().q).all() and d.stats()["timeouts"] == len(kinds)  # answering again
+        # the last lost tick's line says what came instead of the state: nothing (silent)
+        assert faults[("fsa:l_hip_pitch", "timeout")].message.endswith("(nothing from it)")
+        assert d.stats()["max_streak"] == lost
+        assert not any(f.kind == "timeout_streak" for f in faults.values())  # 5 < loss_limit 10
+        assert np.isfinite(d.read().q).all() and d.stats()["timeouts"] == lost  # answering again
     finally:
         d.stop()
 

@@ -100,9 +100,9 @@ def rig():
 
 def expected_reading(d: bytes, v2: bool):
     """What a reply from actuator a must read as (motor space), or None when it must be refused."""
-    if len(d) != (17 if v2 else 13):
+    if len(d) < (17 if v2 else 13):  # longer: the first bytes are the reply (Fourier's SDK reads 13 of a 0x1A)
         return None
-    values = struct.unpack(">Bffff" if v2 else ">Bfff", d)[1:]
+    values = struct.unpack_from(">Bffff" if v2 else ">Bfff", d)[1:]
     if not all(math.isfinite(v) for v in values):
         return None
     if any(abs(v) > limit for v, limit in zip(values, PLAUSIBLE.values())):
@@ -136,8 +136,8 @@ def test_any_datagrams_leave_finite_plausible_readings_and_are_counted(rig, from
     readings = r.tick(from_a, stranger)
     assert np.isfinite(readings.q).all() and np.isfinite(readings.dq).all() and np.isfinite(readings.tau).all()
     c = r.t.counts
-    handled = sum(c[k] for k in ("replies", "late", "short", "long", "nan", "implausible", "error_replies"))
-    assert handled == len(from_a) + (1 if not v2 else 0) + (1 if v2 else 0)  # b's reply: a state (v1) or 'long' (v2)
+    handled = sum(c[k] for k in ("replies", "late", "short", "nan", "implausible", "error_replies"))
+    assert handled == len(from_a) + 1  # + b's reply: a state (v1) or short (v2)
     assert c["unknown_source"] == len(stranger)
     first_good = next((e for d in from_a if (e := expected_reading(d, v2)) is not None), None)
     assert readings.fresh[0] == (first_good is not None)
@@ -145,7 +145,10 @@ def test_any_datagrams_leave_finite_plausible_readings_and_are_counted(rig, from
         np.testing.assert_allclose((readings.q[0], readings.dq[0], readings.tau[0]), first_good, rtol=1e-12, atol=0)
         # once a has answered, any state-sized datagram of the same tick is a duplicate, whatever it holds
         at = next(k for k, d in enumerate(from_a) if expected_reading(d, v2) is not None)
-        assert c["late"] == sum(len(d) == (17 if v2 else 13) for d in from_a[at + 1:])
+        assert c["late"] == sum(len(d) >= (17 if v2 else 13) for d in from_a[at + 1:])
+        assert c["trailing"] == (len(from_a[at]) > (17 if v2 else 13))  # taken, its trailing bytes counted
+    else:
+        assert c["trailing"] == 0
     kinds = {f.kind for f in r.faults.drain()}
     assert ("unknown_source" in kinds) == bool(stranger)
     codes = [struct.unpack(">Bi", d)[1] for d in from_a if len(d) == 5]
