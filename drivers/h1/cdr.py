@@ -138,8 +138,8 @@ def lowcmd_crc(wire: bytes | bytearray) -> int:
 
 def lowstate_crc(wire: bytes | bytearray) -> int:
     """CRC of a LowState_ sample over the first 294 words of its C struct (the IMU struct
-    padded to 56 bytes, motor 0's mode widened to a word). Derived from the C alignment
-    rules, not confirmed on a robot: the driver only checks it when configured to."""
+    padded to 56 bytes, motor 0's mode widened to a word): the C alignment rules, checked in the
+    tests against a ctypes declaration of the struct; the driver checks it by default."""
     c = wire[4:81] + b"\0\0\0" + wire[81:82] + b"\0\0\0" + wire[84 : HEADER_SIZE + 1172]
     return crc32_words(c)
 

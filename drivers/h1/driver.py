@@ -69,7 +69,9 @@ class H1ZenohConfig:
     key_prefix: str = ""  # "S/" when the bridge runs with --scope S
     multicast_scouting: bool = False
     state_timeout_s: float = 0.1  # no valid lowstate for longer than this: "stale" fault
-    check_state_crc: bool = False  # LowState_'s CRC layout is derived, not confirmed on a robot
+    # LowState_'s CRC over its C struct: checked against a ctypes declaration of that struct and the published
+    # crc32_core (tests/h1/test_published_tables.py), not yet against a robot's sample: off names the way out
+    check_state_crc: bool = True
     motor_mode: int = 0x0A
     weak_motor_mode: int = 0x01  # for WEAK_MOTOR_SLOTS; set to motor_mode to use one mode everywhere
     damping_kd: float = 8.0  # Unitree's exit damping
