@@ -4,11 +4,16 @@ loss is counted from udp_cnt gaps; bad datagrams are counted (by reason) and log
 raised out of the receive path; a sensor that stops sending is reported stale.
 
 Sensor timestamps are mapped to this host's monotonic clock with an offset tracked as the
-minimum of (arrival - stamp), which holds for unsynced, PTP and GPS time alike."""
+minimum of (arrival - stamp), which holds for unsynced, PTP and GPS time alike.
+
+The point socket's receive buffer must hold a frame's packets (a receiver a frame behind, a
+busy core): the size the kernel granted is read back, and one line says what to set when it is
+smaller (Linux caps SO_RCVBUF at net.core.rmem_max)."""
 from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import socket
 import time
 from collections import Counter
@@ -26,6 +31,31 @@ RESYNC_NS = 1_000_000_000  # an offset this much above the tracked one means the
 # point packets in a row stamped over RESYNC_NS off the stream: the sensor clock jumped (a reboot, a
 # sync source lost or found, a silence); fewer are delayed, replayed or garbled ones, dropped
 CLOCK_JUMP_PACKETS = 4
+POINT_RATE = 200_000  # points/s (facts: "about 200,000")
+POINTS_PER_PACKET = 96  # the facts leave it open; the SDK's Cartesian packets (and the emulator's) carry 96
+# the kernel charges a datagram more than its bytes (1380-byte point packets: about 2300 here); Linux's
+# SO_RCVBUF doubling is its allowance for that bookkeeping, and so is this factor
+KERNEL_BYTES_PER_BYTE = 2
+
+
+def frame_burst_bytes(cfg: "Mid360Config") -> int:
+    """Receive buffer (as the kernel counts it) one frame's point packets take."""
+    points = math.ceil(POINT_RATE * cfg.frame_period_s)
+    packets = math.ceil(points / POINTS_PER_PACKET)
+    return KERNEL_BYTES_PER_BYTE * (points * livox.POINT_DTYPES[cfg.data_type].itemsize + packets * livox.HEADER_SIZE)
+
+
+def rcvbuf_advice(granted: int, asked: int, need: int, period_s: float) -> str | None:
+    """The one line to log when the granted buffer cannot hold a frame burst, else None. Linux grants
+    twice the request, up to twice net.core.rmem_max."""
+    if granted >= need:
+        return None
+    value = max(asked, math.ceil(need / 2))
+    fix = (f"raise rcvbuf_bytes to {value} and net.core.rmem_max to at least that" if asked < value
+           else f"set net.core.rmem_max={value} (sysctl -w, and in /etc/sysctl.d/ to keep it)")
+    return (f"Mid-360 point socket: the kernel granted a {granted}-byte receive buffer (SO_RCVBUF, {asked} asked), "
+            f"below the {need} one {period_s:g} s frame burst needs: packets are lost whenever the receiver falls that "
+            f"far behind; {fix}")
 
 
 @dataclass(frozen=True)
@@ -117,6 +147,8 @@ class DriverStats:
     overflow_points: int = 0  # past the assembler's per-frame bound
     time_resyncs: int = 0
     reconnects: int = 0  # connects again after the sensor fell silent
+    rcvbuf_granted: int = 0  # the point socket's receive buffer, as the kernel granted it
+    rcvbuf_needed: int = 0  # what one frame burst takes (frame_burst_bytes)
 
     def as_dict(self) -> dict:
         return {"point_packets": self.points.packets, "point_lost": self.points.lost,
@@ -124,7 +156,8 @@ class DriverStats:
                 "imu_packets": self.imu.packets, "imu_lost": self.imu.lost,
                 "bad_packets": dict(self.bad), "frames": self.frames, "empty_frames": self.empty_frames,
                 "dropped_points": self.dropped_points, "overflow_points": self.overflow_points,
-                "time_resyncs": self.time_resyncs, "reconnects": self.reconnects}
+                "time_resyncs": self.time_resyncs, "reconnects": self.reconnects,
+                "rcvbuf_granted": self.rcvbuf_granted, "rcvbuf_needed": self.rcvbuf_needed}
 
 
 class Mid360Driver:
@@ -136,7 +169,11 @@ class Mid360Driver:
         self.point = self._socket(cfg.host_point_port)
         self.imu = self._socket(cfg.host_imu_port)
         self.assembler = FrameAssembler(int(cfg.frame_period_s * 1e9))
-        self.stats = DriverStats()
+        self.stats = DriverStats(rcvbuf_granted=self.point.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF),
+                                 rcvbuf_needed=frame_burst_bytes(cfg))
+        advice = rcvbuf_advice(self.stats.rcvbuf_granted, cfg.rcvbuf_bytes, self.stats.rcvbuf_needed, cfg.frame_period_s)
+        if advice is not None:
+            log.warning("%s", advice)
         self.lidar: livox.DiscoveryAck | None = None
         self.lidar_addr: tuple[str, int] | None = None
         self._seq = 0
