@@ -13,9 +13,11 @@ import time
 
 import numpy as np
 import pytest
+from cli_refusal import refused
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pimd.cli import main
 from pimd.drivers.base import ImuState
 from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.hipnuc import HipnucDecoder, encode_imu91
@@ -347,3 +349,12 @@ def test_driver_start_says_what_arrived_instead_of_frames(fsa_face, gr1, pty_por
     while face.enabled.any() and time.monotonic() < end:
         time.sleep(0.01)
     assert not face.enabled.any()
+
+
+@pytest.mark.skipif(os.path.exists("/dev/ttyUSB0"), reason="this machine has a /dev/ttyUSB0")
+def test_pimd_on_a_machine_without_the_imu_stops_with_one_line(capsys):
+    """The systemd service's command, `pimd --robot gr1`, without the unit: one line naming the
+    device, exit 2, before any actuator is asked anything."""
+    line = refused(capsys, main, ["--robot", "gr1", "--duration", "1"])
+    assert line == ("pimd: GR-1 IMU: cannot open the HiPNUC serial port /dev/ttyUSB0 at 921600 baud: No such file or "
+                    "directory (unit unplugged, or another device name: imu.device)")
