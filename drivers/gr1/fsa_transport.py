@@ -163,7 +163,7 @@ class FsaTransport:
         for h in self._heard:
             h.clear()
         self._strangers.clear()
-        self._receive_all(stale=True)  # what came after the last deadline: too old now (and told if this tick's is lost)
+        self._receive_all(stale=True)  # what came after the last deadline: too old now (told if this tick's is lost)
         poll_errors = self.ticks % self.cfg.error_poll_ticks == 0
         self.ticks += 1
         self._fresh[:] = False

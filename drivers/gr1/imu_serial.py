@@ -24,7 +24,8 @@ from pimd.drivers.gr1.faults import FaultLog
 from pimd.drivers.gr1.hipnuc import HipnucDecoder, HipnucSample
 from pimd.drivers.gr1.imu import IMU_SOURCE, GR1ImuError, remap_upside_down
 
-READ_MAX = 4096  # bytes per read call: 50 frames, five ticks' worth at 500 Hz
+READ_MAX = 4096  # bytes per read call (a tty hands over at most about this much per read)
+READS_MAX = 16  # read calls per drain at most: a flood of bytes must not hold the tick
 _HINTS = {errno.ENOENT: " (unit unplugged, or another device name: imu.device)",
           errno.EACCES: " (the user pimd runs as needs the port's group, usually dialout)"}
 
@@ -118,15 +119,19 @@ class HipnucSerialImu:
         return age
 
     def _read(self) -> None:
-        try:
-            data = self.port.read(READ_MAX)
-        except (serial.SerialException, OSError) as e:  # unplugged, or the emulator's pty closed
-            self._own["read_errors"] += 1
-            self.faults.note(IMU_SOURCE, "receive_error", f"IMU: reading {self.device} failed: {e}")
-            return
-        if not data:
-            return
-        self._own["bytes"] += len(data)
-        samples = self.decoder.feed(data)
+        """Everything waiting, so that the newest sample is the newest frame (a stalled tick leaves more
+        than one read's worth behind)."""
+        samples = []
+        for _ in range(READS_MAX):
+            try:
+                data = self.port.read(READ_MAX)
+            except (serial.SerialException, OSError) as e:  # unplugged, or the emulator's pty closed
+                self._own["read_errors"] += 1
+                self.faults.note(IMU_SOURCE, "receive_error", f"IMU: reading {self.device} failed: {e}")
+                break
+            if not data:
+                break
+            self._own["bytes"] += len(data)
+            samples += self.decoder.feed(data)
         if samples:
             self._newest, self._newest_at, self._new = samples[-1], time.monotonic(), True

@@ -21,7 +21,7 @@ class PtyPort:
 
     def write(self, data: bytes) -> None:
         try:
-            os.write(self.master, data)
+            self.dropped += len(data) - os.write(self.master, data)  # a full buffer takes part of it
         except (BlockingIOError, OSError):
             self.dropped += len(data)
 

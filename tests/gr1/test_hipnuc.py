@@ -358,3 +358,25 @@ def test_pimd_on_a_machine_without_the_imu_stops_with_one_line(capsys):
     line = refused(capsys, main, ["--robot", "gr1", "--duration", "1"])
     assert line == ("pimd: GR-1 IMU: cannot open the HiPNUC serial port /dev/ttyUSB0 at 921600 baud: No such file or "
                     "directory (unit unplugged, or another device name: imu.device)")
+
+
+def test_after_a_stall_the_newest_frame_is_handed_on(pty_port):
+    """More than one read's worth waiting (a tick that came late): the sample is the newest frame."""
+    port = pty_port()
+    imu = HipnucSerialImu(port.path, 921600, FaultLog())
+    imu.open()
+    try:
+        backlog = b"".join(frame(payload_91(time_ms=t, gyro=(0.0, 0.0, float(t)))) for t in range(100))  # 8200 bytes
+        port.write(backlog)
+        got = read_tick(imu)
+        assert got is not None and np.allclose(got.gyro, (0.0, 0.0, -math.radians(99.0)))
+        assert imu.counts["frames"] == 100 and imu.counts["bytes"] == len(backlog)
+    finally:
+        imu.close()
+
+
+def test_emulate_refuses_an_imu_choice_for_h1(capsys):
+    from pimd.drivers.emulate_cli import main as emulate
+
+    line = refused(capsys, emulate, ["--robot", "h1", "--imu", "hipnuc"])
+    assert line == "pimd-emulate: --imu hipnuc: only the gr1 faces serve a choice of IMU, not h1"
