@@ -50,6 +50,8 @@ def test_an_endpoints_file_replaces_addresses_only(gr1):
     ({"fsa-udp": {"actuators": {"tail": {"ip": "192.168.137.99", "torque_constant": 1.0}}}}, r"actuators.tail': not a hardware joint"),
     ({"fsa-udp": {"loss_limit": 0}}, r"loss_limit': must be at least 1"),
     ({"fsa-udp": {"imu": {"kind": "udp", "port": 0}}}, r"imu.port': must be 1..65535"),
+    ({"fsa-udp": {"imu": {"baudrate": 0}}}, r"field 'transports.fsa-udp.imu.baudrate': must be positive, got 0"),
+    ({"can": {"imu": {"device": ""}}}, r"field 'transports.can.imu.device': the HiPNUC serial port is required"),
     ({"fsa-udp": {"reply_timout_s": 0.01}}, r"reply_timout_s': unknown key"),
     ({"can": {"motors": {"l_knee_pitch": {"bus": "can9"}}}}, r"motors.l_knee_pitch.bus': unknown bus 'can9'"),
     ({"can": {"motors": {"l_knee_pitch": {"id": 3}}}}, r"motors.l_knee_pitch.id': id 3 on can0 is also l_hip_pitch's"),

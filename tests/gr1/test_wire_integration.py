@@ -13,7 +13,7 @@ from wire_emulation import pimd_emulate
 
 DURATION_S = 13.0
 SEQUENCE = "stand@0.5,damp@12.5"
-CLEAN = {"fsa-udp": ("short", "long", "nan", "implausible", "unknown_source", "send_errors"),
+CLEAN = {"fsa-udp": ("short", "trailing", "nan", "implausible", "unknown_source", "send_errors"),
          "can": ("short", "long", "unknown_id", "error_frames", "bus_errors", "command_clamped")}
 
 
