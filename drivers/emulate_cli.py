@@ -43,6 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     import importlib
 
     args = parser().parse_args(argv)
+    stop = threading.Event()
+    stopped_by: list[int] = []
+
+    def on_signal(signum, _frame):
+        stopped_by.append(signum)
+        stop.set()
+
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -79,6 +86,10 @@ def main(argv: list[str] | None = None) -> int:
             lidar = LidarFace(robot, emulator) if with_lidar else None
             if lidar is not None:
                 endpoints["lidar"] = lidar.open()
+            # from here a stop is a normal one (serve returns at once, the summary is written): before the
+            # endpoints go out, which is when whoever started this may send it
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, on_signal)
             if args.write_endpoints:
                 try:
                     write_endpoints(args.write_endpoints, robot.robot, transport, endpoints, robot.variant)
@@ -96,15 +107,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # while loading: nothing serves yet (the faces close themselves above)
         print("pimd-emulate: interrupted while starting", file=sys.stderr)
         return 130
-    stop = threading.Event()
-    stopped_by: list[int] = []
-
-    def on_signal(signum, _frame):
-        stopped_by.append(signum)
-        stop.set()
-
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, on_signal)
     result = serve(emulator, face, args.duration, stop=stop, lidar=lidar)
     if args.summary:
         with open(args.summary, "w") as f:
