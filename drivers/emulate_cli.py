@@ -25,6 +25,9 @@ def parser() -> OneLineParser:
     p.add_argument("--robot", required=True, help=f"robot name ({', '.join(ROBOTS)}) or config .yaml")
     p.add_argument("--variant", help="robot variant (GR-1: T1 or T2)")
     p.add_argument("--transport", help="h1: zenoh (default); gr1: fsa-udp (default) or can")
+    p.add_argument("--imu", choices=("udp", "hipnuc"),
+                   help="gr1: the IMU over a UDP request/reply (default), or as the robot's HiPNUC unit: "
+                        "0x91 frames at 500 Hz on a serial pty (the endpoints file names the device)")
     p.add_argument("--terrain", default="flat")
     p.add_argument("--world-model", metavar="FILE",
                    help="this MJCF is the emulated robot (joints, actuators, base matched by name by the config's)")
@@ -42,6 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     import importlib
 
     args = parser().parse_args(argv)
+    stop = threading.Event()
+    stopped_by: list[int] = []
+
+    def on_signal(signum, _frame):
+        stopped_by.append(signum)
+        stop.set()
+
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -57,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
             if path:  # checked before the faces' servers start: a failure later would leave them running
                 output_file(path, flag)
         robot = load_robot_config(args.robot, args.variant)
+        if args.imu and robot.robot != "gr1":
+            raise PimdError(f"--imu {args.imu}: only the gr1 faces serve a choice of IMU, not {robot.robot}")
         faces = FACES[robot.robot]
         transport = args.transport or next(iter(faces))
         if transport not in faces:
@@ -80,6 +92,10 @@ def main(argv: list[str] | None = None) -> int:
             lidar = LidarFace(robot, emulator) if with_lidar else None
             if lidar is not None:
                 endpoints["lidar"] = lidar.open()
+            # from here a stop is a normal one (serve returns at once, the summary is written): before the
+            # endpoints go out, which is when whoever started this may send it
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, on_signal)
             if args.write_endpoints:
                 try:
                     write_endpoints(args.write_endpoints, robot.robot, transport, endpoints, robot.variant)
@@ -97,15 +113,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # while loading: nothing serves yet (the faces close themselves above)
         print("pimd-emulate: interrupted while starting", file=sys.stderr)
         return 130
-    stop = threading.Event()
-    stopped_by: list[int] = []
-
-    def on_signal(signum, _frame):
-        stopped_by.append(signum)
-        stop.set()
-
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, on_signal)
     result = serve(emulator, face, args.duration, stop=stop, lidar=lidar)
     if args.summary:
         with open(args.summary, "w") as f:
