@@ -150,7 +150,8 @@ class ControlLoop:
             safety.report_joints(i_lim, i_vel, s.q, s.dq, ticks)
             if mode in OBSERVED:  # on the hoist the feet may hang in the air
                 safety.check_base_height(self.base_height(s.q, s.imu.quat), ticks)
-        safety.check_overruns(self.clock.late_streak, ticks)
+        clock = self.clock
+        safety.check_overruns(clock.late_streak, clock.overruns, ticks, mode.value if mode in UNGUARDED else None)
         if safety.reaction == Reaction.DAMP and modes.mode != Mode.DAMP:
             modes.enter(Mode.DAMP, now, str(safety.latched))
         policy_q, t_inf = self._policy_step(s)

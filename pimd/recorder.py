@@ -103,7 +103,7 @@ class _RotatingWriter:
         self._w: Writer | None = None
         self._channels: dict[str, int] = {}
 
-    def _open(self) -> None:
+    def open(self) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         while True:
             path = self.dir / f"{self.stem}-{next(self.counter):03d}.mcap"
@@ -131,7 +131,7 @@ class _RotatingWriter:
 
     def write(self, topic: str, log_time: int, data: bytes) -> None:
         if self._w is None:
-            self._open()
+            self.open()
         self._w.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
         if self._f.tell() + self.chunk + len(data) + self.reserve >= self.cap:
             self.close()
@@ -151,15 +151,22 @@ class _Session:
 
     DRAIN_S = 0.02
 
-    def __init__(self, cfg: RecorderConfig, robot: str, metadata: dict[str, str], on_error: Callable[[str], None]):
+    def __init__(self, cfg: RecorderConfig, robot: str, metadata: dict[str, str], on_error: Callable[[str], None],
+                 open_now: bool = False):
         self.capacity = cfg.queue_size
         self.buffer: deque[tuple[str, int, dict]] = deque()  # append/popleft are atomic: no lock on the tick
         self.stop = threading.Event()
         self.writer = _RotatingWriter(cfg, robot, metadata)
         self.written = 0
         self.failed = False
-        self.policy: int | None = None  # the writer thread's scheduling policy once it runs
         self._on_error = on_error
+        if open_now:  # at start-up, before the first deadline: else the writer thread opens it with the first message
+            try:
+                self.writer.open()
+            except (OSError, ValueError) as e:  # as a failed write: recording stops, the daemon runs on
+                self.failed = True
+                on_error(f"recording stopped: {e}")
+        self.policy: int | None = None  # the writer thread's scheduling policy once it runs
         self.thread = threading.Thread(target=self._run, name="pimd-recorder", daemon=True)
         self.thread.start()
 
@@ -237,8 +244,8 @@ class Recorder:
         self._anchor: tuple[float, int] | None = None  # (loop time, wall ns) at the first message
         self._seen: tuple[int, int, bool] | None = None  # trips, mode changes, latched: events already logged
         self._last_state = None
-        if cfg.enabled:
-            self.set_recording(True)
+        if cfg.enabled:  # the daemon's start-up: the first file is opened here, before the loop's first deadline
+            self.set_recording(True, open_now=True)
 
     @property
     def recording(self) -> bool:
@@ -254,12 +261,12 @@ class Recorder:
     def written(self) -> int:
         return sum(s.written for s in self.sessions)
 
-    def set_recording(self, on: bool) -> None:
+    def set_recording(self, on: bool, open_now: bool = False) -> None:
         if on == self.recording:
             return
         if on:
             self.error = None
-            self._session = _Session(self.cfg, self.robot, self.metadata, self._fail)
+            self._session = _Session(self.cfg, self.robot, self.metadata, self._fail, open_now)
             self.sessions.append(self._session)
             self._anchor = None
             self._seen = None

@@ -31,6 +31,7 @@ class JointLimits:
 
 # past these an observation is no policy's but a typo's, and its buffers would fill the memory
 MAX_GRID_SIDE, MAX_HISTORY = 100, 100
+MAX_OVERRUN_WINDOW = 3000  # ticks (a minute at 50 Hz): beyond it a window sees nothing a streak would not
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ class SensorMount:
 
 
 MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
-            "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "driver_fault",
+            "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "overrun_window", "driver_fault",
             "heartbeat_lost", "estop", "tick_exception", "malformed")
 DEFAULT_REACTIONS = {m: "damp" for m in MONITORS} | {
     "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "heartbeat_lost": "stop"}
@@ -138,6 +139,9 @@ class SafetyConfig:
     perception_min_valid: float = 0.5  # fraction of valid height samples
     odometry_jump_m: float = 0.25
     overrun_streak_ticks: int = 5
+    # late ticks scattered rather than in a row: this many late wake-ups in the last overrun_window_ticks
+    overrun_window_late: int = 10
+    overrun_window_ticks: int = 100
     heartbeat_timeout_s: float = 0.5
     reactions: dict[str, Literal["warn", "stop", "damp"]] = field(default_factory=dict)
 
@@ -146,7 +150,13 @@ class SafetyConfig:
                                                   "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s"),
                      nonneg=("base_height_min", "soft_limit_margin", "joint_limit_margin"),
                      share=("torque_saturation_fraction",), unit=("perception_min_valid",),
-                     count=("torque_saturation_ticks", "overrun_streak_ticks"))
+                     count=("torque_saturation_ticks", "overrun_streak_ticks", "overrun_window_late",
+                            "overrun_window_ticks"))
+        if not self.overrun_window_late <= self.overrun_window_ticks <= MAX_OVERRUN_WINDOW:
+            name = "overrun_window_late" if self.overrun_window_late > self.overrun_window_ticks else "overrun_window_ticks"
+            raise ConfigError(f"{where}: field '{path}.{name}': {getattr(self, name)}: the window needs "
+                              f"overrun_window_late <= overrun_window_ticks <= {MAX_OVERRUN_WINDOW} (got "
+                              f"{self.overrun_window_late} late of {self.overrun_window_ticks})")
         for name in self.reactions:
             if name not in MONITORS:
                 raise ConfigError(f"{where}: field '{path}.reactions.{name}': unknown monitor (known: {', '.join(MONITORS)})")

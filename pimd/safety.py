@@ -62,6 +62,8 @@ class Safety:
         self.trips: list[Trip] = []  # every cause, in order, for the summary
         self._tripped: set[str] = set()  # causes seen since the last reset
         self._warned: dict[str, int] = {}  # WARN monitor -> tick last logged
+        self._late = np.zeros(self.cfg.overrun_window_ticks, dtype=np.int64)  # ring: 1 where a tick woke late
+        self._late_i = self._late_count = self._overruns_seen = 0
         # kind -> [tick logged, faults not logged since, their sources]: a robot that drops off the network
         # faults on every actuator at once, and that is one line a second, not one per actuator
         self._fault_log: dict[str, list] = {}
@@ -137,9 +139,28 @@ class Safety:
         if not pose_jump_m <= self.cfg.odometry_jump_m:
             self.trip("odometry_jump", pose_jump_m, self.cfg.odometry_jump_m, self.reaction_of("odometry_jump"), tick)
 
-    def check_overruns(self, streak: int, tick: int) -> None:
-        if streak >= self.cfg.overrun_streak_ticks:
-            self.trip("overrun_streak", streak, self.cfg.overrun_streak_ticks, self.reaction_of("overrun_streak"), tick)
+    def check_overruns(self, streak: int, overruns: int, tick: int, idle_mode: str | None = None) -> None:
+        """`streak`: the clock's late streak (a stall counts the slots it missed); `overruns`: its count of
+        late wake-ups, of which the last overrun_window_ticks ticks may hold fewer than overrun_window_late.
+        Call once a tick. `idle_mode` (passive, damp: nothing is commanded to move, so a late command
+        changes nothing the robot does): logged, not latched; the window still counts, so a loop that is
+        still late when a stand-up begins trips then."""
+        cfg, window = self.cfg, self._late
+        late = overruns != self._overruns_seen
+        self._overruns_seen = overruns
+        self._late_count += late - window[self._late_i]
+        window[self._late_i] = late
+        self._late_i = (self._late_i + 1) % len(window)
+        for monitor, value, threshold in (("overrun_streak", streak, cfg.overrun_streak_ticks),
+                                          ("overrun_window", self._late_count, cfg.overrun_window_late)):
+            if value < threshold:
+                continue
+            if idle_mode is None:
+                self.trip(monitor, value, threshold, self.reaction_of(monitor), tick)
+            elif tick - self._warned.get(monitor, -FAULT_WARN_EVERY_TICKS) >= FAULT_WARN_EVERY_TICKS:
+                self._warned[monitor] = tick
+                log.warning("'%s' in %s: value %.4g vs threshold %.4g (tick %d), not latched: nothing is commanded "
+                            "to move (checked again from the stand-up on)", monitor, idle_mode, value, threshold, tick)
 
     def check_heartbeat(self, age_s: float | None, tick: int) -> None:
         """`age_s`: time since the operator's last heartbeat, None while no operator is connected."""
@@ -200,3 +221,5 @@ class Safety:
         self.latched = None
         self._tripped.clear()
         self.sat_streak[:] = 0
+        self._late[:] = 0  # the operator's call: the window starts afresh, a streak still late trips again
+        self._late_count = 0

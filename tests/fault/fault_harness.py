@@ -70,6 +70,7 @@ class TickRecord:
     tau: np.ndarray | None  # torque the written command asks for at the tick's measured state
     tilt: float  # true base tilt at the tick's state, rad
     late_streak: int
+    overruns: int
     latched: str | None
 
 
@@ -140,6 +141,7 @@ class Harness:
         latched = lp.safety.latched
         return TickRecord(tick=len(self.records), t=lp.clock.now(), mode=mode, kp=cmd.kp.copy(), kd=cmd.kd.copy(),
                           velocity_seen=seen, tau=tau, tilt=self.emu.tilt(), late_streak=lp.clock.late_streak,
+                          overruns=lp.clock.overruns,
                           latched=None if latched is None else latched.monitor)
 
     # --- what happened --------------------------------------------------------------

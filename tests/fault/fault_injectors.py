@@ -131,22 +131,26 @@ class FaultyHeights:
 
 
 class FaultyClock:
-    """A lockstep clock that reports every tick as late while `late` is set (the late streak
-    and overrun count grow as on a real clock that misses its deadlines)."""
+    """A lockstep clock that reports every tick as late while `late` is set, or one in `late_every`
+    (the late streak and overrun count grow as on a real clock that misses its deadlines)."""
 
     def __init__(self, inner):
         self.inner = inner
         self.period = inner.period
         self.late = False
+        self.late_every = 0  # > 0: every this many waits one is late, the rest on time (never a streak)
         self.overruns = 0
         self.late_streak = 0
+        self.late_max_s = 0.0
+        self._waits = 0
 
     def now(self) -> float:
         return self.inner.now()
 
     async def wait(self) -> None:
         await self.inner.wait()
-        if self.late:
+        self._waits += 1
+        if self.late or (self.late_every and self._waits % self.late_every == 0):
             self.overruns += 1
             self.late_streak += 1
         else:

@@ -187,6 +187,20 @@ def late_clock(on: bool) -> Callable:
     return switch
 
 
+def late_one_in(n: int) -> Callable:
+    def switch(h: Harness, *_) -> None:
+        h.clock.late_every = n
+
+    return switch
+
+
+def window_full(h: Harness, k: int) -> int | None:
+    """The first tick whose last overrun_window_ticks ticks hold overrun_window_late late ones."""
+    cfg, recs = h.robot.safety, h.records
+    return h.first_tick(k, lambda r: r.overruns - recs[max(r.tick - cfg.overrun_window_ticks, 0)].overruns
+                        >= cfg.overrun_window_late)
+
+
 def driver_fault(kind: str, source: str, value: float) -> Callable[[Harness, np.random.Generator], None]:
     def inject(h: Harness, rng: np.random.Generator) -> None:
         h.driver.faults.append(Fault(source, kind, value, f"injected {kind}"))
@@ -289,6 +303,9 @@ CASES = [
          lambda h: h.heights.clear(), configured("odometry_jump_m"), perceptive=True),
     Case("overrun_streak", "overrun_streak", Reaction.DAMP, late_clock(True), late_clock(False),
          configured("overrun_streak_ticks"), lambda h, k: h.first_tick(k, lambda r: r.late_streak >= h.robot.safety.overrun_streak_ticks)),
+    # one late tick in three: never two in a row, so only the window sees it
+    Case("overrun_window", "overrun_window", Reaction.DAMP, late_one_in(3), late_one_in(0),
+         configured("overrun_window_late"), window_full, window=40),
     Case("driver_bus_error", "driver_bus_error:inj:can0", Reaction.DAMP, driver_fault("bus_error", "inj:can0", 1.0),
          nothing, zero),
     Case("driver_timeout_streak", "driver_timeout_streak:inj:fsa", Reaction.DAMP,
@@ -431,13 +448,17 @@ def test_warn_only_driver_fault_is_logged_and_control_kept(phase, robot, standin
     assert len(warned) == 2 and "value 7 at tick 10" in warned[0] and "(49 more since tick 10)" in warned[1]
 
 
-OVERRIDES = [("overrun_streak", "warn"), ("perception_stale", "damp"), ("heartbeat_lost", "damp")]
+OVERRIDES = [("overrun_streak", "warn"), ("overrun_window", "warn"), ("perception_stale", "damp"),
+             ("heartbeat_lost", "damp")]
 
 
 @pytest.mark.parametrize("name,reaction", OVERRIDES)
 def test_reaction_is_configurable(name, reaction, robot, standing, policies, caplog):
     case = next(c for c in CASES if c.name == name)
-    robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions={case.name: reaction}))
+    reactions = {case.name: reaction}
+    if name == "overrun_streak":  # every tick late fills the window too
+        reactions["overrun_window"] = reaction
+    robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions=reactions))
     with caplog.at_level(logging.WARNING, logger="pimd"):
         h, cond, _ = run_case(case, Mode.WALK, 1, robot, standing, policies)
     monitor = h.notes.get("monitor", case.monitor)
