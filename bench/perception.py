@@ -45,7 +45,6 @@ from pimd.clock import RealtimeClock
 from pimd.contract import PolicyContract
 from pimd.heights import GroundTruthHeights
 from pimd.perception.mid360 import Mid360Config
-from pimd.perception.odometry import OdometryConfig
 from pimd.perception.pipeline import PerceptionConfig, PerceptionPipeline
 from pimd.perception.sampler import FillConfig
 from pimd.perception.simulated_mid360 import EmulatorPorts, Mid360Emulator, SimulatedMid360, SimulatedMid360Config
@@ -255,8 +254,11 @@ def wire(seconds: float, pin: bool) -> dict:
     dcfg = Mid360Config(discovery_addr=("127.0.0.1", ports.discovery), host_cmd_port=57101, host_point_port=57301,
                         host_imu_port=57401, host_push_port=57201)
     cpus = (os.cpu_count() - 1,) if pin and os.cpu_count() > 1 else ()
-    cfg = PerceptionConfig(cpus=cpus, odometry=OdometryConfig(cpus=cpus))
-    pipe = PerceptionPipeline.wire(robot, grid, cfg, dcfg)
+    sched = robot.scheduling
+    robot = dataclasses.replace(robot, scheduling=dataclasses.replace(
+        sched, perception=dataclasses.replace(sched.perception, cpus=cpus),
+        odometry=dataclasses.replace(sched.odometry, cpus=cpus)))
+    pipe = PerceptionPipeline.wire(robot, grid, PerceptionConfig(), dcfg)
     try:
         deadline = time.monotonic() + 20.0
         while pipe.stats().get("frames_mapped", 0) < 5 and time.monotonic() < deadline:

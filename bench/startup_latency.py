@@ -1,15 +1,17 @@
 """How late the daemon's first ticks come on the real robot's code path: `pimd-emulate --robot
 h1` in its own process, `pimd --endpoints` in this one with recording on in its services file
 (as the systemd service runs), the real-time clock wrapped to time every wake-up against its
-deadline. Prints, per run, the largest lateness over the first `--startup-ticks` ticks and
-after them, the late ticks of the start-up and the trips.
+deadline. Prints, per run (each a fresh daemon process), the largest lateness over the first
+`--startup-ticks` ticks and after them, the start-up's late ticks (overruns), Python's garbage
+collections in it, and the trips.
 
     python bench/startup_latency.py [--runs 5] [--seconds 4] [--json]
 """
 from __future__ import annotations
 
-import gc
+import argparse
 import contextlib
+import gc
 import io
 import json
 import signal
@@ -103,11 +105,17 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=4.0)
     p.add_argument("--startup-ticks", type=int, default=50, help="the ticks that count as the start-up (1 s)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--one-run", action="store_true", help=argparse.SUPPRESS)  # each run is a fresh daemon process
     args = p.parse_args()
+    if args.one_run:
+        with tempfile.TemporaryDirectory() as d:
+            print(json.dumps(one_run(args.seconds, args.startup_ticks, Path(d))))
+        return
     runs = []
     for i in range(args.runs):
-        with tempfile.TemporaryDirectory() as d:
-            r = one_run(args.seconds, args.startup_ticks, Path(d))
+        out = subprocess.run([sys.executable, __file__, "--one-run", "--seconds", str(args.seconds), "--startup-ticks",
+                              str(args.startup_ticks)], capture_output=True, text=True, timeout=START_S + 120)
+        r = json.loads(out.stdout.strip().splitlines()[-1])
         runs.append(r)
         print(f"run {i + 1}: start-up late max {r['startup_late_max_ms']} ms (late ticks {r['startup_late_ticks']}), "
               f"after it {r['later_late_max_ms']} ms; longest gc pause in the start-up {r['startup_gc_max_ms']} ms, "

@@ -240,6 +240,8 @@ class ControlLoop:
         """Run `ticks` ticks (None: until a stop signal); `on_tick(loop)` after each (scripts, status line). Never raises
         out of a tick: an unexpected error damps the robot and is logged."""
         self.driver.start()
+        if self.ticks == 0:
+            self._warm_up()
         self.started_at = self.clock.now()
         self.stop_requested = False
         stop_signals = _stop_on_signals(self)
@@ -273,6 +275,14 @@ class ControlLoop:
                 self._failed("driver stop", e)
             finally:
                 stop_signals()  # after: a second Ctrl-C must not cut the exit damping short
+
+    def _warm_up(self) -> None:
+        """The first state's compiled checks once on a made-up state, before the first deadline: numba's
+        first call on an array imports numpy.ma (25-45 ms on this project's machine, longer with a busy
+        disk), and the tick that met the first state came late, in passive, every start."""
+        sf, up = self.safety, np.array([1.0, 0.0, 0.0, 0.0])
+        scan_state(sf.q_low.copy(), np.zeros_like(sf.q_low), up, np.zeros(3), sf.q_low, sf.q_high, sf.dq_max,
+                   np.zeros(3))
 
     def _failed(self, what: str, e: Exception) -> None:
         """An unexpected error: damp, trip once, and log the traceback once per error type (then one

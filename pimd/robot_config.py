@@ -10,6 +10,7 @@ from typing import Any, Literal
 
 from pimd.errors import ConfigError
 from pimd.input_files import read_text
+from pimd.scheduling import SchedulingConfig
 from pimd.typed_config import check_fields, from_dict, parse_yaml
 
 ROBOTS = ("h1", "gr1")
@@ -199,6 +200,7 @@ class RobotConfig:
     variant: str | None = None
     variants: dict[str, VariantConfig] = field(default_factory=dict)
     transports: dict[str, dict[str, Any]] = field(default_factory=dict)
+    scheduling: SchedulingConfig = field(default_factory=SchedulingConfig)  # the processes beside the loop
     source: str = ""
 
     @property

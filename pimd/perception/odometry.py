@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import os
 import struct
 import time
 from collections import deque
@@ -21,6 +20,7 @@ import numpy as np
 from pimd.perception.frames import ImuSample
 from pimd.perception.geometry import gravity_frame, inv_pose, pose, so3_exp, so3_log
 from pimd.perception.livox import G
+from pimd.scheduling import LoopScheduling, SchedulingConfig, TaskScheduling, apply
 
 log = logging.getLogger("pimd.perception.odometry")
 
@@ -42,8 +42,6 @@ class OdometryConfig:
     gravity_samples: int = 100  # accelerometer samples averaged at start (0.5 s at 200 Hz)
     gravity_max_rate: float = 0.5  # rad/s: the averaged window has no faster turning
     max_in_flight: int = 1  # frames at the odometry process; a frame that finds it busy is dropped (fresh beats complete)
-    nice: int = 5  # the odometry process yields to the control loop
-    cpus: tuple[int, ...] = ()  # pin the odometry process to these CPUs (empty: any)
     position_std: tuple[float, float, float] = (0.05, 0.05, 0.04)  # m, KISS-ICP position per frame, x y z (map)
     acc_std: float = 0.5  # m/s^2, the position filter's acceleration noise
     # the sensor attitude: gyro-propagated between LiDAR poses, pulled toward each by this
@@ -118,18 +116,8 @@ _REQ = struct.Struct("<qI")  # seq, n points
 _RES = struct.Struct("<qd16d")  # seq, compute seconds (negative: failed), 4x4 pose
 
 
-def yield_cpu(nice: int, cpus: tuple[int, ...]) -> None:
-    """Lower this process's priority and keep it to `cpus`, away from the control loop."""
-    try:
-        os.nice(nice)
-        if cpus:
-            os.sched_setaffinity(0, cpus)
-    except (OSError, ValueError) as e:
-        log.warning("perception process priority/affinity not set: %s", e)
-
-
-def _odometry_main(conn, cfg: OdometryConfig) -> None:
-    yield_cpu(cfg.nice, cfg.cpus)
+def _odometry_main(conn, cfg: OdometryConfig, sched: TaskScheduling, loop: LoopScheduling) -> None:
+    apply(sched, "odometry", loop)
     kiss = make_kiss(cfg)
     while True:
         try:
@@ -154,12 +142,14 @@ def _odometry_main(conn, cfg: OdometryConfig) -> None:
 
 
 class OdometryProcess:
-    """KISS-ICP in a child process; at most `max_in_flight` frames queued, the rest dropped."""
+    """KISS-ICP in a child process; at most `max_in_flight` frames queued, the rest dropped. `sched`:
+    its scheduling, below `loop`'s (pimd.scheduling; by default: the calling thread's)."""
 
-    def __init__(self, cfg: OdometryConfig):
+    def __init__(self, cfg: OdometryConfig, sched: TaskScheduling | None = None, loop: LoopScheduling | None = None):
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_odometry_main, args=(child, cfg), name="pimd-odometry", daemon=True)
+        args = (child, cfg, sched or SchedulingConfig().odometry, loop or LoopScheduling.current())
+        self.proc = ctx.Process(target=_odometry_main, args=args, name="pimd-odometry", daemon=True)
         self.proc.start()
         child.close()
         self.max_in_flight = cfg.max_in_flight

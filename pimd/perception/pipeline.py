@@ -37,12 +37,13 @@ from pimd.perception.map_kernels import translate
 from pimd.perception.mid360 import Mid360Config, Mid360Driver
 from pimd.perception.mount import MountKinematics
 from pimd.perception.odometry import (InlineOdometry, OdometryConfig, OdometryProcess, PoseTracker, PositionFilter,
-                                     deskew, yield_cpu)
+                                     deskew)
 from pimd.perception.sampler import (FillConfig, HeightSampler, SamplerConfig, edge_split, fill_holes, fill_window,
                                      raster_capacity, rasterize)
 from pimd.perception.simulated_mid360 import SimulatedMid360, SimulatedMid360Config
 from pimd.perception.snapshot import MapSnapshot, SharedSnapshot, SharedText, SharedVector
 from pimd.robot_config import RobotConfig
+from pimd.scheduling import LoopScheduling, apply
 
 log = logging.getLogger("pimd.perception")
 WORKER_CHECK_SAMPLES = 25  # the wire face looks at its worker process every this many samples (0.5 s)
@@ -58,7 +59,6 @@ class PerceptionConfig:
     frame_period_s: float = 0.1
     min_frame_points: int = 500  # fewer points: the frame is skipped (counted as empty)
     max_pending_frames: int = 4
-    nice: int = 5  # the worker process yields to the control loop
     # Footprint prior: the LiDAR cannot see the ground under a standing robot, so the first
     # mapped frames seed the cells around the base (unseen ones only) with the ground the feet
     # stand on: the soles' height (forward kinematics of the measured joints; before any arrive,
@@ -75,7 +75,6 @@ class PerceptionConfig:
     # 0.6: over five sensor seeds of the stairs benchmark the height RMSE is 1.93 cm at 0.3, 1.90 at
     # 0.6 (0.45-0.8 alike; worst seed 2.01 -> 1.98), 2.15 at 0
     face_shift_gain: float = 0.6
-    cpus: tuple[int, ...] = ()  # pin the worker to these CPUs (empty: any); odometry.cpus for KISS-ICP
 
 
 def base_from_sensor(robot: RobotConfig) -> np.ndarray:
@@ -239,16 +238,16 @@ class PerceptionCore:
 
 
 def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotConfig, joint_names: tuple[str, ...],
-                 n: int, shm_name: str, stats_name: str, joints_name: str, stop) -> None:
+                 n: int, shm_name: str, stats_name: str, joints_name: str, stop, loop: LoopScheduling) -> None:
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
-    yield_cpu(cfg.nice, cfg.cpus)
+    scheduled = apply(robot.scheduling.perception, "perception", loop)
     shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), name=shm_name)
     stats_out = SharedText(name=stats_name)
     joints = SharedVector(len(joint_names), name=joints_name)
     driver = Mid360Driver(driver_cfg)
-    odometry = OdometryProcess(cfg.odometry)
+    odometry = OdometryProcess(cfg.odometry, robot.scheduling.odometry, loop)
     core = PerceptionCore(cfg, MountKinematics(robot, joint_names), odometry)
     next_stats, joints_seq = 0.0, 0
     parent = os.getppid()
@@ -272,7 +271,7 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
                 shared.write_pose(core.snapshot)
             if now >= next_stats:
                 next_stats = now + 0.2
-                stats_out.write(json.dumps({**core.stats(), "driver": driver.stats.as_dict(),
+                stats_out.write(json.dumps({**core.stats(), "driver": driver.stats.as_dict(), "scheduling": scheduled,
                                             "connected": connected, "sensor_stale": driver.stale(now),
                                             "torn_reads": shared.torn_reads}))
     finally:
@@ -349,7 +348,7 @@ class PerceptionPipeline:
         # not a daemon: it has a child of its own (KISS-ICP); it exits when its parent does
         p._proc = ctx.Process(target=_worker_main, name="pimd-perception",
                               args=(cfg, driver_cfg, robot, joint_names, n, p._shared.name, p._stats.name,
-                                    p._joints.name, p._stop))
+                                    p._joints.name, p._stop, LoopScheduling.current()))
         p._proc.start()
         return p
 

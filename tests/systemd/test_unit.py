@@ -1,12 +1,15 @@
 """The shipped unit: required settings present, and `systemd-analyze verify` clean on an
 instance (ExecStart pointed at an executable that exists here, as verify requires)."""
 import configparser
+import dataclasses
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from pimd.robot_config import load_robot_config
 
 UNIT = Path(__file__).resolve().parents[2] / "systemd" / "pimd@.service"
 ENV = UNIT.with_name("pimd.env")
@@ -31,6 +34,19 @@ def test_unit_has_the_settings_the_daemon_relies_on():
     assert s["WatchdogSec"].endswith("s") and 1 <= int(s["CPUSchedulingPriority"]) <= 99
     assert int(s["LimitRTPRIO"]) >= int(s["CPUSchedulingPriority"])
     assert "--robot %i" in s["ExecStart"]
+
+
+@pytest.mark.parametrize("robot", ["h1", "gr1"])
+def test_unit_lets_the_processes_beside_the_loop_take_their_scheduling(robot):
+    """They start SCHED_OTHER (reset on fork) and set the robot config's `scheduling:` themselves: the
+    unit's limits must allow each real-time priority and each nice fallback, all below the loop."""
+    s = _service()
+    cfg = load_robot_config(robot).scheduling
+    tasks = [getattr(cfg, f.name) for f in dataclasses.fields(cfg)]
+    assert s["CPUSchedulingResetOnFork"] == "true"
+    for t in tasks:
+        assert t.priority < int(s["CPUSchedulingPriority"]) <= int(s["LimitRTPRIO"])
+        assert int(s["LimitNICE"]) <= t.nice  # LimitNICE is given as the lowest nice value allowed
 
 
 def test_env_example_sets_the_daemon_arguments():
