@@ -4,6 +4,7 @@ from __future__ import annotations
 import asyncio
 import importlib
 import json
+import logging
 from pathlib import Path
 
 from pimd.clock import RealtimeClock
@@ -15,9 +16,12 @@ from pimd.perception.mid360 import Mid360Config
 from pimd.perception.pipeline import PerceptionPipeline
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
+from pimd.scheduling import LoopScheduling, apply, other_threads
 from pimd.summary import summarize
 from pimd.takeover import TakeoverGuard
 from pimd.typed_config import from_dict
+
+log = logging.getLogger("pimd.hardware")
 
 # robot -> transport -> "module:factory"; factory(robot_cfg, endpoints: dict | None) -> Driver.
 # endpoints None: the robot config's own transport settings (the real robot).
@@ -92,7 +96,13 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
         takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
         takeover.apply(loop)
 
+        loop_sched = LoopScheduling.current()  # this thread's: the loop's
+
         def on_tick(lp: ControlLoop) -> None:
+            if lp.ticks == 1:  # the driver has started its receiving threads (zenoh's, the CAN reader); no deadline yet
+                threads = other_threads()
+                got = apply(robot.scheduling.receivers, f"receivers ({len(threads)} threads)", loop_sched, threads)
+                log.info("the driver's %d receiving threads run at %s", len(threads), got)
             if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
                 perception.set_joints(lp.state.q)
             if sequence is not None:

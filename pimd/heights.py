@@ -24,6 +24,8 @@ class HeightSample:
     # share of the samples on ground the map assumes but its sensor has not seen: the start-up
     # footprint under a standing robot (counted in valid_fraction too)
     assumed_fraction: float = 0.0
+    # the odometry's base velocity, m/s, x and y in the base's heading frame (None: a source without one)
+    velocity_xy: tuple[float, float] | None = None
 
 
 class HeightEncoder:

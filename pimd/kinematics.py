@@ -1,12 +1,16 @@
 """Base height above the lowest foot from joint angles and the IMU orientation (forward
-kinematics on the robot's own model): what the daemon knows of its height without odometry."""
+kinematics on the robot's own model): what the daemon knows of its height without odometry; and
+the base velocity the stance foot implies, against which the LiDAR odometry's is checked."""
 from __future__ import annotations
+
+import math
 
 import mujoco
 import numpy as np
 
 from pimd.drivers.mujoco_world import load_spec, qpos_addresses
 from pimd.errors import ConfigError
+from pimd.observation import yaw_of
 from pimd.robot_config import RobotConfig
 from pimd.tick_kernels import load_qpos, lowest_box_corner
 
@@ -32,6 +36,8 @@ class BaseHeight:
                                and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX], dtype=np.intp)
         if len(self.geoms) == 0:
             raise ConfigError(f"{robot.model_path}: no box sole geoms on the foot bodies {robot.model.foot_bodies}")
+        self.feet = np.array(feet, dtype=np.intp)
+        self.base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
         self.half = m.geom_size[self.geoms].copy()  # (g, 3) box half sizes
         self._half = self.half.reshape(-1)
         self._bind_views()
@@ -55,6 +61,38 @@ class BaseHeight:
         load_qpos(qpos, quat_wxyz, q, self.hw_idx, self.qadr)
         mujoco.mj_kinematics(self.model, self.data)
         return float(qpos[2]) - lowest_box_corner(self._xmat, self._xpos, self.geoms, self._half)
+
+
+    def foot_offsets(self) -> np.ndarray:
+        """(feet, 3): each foot body from the base, in the IMU's world axes, at the last call's pose."""
+        xpos = self.data.xpos
+        return xpos[self.feet] - xpos[self.base]
+
+
+class StanceVelocity:
+    """The base's horizontal velocity if the stance foot (the lower one) stands still on the ground:
+    minus the change of its offset from the base (BaseHeight's kinematics of the measured joints and
+    IMU orientation) per tick, in the base's heading frame (x forward, yaw removed), low-passed over
+    `tau_s`. `update` once a tick after BaseHeight's call; a tick left out starts it afresh."""
+
+    def __init__(self, height: BaseHeight, period: float, tau_s: float = 0.1):
+        self.height, self.period, self.alpha = height, period, min(1.0, period / tau_s)
+        self.xy = (0.0, 0.0)
+        self._prev: np.ndarray | None = None
+        self._tick = -2
+
+    def update(self, quat_wxyz: np.ndarray, tick: int) -> None:
+        d = self.height.foot_offsets()
+        if tick == self._tick + 1 and self._prev is not None:
+            k = int(np.argmin(d[:, 2]))
+            vx, vy = (self._prev[k, :2] - d[k, :2]) / self.period
+            yaw = yaw_of(quat_wxyz)
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y = self.xy
+            self.xy = (x + self.alpha * (c * vx + s * vy - x), y + self.alpha * (c * vy - s * vx - y))
+        else:
+            self.xy = (0.0, 0.0)
+        self._prev, self._tick = d.copy(), tick
 
 
 def _off_the_leg_chains(model: mujoco.MjModel, foot_bodies, where: str) -> list[str]:

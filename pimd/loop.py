@@ -13,7 +13,7 @@ import numpy as np
 
 from pimd.drivers.base import Driver, JointCommand, RobotState
 from pimd.heights import HeightEncoder, HeightSample
-from pimd.kinematics import BaseHeight
+from pimd.kinematics import BaseHeight, StanceVelocity
 from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer
 from pimd.operator_commands import VelocityLimits
@@ -68,6 +68,7 @@ class ControlLoop:
         self.modes = ModeMachine(robot, c, hw)
         self.safety = Safety(robot, hw)
         self.base_height = BaseHeight(robot, hw)
+        self.stance_velocity = StanceVelocity(self.base_height, c.dt)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
         # every source's velocity within one envelope (the operator bus's limits): the robot's own remote
         # maps full stick to its own scales, e.g. H1's 1 m/s backward where the policy was trained to 0.5
@@ -150,6 +151,7 @@ class ControlLoop:
             safety.report_joints(i_lim, i_vel, s.q, s.dq, ticks)
             if mode in OBSERVED:  # on the hoist the feet may hang in the air
                 safety.check_base_height(self.base_height(s.q, s.imu.quat), ticks)
+                self.stance_velocity.update(s.imu.quat, ticks)
         clock = self.clock
         safety.check_overruns(clock.late_streak, clock.overruns, ticks, mode.value if mode in UNGUARDED else None)
         if safety.reaction == Reaction.DAMP and modes.mode != Mode.DAMP:
@@ -208,6 +210,7 @@ class ControlLoop:
                 self._await_heights(h, finite)
             else:
                 safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
+                safety.check_odometry_velocity(h.velocity_xy, self.stance_velocity.xy, ticks)
                 if not finite:  # a broken height source: no step on it (a stop, as for stale heights)
                     obs_ok = (safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
                               and safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid"))

@@ -117,10 +117,12 @@ class SensorMount:
 
 
 MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
-            "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "overrun_window", "driver_fault",
+            "perception_stale", "perception_invalid", "odometry_jump", "odometry_velocity", "overrun_streak", "overrun_window",
+            "driver_fault",
             "heartbeat_lost", "estop", "tick_exception", "malformed")
 DEFAULT_REACTIONS = {m: "damp" for m in MONITORS} | {
-    "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "heartbeat_lost": "stop"}
+    "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "odometry_velocity": "stop",
+    "heartbeat_lost": "stop"}
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,11 @@ class SafetyConfig:
     perception_max_age_s: float = 0.5
     perception_min_valid: float = 0.5  # fraction of valid height samples
     odometry_jump_m: float = 0.25
+    # the odometry's horizontal velocity this far from the stance foot's for this many ticks in a row:
+    # a registration sliding along (slow drift makes no jump). On the emulated H1 standing (lockstep, KISS-ICP,
+    # bench/odometry_velocity.py) the two were at most 0.29 m/s apart (p50 0.14), never 0.3 for one tick
+    odometry_velocity_error_mps: float = 0.5
+    odometry_velocity_ticks: int = 25
     overrun_streak_ticks: int = 5
     # late ticks scattered rather than in a row: this many late wake-ups in the last overrun_window_ticks
     overrun_window_late: int = 10
@@ -148,11 +155,12 @@ class SafetyConfig:
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, positive=("state_timeout_s", "max_tilt_rad", "joint_velocity_factor",
-                                                  "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s"),
+                                                  "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s",
+                                                  "odometry_velocity_error_mps"),
                      nonneg=("base_height_min", "soft_limit_margin", "joint_limit_margin"),
                      share=("torque_saturation_fraction",), unit=("perception_min_valid",),
                      count=("torque_saturation_ticks", "overrun_streak_ticks", "overrun_window_late",
-                            "overrun_window_ticks"))
+                            "overrun_window_ticks", "odometry_velocity_ticks"))
         if not self.overrun_window_late <= self.overrun_window_ticks <= MAX_OVERRUN_WINDOW:
             name = "overrun_window_late" if self.overrun_window_late > self.overrun_window_ticks else "overrun_window_ticks"
             raise ConfigError(f"{where}: field '{path}.{name}': {getattr(self, name)}: the window needs "

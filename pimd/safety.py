@@ -3,6 +3,7 @@ explicit operator reset. Nothing here raises: bad values are what it exists to c
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -64,6 +65,7 @@ class Safety:
         self._warned: dict[str, int] = {}  # WARN monitor -> tick last logged
         self._late = np.zeros(self.cfg.overrun_window_ticks, dtype=np.int64)  # ring: 1 where a tick woke late
         self._late_i = self._late_count = self._overruns_seen = 0
+        self._velocity_streak = 0  # ticks the odometry's velocity has been off the legs'
         # kind -> [tick logged, faults not logged since, their sources]: a robot that drops off the network
         # faults on every actuator at once, and that is one line a second, not one per actuator
         self._fault_log: dict[str, list] = {}
@@ -138,6 +140,20 @@ class Safety:
                       self.reaction_of("perception_invalid"), tick)
         if not pose_jump_m <= self.cfg.odometry_jump_m:
             self.trip("odometry_jump", pose_jump_m, self.cfg.odometry_jump_m, self.reaction_of("odometry_jump"), tick)
+
+    def check_odometry_velocity(self, odometry_xy: tuple[float, float] | None, legs_xy: tuple[float, float],
+                                tick: int) -> None:
+        """The odometry's horizontal base velocity against the stance foot's (kinematics.StanceVelocity),
+        both in the heading frame: apart by more than odometry_velocity_error_mps (or NaN) for
+        odometry_velocity_ticks ticks in a row. None: a height source without odometry."""
+        if odometry_xy is None:
+            return
+        cfg = self.cfg
+        err = math.hypot(odometry_xy[0] - legs_xy[0], odometry_xy[1] - legs_xy[1])
+        self._velocity_streak = 0 if err <= cfg.odometry_velocity_error_mps else self._velocity_streak + 1
+        if self._velocity_streak >= cfg.odometry_velocity_ticks:
+            self.trip("odometry_velocity", err, cfg.odometry_velocity_error_mps, self.reaction_of("odometry_velocity"),
+                      tick)
 
     def check_overruns(self, streak: int, overruns: int, tick: int, idle_mode: str | None = None) -> None:
         """`streak`: the clock's late streak (a stall counts the slots it missed); `overruns`: its count of
@@ -222,4 +238,4 @@ class Safety:
         self._tripped.clear()
         self.sat_streak[:] = 0
         self._late[:] = 0  # the operator's call: the window starts afresh, a streak still late trips again
-        self._late_count = 0
+        self._late_count = self._velocity_streak = 0

@@ -1,15 +1,17 @@
-"""How pimd's own processes beside the control loop are scheduled (robot config `scheduling:`):
-the perception process (the Mid-360 receiver, the map) and the KISS-ICP process. The systemd unit
-runs the loop SCHED_FIFO and resets the policy of whatever it forks, so without this they would
-compete as equals with anything else on the robot's computer and lose frames under load.
+"""How pimd's own work beside the control loop is scheduled (robot config `scheduling:`): the
+driver's receiving threads, the perception process (the Mid-360 receiver, the map) and the KISS-ICP
+process. The systemd unit runs the loop SCHED_FIFO and resets the policy of every thread and process
+it starts, so without this they would compete as equals with anything else on the robot's computer
+and lose states and frames under load.
 
-Each process sets its own policy when it starts, always below the loop's: a real-time policy only
-while the loop has one at a higher priority, else (and where real-time is not permitted) a nice value,
-never below the loop's own. Linux only; elsewhere nothing is set."""
+Each is set once it runs, always below the loop: a real-time policy only while the loop has one at a
+higher priority, else (and where real-time is not permitted) a nice value, never below the loop's own.
+Linux only; elsewhere nothing is set."""
 from __future__ import annotations
 
 import logging
 import os
+import threading
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -44,8 +46,10 @@ class TaskScheduling:
 
 @dataclass(frozen=True)
 class SchedulingConfig:
-    """Receiving comes first (a late read loses UDP packets), then the registration that waits on it."""
+    """Below the loop, the robot's own state first: the driver's receiving threads (H1: zenoh's; GR-1:
+    the CAN reader), then the LiDAR's (a late read loses UDP packets), then the registration after it."""
 
+    receivers: TaskScheduling = field(default_factory=lambda: TaskScheduling(priority=60))
     perception: TaskScheduling = field(default_factory=lambda: TaskScheduling(priority=50))
     odometry: TaskScheduling = field(default_factory=lambda: TaskScheduling(priority=40))
 
@@ -60,8 +64,9 @@ class LoopScheduling:
 
     @classmethod
     def current(cls) -> "LoopScheduling":
-        try:
-            return cls(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.getpriority(os.PRIO_PROCESS, 0))
+        try:  # the policy without the reset-on-fork flag (the unit's CPUSchedulingResetOnFork sets it)
+            policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+            return cls(policy, os.sched_getparam(0).sched_priority, os.getpriority(os.PRIO_PROCESS, 0))
         except (AttributeError, OSError):  # not Linux
             return cls(None, 0, 0)
 
@@ -70,10 +75,10 @@ class LoopScheduling:
         return self.policy in REAL_TIME
 
 
-def apply(task: TaskScheduling, name: str, loop: LoopScheduling) -> str:
-    """Schedule the calling process (at its start: threads it starts later inherit this) as `task`
-    says, below `loop`; returns what was set ("fifo 50", "nice -5", ...). Never raises: what cannot be
-    set is logged in one line, naming the setting and why."""
+def apply(task: TaskScheduling, name: str, loop: LoopScheduling, tids: tuple[int, ...] = (0,)) -> str:
+    """Schedule the calling process (0; at its start: threads it starts later inherit this), or the
+    threads `tids` of this one, as `task` says, below `loop`; returns what was set ("fifo 50", "nice -5",
+    ...). Never raises: what cannot be set is logged in one line, naming the setting and why."""
     if POLICIES["other"] is None or loop.policy is None:
         return "unchanged (no Linux scheduling here)"
     got, why = None, ""
@@ -84,25 +89,37 @@ def apply(task: TaskScheduling, name: str, loop: LoopScheduling) -> str:
             why = f"priority {task.priority} is not below the control loop's {loop.priority}"
         else:
             try:
-                os.sched_setscheduler(0, POLICIES[task.policy], os.sched_param(task.priority))
+                for tid in tids:
+                    os.sched_setscheduler(tid, POLICIES[task.policy], os.sched_param(task.priority))
                 got = f"{task.policy} {task.priority}"
             except OSError as e:  # EPERM: no CAP_SYS_NICE and RLIMIT_RTPRIO (the unit's LimitRTPRIO) too low
                 why = f"not permitted ({e.strerror}; the unit's LimitRTPRIO allows it)"
     if got is None:
         nice = task.nice if loop.real_time else max(task.nice, loop.nice)  # never ahead of the loop
         try:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)
+            for tid in tids:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)  # Linux: per thread
             got = f"nice {nice}"
         except OSError as e:  # EPERM below the RLIMIT_NICE (the unit's LimitNICE)
-            got = f"nice {os.getpriority(os.PRIO_PROCESS, 0)}"
+            got = f"nice {os.getpriority(os.PRIO_PROCESS, tids[0])}"
             why += f"{'; ' if why else ''}nice {nice} not permitted ({e.strerror})"
         if why:
             wanted = f"{task.policy} {task.priority} not set: " if task.policy != "other" else ""
-            log.warning("%s process: scheduling.%s: %s%s; runs at %s", name, name, wanted, why, got)
+            log.warning("%s: scheduling.%s: %s%s; runs at %s", name, name.split()[0], wanted, why, got)
     if task.cpus:
         try:
-            os.sched_setaffinity(0, task.cpus)
+            for tid in tids:
+                os.sched_setaffinity(tid, task.cpus)
             got += f", cpus {','.join(map(str, task.cpus))}"
         except OSError as e:  # a CPU this computer does not have
-            log.warning("%s process: scheduling.%s.cpus %s not set: %s", name, name, list(task.cpus), e.strerror)
+            log.warning("%s: scheduling.%s.cpus %s not set: %s", name, name.split()[0], list(task.cpus), e.strerror)
     return got
+
+
+def other_threads() -> tuple[int, ...]:
+    """This process's threads but the calling one (Linux thread ids)."""
+    try:
+        own = threading.get_native_id()
+        return tuple(t for t in (int(n) for n in os.listdir("/proc/self/task")) if t != own)
+    except OSError:  # no /proc
+        return ()

@@ -28,15 +28,16 @@ class Served:
 
 
 @contextlib.contextmanager
-def pimd_emulate(robot: str, tmp_path: Path, *args: str):
+def pimd_emulate(robot: str, tmp_path: Path, *args: str, preexec_fn=None):
     """Yields a Served once the endpoints file exists; on leaving, stops the emulator (killed if
-    it does not stop) and records its exit code."""
+    it does not stop) and records its exit code. `preexec_fn`: run in the emulator's process before
+    it starts (its scheduling)."""
     served = Served(tmp_path / "endpoints.json", tmp_path / "emulator.json")
     with (tmp_path / "emulator.err").open("w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", robot, *args, "--write-endpoints",
              str(served.endpoints), "--summary", str(served.summary), "--duration", "120"],
-            stdout=subprocess.DEVNULL, stderr=log)
+            stdout=subprocess.DEVNULL, stderr=log, preexec_fn=preexec_fn)
         try:
             deadline = time.monotonic() + START_S
             while not served.endpoints.exists() and proc.poll() is None and time.monotonic() < deadline:

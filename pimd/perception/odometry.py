@@ -117,7 +117,7 @@ _RES = struct.Struct("<qd16d")  # seq, compute seconds (negative: failed), 4x4 p
 
 
 def _odometry_main(conn, cfg: OdometryConfig, sched: TaskScheduling, loop: LoopScheduling) -> None:
-    apply(sched, "odometry", loop)
+    apply(sched, "odometry process", loop)
     kiss = make_kiss(cfg)
     while True:
         try:

@@ -242,7 +242,7 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
-    scheduled = apply(robot.scheduling.perception, "perception", loop)
+    scheduled = apply(robot.scheduling.perception, "perception process", loop)
     shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), name=shm_name)
     stats_out = SharedText(name=stats_name)
     joints = SharedVector(len(joint_names), name=joints_name)

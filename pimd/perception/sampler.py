@@ -323,4 +323,5 @@ class HeightSampler:
             jump = math.sqrt((px - x0 - v[0] * d) ** 2 + (py - y0 - v[1] * d) ** 2 + (pz - z0 - v[2] * d) ** 2)
         self.jump_ref = (now, px, py, pz)
         return HeightSample(z=z, base_z=pz, age_s=age, valid_fraction=float(valid), pose_jump_m=jump,
-                            assumed_fraction=assumed / self.n)
+                            assumed_fraction=assumed / self.n,
+                            velocity_xy=(cy * v[0] + sy * v[1], cy * v[1] - sy * v[0]))

@@ -126,3 +126,11 @@ def test_the_start_ups_last_work_runs_before_the_first_deadline():
     wakes = run_ticks(clock, fake, 4)
     assert len(calls) == 1 and clock.overruns == 0 and clock.late_max_s == 0.0
     assert wakes[0] - calls[0] == pytest.approx(0.15 + PERIOD, abs=5 * READ_S)
+
+
+def test_a_tenth_of_a_second_stall_is_a_streak_of_five():
+    """The README's figure for overrun_streak: a 0.1 s stall at 50 Hz is 5, the default threshold."""
+    clock, fake = make_clock()
+    run_ticks(clock, fake, 3)
+    run_ticks(clock, fake, 1, stall=lambda k: 0.1)
+    assert clock.late_streak == 5

@@ -18,15 +18,15 @@ logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stde
 loop_policy, loop_priority, task = json.loads(sys.argv[1])
 if loop_policy == "fifo":
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop_priority))
     except PermissionError:
         print(json.dumps({"skip": "SCHED_FIFO not permitted here"}))
         sys.exit(0)
 loop = LoopScheduling.current()
-if loop_policy == "fifo":  # the loop's thread keeps its policy; this process stands in for the one it forks
+if loop_policy == "fifo":  # as the unit runs the loop; this process then stands in for one it forks
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 task = TaskScheduling(**{k: tuple(v) if k == "cpus" else v for k, v in task.items()})
-got = apply(task, "perception", loop)
+got = apply(task, "perception process", loop)
 print(json.dumps({"got": got, "policy": os.sched_getscheduler(0), "priority": os.sched_getparam(0).sched_priority,
                   "nice": os.getpriority(os.PRIO_PROCESS, 0), "cpus": sorted(os.sched_getaffinity(0))}))
 """

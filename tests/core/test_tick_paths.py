@@ -288,3 +288,19 @@ def test_compiled_steps_refuse_arrays_of_the_wrong_size(h1):
     out = np.zeros(96, np.float32)
     assert not encode_heights(np.zeros(90), 0.0, 0.0, 1.0, 1.0, out)
     assert np.isnan(out).all()
+
+
+@pytest.mark.parametrize("norm,usable", [(0.96, True), (1.04, True), (0.94, False), (1.06, False)])
+def test_a_quaternion_more_than_five_hundredths_off_unit_is_refused(norm, usable):
+    """The README's figure: an IMU quaternion whose norm is more than 0.05 from 1 is malformed
+    (malformed_imu_quat_norm, the norm as its value); within it, it is applied as it is."""
+    robot = load_robot_config("h1")
+    safety = Safety(robot)
+    n = len(robot.joint_names)
+    q = np.array([robot.default_pose[j] for j in robot.joint_names])
+    quat = np.array([0.8, 0.0, 0.6, 0.0]) * norm
+    ok, *_ = scan_state(q, np.zeros(n), quat, np.zeros(3), safety.q_low, safety.q_high, safety.dq_max, np.zeros(3))
+    assert ok == usable
+    safety.check_unit_quaternion(quat, 0)
+    assert [(t.monitor, round(t.value, 6)) for t in safety.trips] == ([] if usable else
+                                                                      [("malformed_imu_quat_norm", norm)])

@@ -106,8 +106,9 @@ class FaultyPolicy(Policy):
 
 
 class FaultyHeights:
-    """`age_s` / `valid_fraction` / `pose_jump_m` / `z` replace those of each sample while set
-    (a stalled lidar, a mostly empty map, an odometry correction, a source of the wrong grid)."""
+    """`age_s` / `valid_fraction` / `pose_jump_m` / `z` / `velocity_xy` replace those of each sample
+    while set (a stalled lidar, a mostly empty map, an odometry correction, a source of the wrong
+    grid, an odometry sliding along)."""
 
     def __init__(self, inner):
         self.inner = inner
@@ -115,9 +116,10 @@ class FaultyHeights:
         self.valid_fraction: float | None = None
         self.pose_jump_m: float | None = None
         self.z: np.ndarray | None = None
+        self.velocity_xy: tuple[float, float] | None = None  # the odometry's (the inner source has none)
 
     def clear(self) -> None:
-        self.age_s = self.valid_fraction = self.pose_jump_m = self.z = None
+        self.age_s = self.valid_fraction = self.pose_jump_m = self.z = self.velocity_xy = None
 
     def stats(self) -> dict:
         return self.inner.stats()
@@ -127,7 +129,8 @@ class FaultyHeights:
         return HeightSample(z=h.z if self.z is None else self.z, base_z=h.base_z,
                             age_s=h.age_s if self.age_s is None else self.age_s,
                             valid_fraction=h.valid_fraction if self.valid_fraction is None else self.valid_fraction,
-                            pose_jump_m=h.pose_jump_m if self.pose_jump_m is None else self.pose_jump_m)
+                            pose_jump_m=h.pose_jump_m if self.pose_jump_m is None else self.pose_jump_m,
+                            velocity_xy=h.velocity_xy if self.velocity_xy is None else self.velocity_xy)
 
 
 class FaultyClock:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -21,6 +22,7 @@ from fault_harness import Harness, fmt
 from fault_injectors import set_imu, set_joint, stale
 from pimd.drivers.base import Fault
 from pimd.modes import Mode
+from pimd.observation import yaw_of
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.safety import Reaction
@@ -301,6 +303,10 @@ CASES = [
          lambda h: h.heights.clear(), configured("perception_min_valid"), perceptive=True),
     Case("odometry_jump", "odometry_jump", Reaction.STOP, heights_fault(pose_jump_m=0.6),
          lambda h: h.heights.clear(), configured("odometry_jump_m"), perceptive=True),
+    # a registration sliding at 0.6 m/s under a standing robot: a slow drift makes no jump
+    Case("odometry_velocity", "odometry_velocity", Reaction.STOP, heights_fault(velocity_xy=(0.6, 0.0)),
+         lambda h: h.heights.clear(), configured("odometry_velocity_error_mps"),
+         lambda h, k: k + h.robot.safety.odometry_velocity_ticks - 1, perceptive=True, window=45),
     Case("overrun_streak", "overrun_streak", Reaction.DAMP, late_clock(True), late_clock(False),
          configured("overrun_streak_ticks"), lambda h, k: h.first_tick(k, lambda r: r.late_streak >= h.robot.safety.overrun_streak_ticks)),
     # one late tick in three: never two in a row, so only the window sees it
@@ -473,3 +479,28 @@ def test_reaction_is_configurable(name, reaction, robot, standing, policies, cap
         react = h.reaction_tick(cond, Reaction.DAMP)
         assert react is not None and react - cond <= MAX_LATENCY
         assert logged and "-> damp" in logged[0].getMessage()
+
+
+@pytest.mark.parametrize("phase", [Mode.HOLD, Mode.WALK], ids=["hold", "walk"])
+def test_an_odometry_that_tells_the_truth_does_not_trip_the_velocity_check(phase, robot, standing, perceptive_policy):
+    """The control for 'odometry_velocity': the emulator's true base velocity as the odometry's, the
+    robot shoved (a real velocity for the stance foot to measure): the stance foot's estimate follows
+    it closely, in both directions, and nothing trips."""
+    h = Harness(robot, standing, perceptive_policy, phase, seed=6)
+    errors, speeds = [], []
+
+    def true_velocity(h: Harness) -> None:
+        v, yaw = h.emu.base_lin_vel_world, yaw_of(h.emu.base_quat)
+        c, s = math.cos(yaw), math.sin(yaw)
+        h.heights.velocity_xy = truth = (c * v[0] + s * v[1], c * v[1] - s * v[0])
+        legs = h.loop.stance_velocity.xy
+        errors.append(math.hypot(truth[0] - legs[0], truth[1] - legs[1]))
+        speeds.append(math.hypot(*truth))
+
+    h.every_tick.append(true_velocity)
+    h.at(20, lambda h: h.emu.push((30.0, 20.0, 0.0), ticks=10))
+    h.run(120)
+    assert h.loop.safety.trips == [] and h.records[-1].mode == phase
+    print(f"{phase.value}: true speed max {max(speeds):.3f} m/s, stance foot's error max {max(errors[2:]):.3f} m/s")
+    assert max(speeds) > 0.05  # the shove moved it
+    assert max(errors[2:]) < max(speeds)  # a sign error would be about twice the speed, a turned frame 1.4 times

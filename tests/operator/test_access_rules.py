@@ -4,6 +4,7 @@ without credentials does not get in at all."""
 import json
 import shutil
 import subprocess
+import time
 
 import pytest
 import zenoh
@@ -24,17 +25,22 @@ def _drain(bus, wait_for, n):
 
 
 def test_operator_is_obeyed_viewer_is_ignored(bus, console, wait_for):
-    viewer = console("viewer")
+    """The viewer's silence is measured against the operator's answer: both publishers are declared
+    together, the operator's is offered the daemon's command subscriber (the positive control: on a slow
+    machine that takes longer, and so does the wait), and the viewer's still is not, twice as long after."""
+    viewer, op = console("viewer"), console("operator")
     assert [r.ok for r in viewer.liveliness().get(bus.keys.alive, timeout=2.0) if r.ok], "viewers may see the daemon"
     vpub = viewer.declare_publisher(bus.keys.cmd("vel"))
-    assert not wait_for(lambda: vpub.matching_status.matching, timeout=0.5), "the daemon offered commands to a viewer"
+    opub = op.declare_publisher(bus.keys.cmd("vel"))
+    t0 = time.monotonic()
+    assert wait_for(lambda: opub.matching_status.matching), "the daemon never offered commands to the operator"
+    took = time.monotonic() - t0
+    assert not wait_for(lambda: vpub.matching_status.matching, timeout=max(0.5, 2 * took)), \
+        "the daemon offered commands to a viewer"
     for _ in range(5):
         vpub.put(VEL)
         viewer.put(bus.keys.cmd("mode"), '{"mode": "damp"}')
 
-    op = console("operator")
-    opub = op.declare_publisher(bus.keys.cmd("vel"))
-    assert wait_for(lambda: opub.matching_status.matching)
     opub.put(VEL)
     op.put(bus.keys.cmd("mode"), '{"mode": "stand"}')
     got = _drain(bus, wait_for, 2)

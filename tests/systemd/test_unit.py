@@ -15,11 +15,15 @@ UNIT = Path(__file__).resolve().parents[2] / "systemd" / "pimd@.service"
 ENV = UNIT.with_name("pimd.env")
 
 
-def _service() -> dict[str, str]:
+def _section(name: str) -> dict[str, str]:
     cp = configparser.ConfigParser(strict=False, interpolation=None, comment_prefixes=("#", ";"))
     cp.optionxform = str
     cp.read_string(UNIT.read_text())
-    return dict(cp["Service"])
+    return dict(cp[name])
+
+
+def _service() -> dict[str, str]:
+    return _section("Service")
 
 
 def test_unit_has_the_settings_the_daemon_relies_on():
@@ -32,6 +36,13 @@ def test_unit_has_the_settings_the_daemon_relies_on():
                 "KillMode": "mixed", "WatchdogSignal": "SIGINT"}
     assert {k: s.get(k) for k in expected} == expected
     assert s["WatchdogSec"].endswith("s") and 1 <= int(s["CPUSchedulingPriority"]) <= 99
+    # the figures docs/operating.md gives: a 1 s watchdog, SCHED_FIFO 80, 3 tries in 2 minutes, 30 s to
+    # start, SIGKILL 5 s after the stop signal
+    figures = {"WatchdogSec": "1s", "CPUSchedulingPriority": "80", "Restart": "on-failure", "TimeoutStartSec": "30s",
+               "TimeoutStopSec": "5s"}
+    assert {k: s.get(k) for k in figures} == figures
+    unit = _section("Unit")
+    assert (unit["StartLimitBurst"], unit["StartLimitIntervalSec"]) == ("3", "120")
     assert int(s["LimitRTPRIO"]) >= int(s["CPUSchedulingPriority"])
     assert "--robot %i" in s["ExecStart"]
 
