@@ -281,8 +281,8 @@ class ControlLoop:
 
     def _warm_up(self) -> None:
         """The first state's compiled checks once on a made-up state, before the first deadline: numba's
-        first call on an array imports numpy.ma (25-45 ms on this project's machine, longer with a busy
-        disk), and the tick that met the first state came late, in passive, every start."""
+        first call on an array imports numpy.ma (22-48 ms on this project's machine, longer with a busy
+        disk), and the tick that met the first state came that late, in passive."""
         sf, up = self.safety, np.array([1.0, 0.0, 0.0, 0.0])
         scan_state(sf.q_low.copy(), np.zeros_like(sf.q_low), up, np.zeros(3), sf.q_low, sf.q_high, sf.dq_max,
                    np.zeros(3))

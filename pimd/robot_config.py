@@ -142,9 +142,11 @@ class SafetyConfig:
     perception_min_valid: float = 0.5  # fraction of valid height samples
     odometry_jump_m: float = 0.25
     # the odometry's horizontal velocity this far from the stance foot's for this many ticks in a row:
-    # a registration sliding along (slow drift makes no jump). On the emulated H1 standing (lockstep, KISS-ICP,
-    # bench/odometry_velocity.py) the two were at most 0.29 m/s apart (p50 0.14), never 0.3 for one tick
-    odometry_velocity_error_mps: float = 0.5
+    # a registration sliding along (slow drift makes no jump). On the emulated H1 standing the two were at
+    # most 0.29 m/s apart in lockstep (bench/odometry_velocity.py), 0.32 over the wire, and up to 0.92 (21
+    # ticks above 0.75) over the wire with CPU-bound processes on both cores (the odometry's velocity, not the
+    # legs': late frames), never above 1.0
+    odometry_velocity_error_mps: float = 1.0
     odometry_velocity_ticks: int = 25
     overrun_streak_ticks: int = 5
     # late ticks scattered rather than in a row: this many late wake-ups in the last overrun_window_ticks

@@ -116,8 +116,7 @@ _REQ = struct.Struct("<qI")  # seq, n points
 _RES = struct.Struct("<qd16d")  # seq, compute seconds (negative: failed), 4x4 pose
 
 
-def _odometry_main(conn, cfg: OdometryConfig, sched: TaskScheduling, loop: LoopScheduling) -> None:
-    apply(sched, "odometry process", loop)
+def _odometry_main(conn, cfg: OdometryConfig) -> None:
     kiss = make_kiss(cfg)
     while True:
         try:
@@ -148,9 +147,11 @@ class OdometryProcess:
     def __init__(self, cfg: OdometryConfig, sched: TaskScheduling | None = None, loop: LoopScheduling | None = None):
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        args = (child, cfg, sched or SchedulingConfig().odometry, loop or LoopScheduling.current())
-        self.proc = ctx.Process(target=_odometry_main, args=args, name="pimd-odometry", daemon=True)
+        self.proc = ctx.Process(target=_odometry_main, args=(child, cfg), name="pimd-odometry", daemon=True)
         self.proc.start()
+        # at once, from here: its imports would run at whatever it inherited
+        self.scheduling = apply(sched or SchedulingConfig().odometry, "odometry process", loop or LoopScheduling.current(),
+                                (self.proc.pid,))
         child.close()
         self.max_in_flight = cfg.max_in_flight
         self.in_flight = 0

@@ -242,7 +242,6 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
     """The wire face's perception process: driver, map and publishing."""
     from multiprocessing.connection import wait
 
-    scheduled = apply(robot.scheduling.perception, "perception process", loop)
     shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), name=shm_name)
     stats_out = SharedText(name=stats_name)
     joints = SharedVector(len(joint_names), name=joints_name)
@@ -271,7 +270,8 @@ def _worker_main(cfg: PerceptionConfig, driver_cfg: Mid360Config, robot: RobotCo
                 shared.write_pose(core.snapshot)
             if now >= next_stats:
                 next_stats = now + 0.2
-                stats_out.write(json.dumps({**core.stats(), "driver": driver.stats.as_dict(), "scheduling": scheduled,
+                stats_out.write(json.dumps({**core.stats(), "driver": driver.stats.as_dict(),
+                                            "odometry_scheduling": odometry.scheduling,
                                             "connected": connected, "sensor_stale": driver.stale(now),
                                             "torn_reads": shared.torn_reads}))
     finally:
@@ -312,6 +312,7 @@ class PerceptionPipeline:
         self._proc = None
         self._stop = None
         self._worker_gone = False  # its exit logged once
+        self.scheduling: str | None = None  # the worker process's, as set (pimd.scheduling)
 
     # --- faces ----------------------------------------------------------------------
     @classmethod
@@ -339,6 +340,7 @@ class PerceptionPipeline:
         cfg = _with_robot(cfg or PerceptionConfig(), robot)
         driver_cfg = driver_cfg or Mid360Config(frame_period_s=cfg.frame_period_s)
         p = cls(grid, cfg, time.monotonic)
+        loop = LoopScheduling.current()  # this thread's: the control loop's
         n = cfg.map.cells
         p._shared = SharedSnapshot(n, raster_capacity(n, cfg.fill, cfg.map.resolution_m), create=True)
         p._stats = SharedText(create=True)
@@ -348,8 +350,11 @@ class PerceptionPipeline:
         # not a daemon: it has a child of its own (KISS-ICP); it exits when its parent does
         p._proc = ctx.Process(target=_worker_main, name="pimd-perception",
                               args=(cfg, driver_cfg, robot, joint_names, n, p._shared.name, p._stats.name,
-                                    p._joints.name, p._stop, LoopScheduling.current()))
+                                    p._joints.name, p._stop, loop))
         p._proc.start()
+        # set from here, at once: the unit started it SCHED_OTHER, and its imports (seconds of CPU) would
+        # compete as equals with anything else on the computer
+        p.scheduling = apply(robot.scheduling.perception, "perception process", loop, (p._proc.pid,))
         return p
 
     # --- running ----------------------------------------------------------------------
@@ -417,6 +422,7 @@ class PerceptionPipeline:
             text = self._stats.read()
             out.update(json.loads(text) if text else {})
             out["worker_alive"] = self._proc.is_alive()
+            out["scheduling"] = self.scheduling
         if self.last is not None:
             out["age_s"] = round(self.last.age_s, 4) if math.isfinite(self.last.age_s) else None
             out["valid_fraction"] = round(self.last.valid_fraction, 3)

@@ -101,6 +101,11 @@ def _set(data, dotted, value):
     ("safety.state_timeout_s", float("nan"), "'safety.state_timeout_s': nan is not a finite number > 0"),
     ("safety.perception_min_valid", 2.0, "'safety.perception_min_valid': 2.0 is not a number in [0, 1]"),
     ("safety.torque_saturation_ticks", 0, "'safety.torque_saturation_ticks': 0 is not an integer >= 1"),
+    ("safety.overrun_window_late", 200, "'safety.overrun_window_late': 200: the window needs overrun_window_late "
+                                        "<= overrun_window_ticks <= 3000 (got 200 late of 100)"),
+    ("safety.overrun_window_ticks", 10**6, "'safety.overrun_window_ticks': 1000000: the window needs"),
+    ("safety.odometry_velocity_error_mps", -1.0, "'safety.odometry_velocity_error_mps': -1.0 is not a finite number > 0"),
+    ("safety.odometry_velocity_ticks", 0, "'safety.odometry_velocity_ticks': 0 is not an integer >= 1"),
     ("limits.left_knee_joint.velocity", float("nan"), "'limits.left_knee_joint.velocity': nan is not a finite number > 0"),
     ("lidar.pos", [0.0, float("inf"), 0.0], "'lidar.pos': (0.0, inf, 0.0) is not three finite numbers"),
     ("nominal_base_height", 0.0, "'nominal_base_height': 0.0 is not a finite number > 0"),
@@ -110,6 +115,17 @@ def test_values_without_meaning_name_the_field_and_value(tmp_path, h1_data, fiel
     with pytest.raises(ConfigError) as e:
         load_robot_config(_write(tmp_path, h1_data))
     assert str(e.value).startswith(str(tmp_path / "robot.yaml")) and says in str(e.value), str(e.value)
+
+
+def test_a_scheduling_section_is_checked_on_load(tmp_path, h1_data):
+    h1_data["scheduling"] = {"perception": {"priority": 99}}
+    with pytest.raises(ConfigError) as e:
+        load_robot_config(_write(tmp_path, h1_data))
+    assert str(e.value) == (f"{tmp_path / 'robot.yaml'}: field 'scheduling.perception.priority': 99 is not an integer "
+                            "in [1, 98]")
+    h1_data["scheduling"] = {"odometry": {"priority": 30, "cpus": [0]}}
+    sched = load_robot_config(_write(tmp_path, h1_data)).scheduling
+    assert sched.odometry.priority == 30 and sched.odometry.cpus == (0,) and sched.perception.priority == 50
 
 
 def test_a_model_file_that_is_not_there_names_the_field(tmp_path, h1_data):

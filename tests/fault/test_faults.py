@@ -303,8 +303,8 @@ CASES = [
          lambda h: h.heights.clear(), configured("perception_min_valid"), perceptive=True),
     Case("odometry_jump", "odometry_jump", Reaction.STOP, heights_fault(pose_jump_m=0.6),
          lambda h: h.heights.clear(), configured("odometry_jump_m"), perceptive=True),
-    # a registration sliding at 0.6 m/s under a standing robot: a slow drift makes no jump
-    Case("odometry_velocity", "odometry_velocity", Reaction.STOP, heights_fault(velocity_xy=(0.6, 0.0)),
+    # a registration sliding at 1.5 m/s under a standing robot: it makes no jump
+    Case("odometry_velocity", "odometry_velocity", Reaction.STOP, heights_fault(velocity_xy=(1.5, 0.0)),
          lambda h: h.heights.clear(), configured("odometry_velocity_error_mps"),
          lambda h, k: k + h.robot.safety.odometry_velocity_ticks - 1, perceptive=True, window=45),
     Case("overrun_streak", "overrun_streak", Reaction.DAMP, late_clock(True), late_clock(False),
