@@ -10,27 +10,23 @@ SPIN_S = 0.002  # asyncio wakes ~1 ms late at p99 (epoll ms timeouts): sleep to 
 
 
 def settle_memory() -> None:
-    """Collect the start-up's garbage and freeze what is left (imports, model, policy, driver): Python's
-    full collections then pass those objects over. One full collection over them took 75-87 ms on this
-    project's 2-core machine, longer under load, and the recorder's per-tick messages (alive until its
-    writer drains them) brought the first one into the first seconds of a run: a stall of several periods."""
+    """Collect the start-up's garbage and freeze what is left (imports, model, policy): Python's full
+    collections then pass those objects over. One full collection over them took 75-87 ms on this
+    project's 2-core machine when idle, up to 570 ms under load: at any tick of a run, a stall of many
+    periods. For a real-time run, before the driver starts (nothing is commanded yet, no deadline waits)."""
     gc.collect()
     gc.freeze()
 
 
 class RealtimeClock:
     """Tick k's deadline is the first tick's wake-up + k periods (computed, not summed: no drift).
-    `before_start` runs in the first wait, before the schedule starts: the start-up's last work, which
-    no deadline waits for. `time_source` and `sleep` are the wall clock and asyncio's by default; tests
-    give their own."""
+    `time_source` and `sleep` are the wall clock and asyncio's by default; tests give their own."""
 
     def __init__(self, period: float, advance: Callable[[], None] | None = None, *,
-                 before_start: Callable[[], None] | None = settle_memory,
                  time_source: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], Awaitable[None]] = asyncio.sleep):
         self.period = period
         self.advance = advance  # in-process emulator: physics for this period, then wait
-        self.before_start = before_start
         self._time, self._sleep = time_source, sleep
         self.overruns = 0  # wake-ups past their deadline
         self.late_streak = 0  # consecutive ticks that missed their deadline, skipped slots included
@@ -50,11 +46,9 @@ class RealtimeClock:
     async def wait(self) -> None:
         if self.advance is not None:
             self.advance()
-        if self._start is None:
-            if self.before_start is not None:
-                self.before_start()
-            self._start, self._slot = self._time(), 1
         now = self._time()
+        if self._start is None:
+            self._start, self._slot = now, 1
         deadline = self._deadline
         if now > deadline:
             late = now - deadline

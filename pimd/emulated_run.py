@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pimd.clock import LockstepClock, RealtimeClock
+from pimd.clock import LockstepClock, RealtimeClock, settle_memory
 from pimd.drivers.emulated import EmulatedDriver
 from pimd.drivers.emulator import Emulator, EmulatorConfig
 from pimd.heights import GroundTruthHeights
@@ -141,6 +141,8 @@ def run_emulated(robot: RobotConfig, terrain: Terrain, policy: Policy, duration_
             status(lp, emu)
 
     ticks = int(round(duration_s / policy.contract.dt))
+    if realtime:
+        settle_memory()
     try:
         asyncio.run(loop.run(ticks, on_tick))
     finally:

@@ -7,7 +7,7 @@ import json
 import logging
 from pathlib import Path
 
-from pimd.clock import RealtimeClock
+from pimd.clock import RealtimeClock, settle_memory
 from pimd.drivers.base import Driver
 from pimd.errors import PimdError
 from pimd.input_files import read_text
@@ -114,6 +114,7 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
             takeover.track(lp.modes.mode)  # last: the requests this tick's services applied count too
 
         ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
+        settle_memory()
         asyncio.run(loop.run(ticks, on_tick))
         return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)
     finally:  # after the summary: the perception process's figures are read from it

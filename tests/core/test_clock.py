@@ -24,9 +24,9 @@ class FakeTime:
         self.t += s
 
 
-def make_clock(before_start=None) -> tuple[RealtimeClock, FakeTime]:
+def make_clock() -> tuple[RealtimeClock, FakeTime]:
     fake = FakeTime()
-    return RealtimeClock(PERIOD, before_start=before_start, time_source=fake, sleep=fake.sleep), fake
+    return RealtimeClock(PERIOD, time_source=fake, sleep=fake.sleep), fake
 
 
 def run_ticks(clock: RealtimeClock, fake: FakeTime, n: int, stall=lambda k: 0.0) -> list[float]:
@@ -111,21 +111,6 @@ def test_a_late_start_is_not_an_overrun():
     wakes = run_ticks(clock, fake, 5)
     assert clock.overruns == 0 and clock.late_streak == 0
     assert [round((w - wakes[0]) / PERIOD, 3) for w in wakes] == [0, 1, 2, 3, 4]
-
-
-def test_the_start_ups_last_work_runs_before_the_first_deadline():
-    """`before_start` (the daemon's: a full garbage collection) runs in the first wait, 150 ms here:
-    the schedule starts after it, so no tick is late for it."""
-    calls = []
-
-    def settle():
-        calls.append(fake.t)
-        fake.t += 0.15
-
-    clock, fake = make_clock(settle)
-    wakes = run_ticks(clock, fake, 4)
-    assert len(calls) == 1 and clock.overruns == 0 and clock.late_max_s == 0.0
-    assert wakes[0] - calls[0] == pytest.approx(0.15 + PERIOD, abs=5 * READ_S)
 
 
 def test_a_tenth_of_a_second_stall_is_a_streak_of_five():

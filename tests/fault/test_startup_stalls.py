@@ -1,5 +1,5 @@
-"""A 150 ms stall in each start-up step in turn (driver start, recorder start, the work before the
-first deadline, the first state, a passive tick), on the real-time clock over a time source of the
+"""A 150 ms stall in each start-up step in turn (driver start, recorder start, the first state, a
+passive tick), on the real-time clock over a time source of the
 test's own, so each stall is exactly 150 ms however busy the machine: the robot still stands up.
 Only a stall in the stand-up itself, when the robot is commanded to move, latches; the trip line says
 why. (On a robot, one late tick among the first came 100-160 ms late and latched `overrun_streak` in
@@ -45,8 +45,7 @@ def run_with_stall(robot, stand_policy, tmp_path, monkeypatch, step: str):
     def stall() -> None:
         fake.t += STALL_S
 
-    loop.clock = RealtimeClock(loop.clock.period, emu.step_tick, time_source=fake, sleep=fake.sleep,
-                               before_start=stall if step == "before_first_deadline" else None)
+    loop.clock = RealtimeClock(loop.clock.period, emu.step_tick, time_source=fake, sleep=fake.sleep)
     services = DaemonServices("h1", ServicesConfig(recording=RecorderConfig(enabled=True, directory=str(tmp_path))),
                               Notifier({})).start()
     if step == "driver_start":
@@ -80,8 +79,7 @@ def run_with_stall(robot, stand_policy, tmp_path, monkeypatch, step: str):
     return loop
 
 
-@pytest.mark.parametrize("step", ["driver_start", "recorder_start", "before_first_deadline", "first_state",
-                                  "passive_tick"])
+@pytest.mark.parametrize("step", ["driver_start", "recorder_start", "first_state", "passive_tick"])
 def test_a_stall_in_a_start_up_step_does_not_keep_the_robot_from_standing(step, robot, stand_policy, tmp_path,
                                                                           monkeypatch, caplog):
     with caplog.at_level(logging.WARNING, logger="pimd"):
