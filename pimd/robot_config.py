@@ -150,8 +150,8 @@ class SafetyConfig:
     odometry_velocity_ticks: int = 25
     overrun_streak_ticks: int = 5
     # late ticks scattered rather than in a row: this many late wake-ups in the last overrun_window_ticks
-    overrun_window_late: int = 10
-    overrun_window_ticks: int = 100
+    overrun_window_late: int = 25
+    overrun_window_ticks: int = 250
     heartbeat_timeout_s: float = 0.5
     reactions: dict[str, Literal["warn", "stop", "damp"]] = field(default_factory=dict)
 

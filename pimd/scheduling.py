@@ -76,9 +76,9 @@ class LoopScheduling:
 
 
 def apply(task: TaskScheduling, name: str, loop: LoopScheduling, tids: tuple[int, ...] = (0,)) -> str:
-    """Schedule the calling process (0; at its start: threads it starts later inherit this), or the
-    threads `tids` of this one, as `task` says, below `loop`; returns what was set ("fifo 50", "nice -5",
-    ...). Never raises: what cannot be set is logged in one line, naming the setting and why."""
+    """Schedule the calling thread (0), or the threads or child processes `tids` (threads they start
+    later inherit it), as `task` says, below `loop`; returns what was set ("fifo 50", "nice -5", ...).
+    Never raises: what cannot be set is logged in one line, naming the setting and why."""
     if POLICIES["other"] is None or loop.policy is None:
         return "unchanged (no Linux scheduling here)"
     got, why = None, ""

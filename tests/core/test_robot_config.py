@@ -101,8 +101,8 @@ def _set(data, dotted, value):
     ("safety.state_timeout_s", float("nan"), "'safety.state_timeout_s': nan is not a finite number > 0"),
     ("safety.perception_min_valid", 2.0, "'safety.perception_min_valid': 2.0 is not a number in [0, 1]"),
     ("safety.torque_saturation_ticks", 0, "'safety.torque_saturation_ticks': 0 is not an integer >= 1"),
-    ("safety.overrun_window_late", 200, "'safety.overrun_window_late': 200: the window needs overrun_window_late "
-                                        "<= overrun_window_ticks <= 3000 (got 200 late of 100)"),
+    ("safety.overrun_window_late", 300, "'safety.overrun_window_late': 300: the window needs overrun_window_late "
+                                        "<= overrun_window_ticks <= 3000 (got 300 late of 250)"),
     ("safety.overrun_window_ticks", 10**6, "'safety.overrun_window_ticks': 1000000: the window needs"),
     ("safety.odometry_velocity_error_mps", -1.0, "'safety.odometry_velocity_error_mps': -1.0 is not a finite number > 0"),
     ("safety.odometry_velocity_ticks", 0, "'safety.odometry_velocity_ticks': 0 is not an integer >= 1"),

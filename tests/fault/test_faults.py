@@ -311,7 +311,7 @@ CASES = [
          configured("overrun_streak_ticks"), lambda h, k: h.first_tick(k, lambda r: r.late_streak >= h.robot.safety.overrun_streak_ticks)),
     # one late tick in three: never two in a row, so only the window sees it
     Case("overrun_window", "overrun_window", Reaction.DAMP, late_one_in(3), late_one_in(0),
-         configured("overrun_window_late"), window_full, window=40),
+         configured("overrun_window_late"), window_full, window=90),
     Case("driver_bus_error", "driver_bus_error:inj:can0", Reaction.DAMP, driver_fault("bus_error", "inj:can0", 1.0),
          nothing, zero),
     Case("driver_timeout_streak", "driver_timeout_streak:inj:fsa", Reaction.DAMP,
