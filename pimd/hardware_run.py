@@ -4,9 +4,10 @@ from __future__ import annotations
 import asyncio
 import importlib
 import json
+import logging
 from pathlib import Path
 
-from pimd.clock import RealtimeClock
+from pimd.clock import RealtimeClock, settle_memory
 from pimd.drivers.base import Driver
 from pimd.errors import PimdError
 from pimd.input_files import read_text
@@ -15,9 +16,12 @@ from pimd.perception.mid360 import Mid360Config
 from pimd.perception.pipeline import PerceptionPipeline
 from pimd.robot_config import RobotConfig
 from pimd.runtime import Policy
+from pimd.scheduling import LoopScheduling, apply, other_threads
 from pimd.summary import summarize
 from pimd.takeover import TakeoverGuard
 from pimd.typed_config import from_dict
+
+log = logging.getLogger("pimd.hardware")
 
 # robot -> transport -> "module:factory"; factory(robot_cfg, endpoints: dict | None) -> Driver.
 # endpoints None: the robot config's own transport settings (the real robot).
@@ -92,7 +96,13 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
         takeover = TakeoverGuard(robot.robot)  # a restart after a run that left the robot up begins in damp
         takeover.apply(loop)
 
+        loop_sched = LoopScheduling.current()  # this thread's: the loop's
+
         def on_tick(lp: ControlLoop) -> None:
+            if lp.ticks == 1:  # the driver has started its receiving threads (zenoh's, the CAN reader); no deadline yet
+                threads = other_threads()
+                got = apply(robot.scheduling.receivers, f"receivers ({len(threads)} threads)", loop_sched, threads)
+                log.info("the driver's %d receiving threads run at %s", len(threads), got)
             if perception is not None and lp.state is not None:  # the LiDAR's mount moves with the joints
                 perception.set_joints(lp.state.q)
             if sequence is not None:
@@ -104,6 +114,7 @@ def run_hardware(robot: RobotConfig, policy: Policy, duration_s: float | None, *
             takeover.track(lp.modes.mode)  # last: the requests this tick's services applied count too
 
         ticks = None if duration_s is None else int(round(duration_s / policy.contract.dt))
+        settle_memory()
         asyncio.run(loop.run(ticks, on_tick))
         return summarize(loop, None, transport=(eps or {}).get("transport") or transport, hoist_released_s=None)
     finally:  # after the summary: the perception process's figures are read from it

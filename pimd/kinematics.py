@@ -1,5 +1,6 @@
 """Base height above the lowest foot from joint angles and the IMU orientation (forward
-kinematics on the robot's own model): what the daemon knows of its height without odometry.
+kinematics on the robot's own model): what the daemon knows of its height without odometry; and
+the base velocity the stance foot implies, against which the LiDAR odometry's is checked.
 
 A foot is whatever collision geoms its body has (boxes, capsules, spheres, cylinders, meshes:
 a vendor's foot needs no box sole), each reduced to support points with a radius: the lowest
@@ -14,6 +15,7 @@ import numpy as np
 
 from pimd.drivers.mujoco_world import load_spec, qpos_addresses
 from pimd.errors import ConfigError
+from pimd.observation import yaw_of
 from pimd.robot_config import RobotConfig
 from pimd.tick_kernels import load_qpos, lowest_point
 
@@ -89,6 +91,9 @@ class BaseHeight:
         self.point_geom = np.concatenate([np.full(len(p), g, dtype=np.intp) for g, p, _ in support])
         self.points = np.concatenate([p for _, p, _ in support]).reshape(-1)  # (3 k,) in each point's geom frame
         self.radius = np.concatenate([np.full(len(p), r) for _, p, r in support])
+        self.feet = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies],
+                             dtype=np.intp)
+        self.base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
         self._bind_views()
 
     # views on MjData's buffers, fixed for the MjData's lifetime: a copy binds its own
@@ -110,6 +115,37 @@ class BaseHeight:
         load_qpos(qpos, quat_wxyz, q, self.hw_idx, self.qadr)
         mujoco.mj_kinematics(self.model, self.data)
         return float(qpos[2]) - lowest_point(self._xmat, self._xpos, self.point_geom, self.points, self.radius)
+
+    def foot_offsets(self) -> np.ndarray:
+        """(feet, 3): each foot body from the base, in the IMU's world axes, at the last call's pose."""
+        xpos = self.data.xpos
+        return xpos[self.feet] - xpos[self.base]
+
+
+class StanceVelocity:
+    """The base's horizontal velocity if the stance foot (the lower one) stands still on the ground:
+    minus the change of its offset from the base (BaseHeight's kinematics of the measured joints and
+    IMU orientation) per tick, in the base's heading frame (x forward, yaw removed), low-passed over
+    `tau_s`. `update` once a tick after BaseHeight's call; a tick left out starts it afresh."""
+
+    def __init__(self, height: BaseHeight, period: float, tau_s: float = 0.1):
+        self.height, self.period, self.alpha = height, period, min(1.0, period / tau_s)
+        self.xy = (0.0, 0.0)
+        self._prev: np.ndarray | None = None
+        self._tick = -2
+
+    def update(self, quat_wxyz: np.ndarray, tick: int) -> None:
+        d = self.height.foot_offsets()
+        if tick == self._tick + 1 and self._prev is not None:
+            k = int(np.argmin(d[:, 2]))
+            vx, vy = (self._prev[k, :2] - d[k, :2]) / self.period
+            yaw = yaw_of(quat_wxyz)
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y = self.xy
+            self.xy = (x + self.alpha * (c * vx + s * vy - x), y + self.alpha * (c * vy - s * vx - y))
+        else:
+            self.xy = (0.0, 0.0)
+        self._prev, self._tick = d.copy(), tick
 
 
 def _off_the_leg_chains(model: mujoco.MjModel, foot_bodies, where: str) -> list[str]:

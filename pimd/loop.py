@@ -13,7 +13,7 @@ import numpy as np
 
 from pimd.drivers.base import Driver, JointCommand, RobotState
 from pimd.heights import HeightEncoder, HeightSample
-from pimd.kinematics import BaseHeight
+from pimd.kinematics import BaseHeight, StanceVelocity
 from pimd.modes import Mode, ModeMachine
 from pimd.observation import ActionMap, JointMap, Observer
 from pimd.operator_commands import VelocityLimits
@@ -68,6 +68,7 @@ class ControlLoop:
         self.modes = ModeMachine(robot, c, hw)
         self.safety = Safety(robot, hw)
         self.base_height = BaseHeight(robot, hw)
+        self.stance_velocity = StanceVelocity(self.base_height, c.dt)
         self.command = np.zeros(3, dtype=np.float32)  # vx, vy, wz
         # every source's velocity within one envelope (the operator bus's limits): the robot's own remote
         # maps full stick to its own scales, e.g. H1's 1 m/s backward where the policy was trained to 0.5
@@ -151,7 +152,9 @@ class ControlLoop:
             safety.report_joints(i_lim, i_vel, s.q, s.dq, ticks)
             if mode in OBSERVED:  # on the hoist the feet may hang in the air
                 safety.check_base_height(self.base_height(s.q, s.imu.quat), ticks)
-        safety.check_overruns(self.clock.late_streak, ticks)
+                self.stance_velocity.update(s.imu.quat, ticks)
+        clock = self.clock
+        safety.check_overruns(clock.late_streak, clock.overruns, ticks, mode.value if mode in UNGUARDED else None)
         if safety.reaction == Reaction.DAMP and modes.mode != Mode.DAMP:
             modes.enter(Mode.DAMP, now, str(safety.latched))
         policy_q, t_inf = self._policy_step(s)
@@ -216,6 +219,7 @@ class ControlLoop:
                 self._await_heights(h, finite)
             else:
                 safety.check_heights(h.age_s, h.valid_fraction, h.pose_jump_m, ticks)
+                safety.check_odometry_velocity(h.velocity_xy, self.stance_velocity.xy, ticks)
                 if not finite:  # a broken height source: no step on it (a stop, as for stale heights)
                     obs_ok = (safety.check_shape("heights", h.z, self._heights_shape, ticks, "perception_invalid")
                               and safety.check_finite("heights", np.append(h.z, h.base_z), ticks, "perception_invalid"))
@@ -248,6 +252,8 @@ class ControlLoop:
         """Run `ticks` ticks (None: until a stop signal); `on_tick(loop)` after each (scripts, status line). Never raises
         out of a tick: an unexpected error damps the robot and is logged."""
         self.driver.start()
+        if self.ticks == 0:
+            self._warm_up()
         self.started_at = self.clock.now()
         self.stop_requested = False
         stop_signals = _stop_on_signals(self)
@@ -281,6 +287,14 @@ class ControlLoop:
                 self._failed("driver stop", e)
             finally:
                 stop_signals()  # after: a second Ctrl-C must not cut the exit damping short
+
+    def _warm_up(self) -> None:
+        """The first state's compiled checks once on a made-up state, before the first deadline: numba's
+        first call on an array imports numpy.ma (22-48 ms on this project's machine, longer with a busy
+        disk), and the tick that met the first state came that late, in passive."""
+        sf, up = self.safety, np.array([1.0, 0.0, 0.0, 0.0])
+        scan_state(sf.q_low.copy(), np.zeros_like(sf.q_low), up, np.zeros(3), sf.q_low, sf.q_high, sf.dq_max,
+                   np.zeros(3))
 
     def _failed(self, what: str, e: Exception) -> None:
         """An unexpected error: damp, trip once, and log the traceback once per error type (then one

@@ -10,6 +10,7 @@ from typing import Any, Literal
 
 from pimd.errors import ConfigError
 from pimd.input_files import read_text
+from pimd.scheduling import SchedulingConfig
 from pimd.typed_config import check_fields, from_dict, parse_yaml
 
 ROBOTS = ("h1", "gr1")
@@ -31,6 +32,7 @@ class JointLimits:
 
 # past these an observation is no policy's but a typo's, and its buffers would fill the memory
 MAX_GRID_SIDE, MAX_HISTORY = 100, 100
+MAX_OVERRUN_WINDOW = 3000  # ticks (a minute at 50 Hz): beyond it a window sees nothing a streak would not
 
 
 @dataclass(frozen=True)
@@ -118,10 +120,12 @@ class SensorMount:
 
 
 MONITORS = ("state_stale", "nan", "joint_limit", "joint_velocity", "torque_saturation", "fall_tilt", "base_height",
-            "perception_stale", "perception_invalid", "odometry_jump", "overrun_streak", "driver_fault",
+            "perception_stale", "perception_invalid", "odometry_jump", "odometry_velocity", "overrun_streak", "overrun_window",
+            "driver_fault",
             "heartbeat_lost", "estop", "tick_exception", "malformed")
 DEFAULT_REACTIONS = {m: "damp" for m in MONITORS} | {
-    "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "heartbeat_lost": "stop"}
+    "perception_stale": "stop", "perception_invalid": "stop", "odometry_jump": "stop", "odometry_velocity": "stop",
+    "heartbeat_lost": "stop"}
 
 
 @dataclass(frozen=True)
@@ -140,16 +144,33 @@ class SafetyConfig:
     perception_max_age_s: float = 0.5
     perception_min_valid: float = 0.5  # fraction of valid height samples
     odometry_jump_m: float = 0.25
+    # the odometry's horizontal velocity this far from the stance foot's for this many ticks in a row:
+    # a registration sliding along (slow drift makes no jump). On the emulated H1 standing the two were at
+    # most 0.29 m/s apart in lockstep (bench/odometry_velocity.py), 0.32 over the wire, and up to 0.92 (21
+    # ticks above 0.75) over the wire with CPU-bound processes on both cores (the odometry's velocity, not the
+    # legs': late frames), never above 1.0
+    odometry_velocity_error_mps: float = 1.0
+    odometry_velocity_ticks: int = 25
     overrun_streak_ticks: int = 5
+    # late ticks scattered rather than in a row: this many late wake-ups in the last overrun_window_ticks
+    overrun_window_late: int = 25
+    overrun_window_ticks: int = 250
     heartbeat_timeout_s: float = 0.5
     reactions: dict[str, Literal["warn", "stop", "damp"]] = field(default_factory=dict)
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, positive=("state_timeout_s", "max_tilt_rad", "joint_velocity_factor",
-                                                  "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s"),
+                                                  "perception_max_age_s", "odometry_jump_m", "heartbeat_timeout_s",
+                                                  "odometry_velocity_error_mps"),
                      nonneg=("base_height_min", "soft_limit_margin", "joint_limit_margin"),
                      share=("torque_saturation_fraction",), unit=("perception_min_valid",),
-                     count=("torque_saturation_ticks", "overrun_streak_ticks"))
+                     count=("torque_saturation_ticks", "overrun_streak_ticks", "overrun_window_late",
+                            "overrun_window_ticks", "odometry_velocity_ticks"))
+        if not self.overrun_window_late <= self.overrun_window_ticks <= MAX_OVERRUN_WINDOW:
+            name = "overrun_window_late" if self.overrun_window_late > self.overrun_window_ticks else "overrun_window_ticks"
+            raise ConfigError(f"{where}: field '{path}.{name}': {getattr(self, name)}: the window needs "
+                              f"overrun_window_late <= overrun_window_ticks <= {MAX_OVERRUN_WINDOW} (got "
+                              f"{self.overrun_window_late} late of {self.overrun_window_ticks})")
         for name in self.reactions:
             if name not in MONITORS:
                 raise ConfigError(f"{where}: field '{path}.reactions.{name}': unknown monitor (known: {', '.join(MONITORS)})")
@@ -189,6 +210,7 @@ class RobotConfig:
     variant: str | None = None
     variants: dict[str, VariantConfig] = field(default_factory=dict)
     transports: dict[str, dict[str, Any]] = field(default_factory=dict)
+    scheduling: SchedulingConfig = field(default_factory=SchedulingConfig)  # the processes beside the loop
     source: str = ""
 
     @property

@@ -106,8 +106,9 @@ class FaultyPolicy(Policy):
 
 
 class FaultyHeights:
-    """`age_s` / `valid_fraction` / `pose_jump_m` / `z` replace those of each sample while set
-    (a stalled lidar, a mostly empty map, an odometry correction, a source of the wrong grid)."""
+    """`age_s` / `valid_fraction` / `pose_jump_m` / `z` / `velocity_xy` replace those of each sample
+    while set (a stalled lidar, a mostly empty map, an odometry correction, a source of the wrong
+    grid, an odometry sliding along)."""
 
     def __init__(self, inner):
         self.inner = inner
@@ -115,9 +116,10 @@ class FaultyHeights:
         self.valid_fraction: float | None = None
         self.pose_jump_m: float | None = None
         self.z: np.ndarray | None = None
+        self.velocity_xy: tuple[float, float] | None = None  # the odometry's (the inner source has none)
 
     def clear(self) -> None:
-        self.age_s = self.valid_fraction = self.pose_jump_m = self.z = None
+        self.age_s = self.valid_fraction = self.pose_jump_m = self.z = self.velocity_xy = None
 
     def stats(self) -> dict:
         return self.inner.stats()
@@ -127,26 +129,31 @@ class FaultyHeights:
         return HeightSample(z=h.z if self.z is None else self.z, base_z=h.base_z,
                             age_s=h.age_s if self.age_s is None else self.age_s,
                             valid_fraction=h.valid_fraction if self.valid_fraction is None else self.valid_fraction,
-                            pose_jump_m=h.pose_jump_m if self.pose_jump_m is None else self.pose_jump_m)
+                            pose_jump_m=h.pose_jump_m if self.pose_jump_m is None else self.pose_jump_m,
+                            velocity_xy=h.velocity_xy if self.velocity_xy is None else self.velocity_xy)
 
 
 class FaultyClock:
-    """A lockstep clock that reports every tick as late while `late` is set (the late streak
-    and overrun count grow as on a real clock that misses its deadlines)."""
+    """A lockstep clock that reports every tick as late while `late` is set, or one in `late_every`
+    (the late streak and overrun count grow as on a real clock that misses its deadlines)."""
 
     def __init__(self, inner):
         self.inner = inner
         self.period = inner.period
         self.late = False
+        self.late_every = 0  # > 0: every this many waits one is late, the rest on time (never a streak)
         self.overruns = 0
         self.late_streak = 0
+        self.late_max_s = 0.0
+        self._waits = 0
 
     def now(self) -> float:
         return self.inner.now()
 
     async def wait(self) -> None:
         await self.inner.wait()
-        if self.late:
+        self._waits += 1
+        if self.late or (self.late_every and self._waits % self.late_every == 0):
             self.overruns += 1
             self.late_streak += 1
         else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -21,6 +22,7 @@ from fault_harness import Harness, fmt
 from fault_injectors import set_imu, set_joint, stale
 from pimd.drivers.base import Fault
 from pimd.modes import Mode
+from pimd.observation import yaw_of
 from pimd.operator_bus import OperatorBus, OperatorLink
 from pimd.operator_config import OperatorBusConfig
 from pimd.safety import Reaction
@@ -187,6 +189,20 @@ def late_clock(on: bool) -> Callable:
     return switch
 
 
+def late_one_in(n: int) -> Callable:
+    def switch(h: Harness, *_) -> None:
+        h.clock.late_every = n
+
+    return switch
+
+
+def window_full(h: Harness, k: int) -> int | None:
+    """The first tick whose last overrun_window_ticks ticks hold overrun_window_late late ones."""
+    cfg, recs = h.robot.safety, h.records
+    return h.first_tick(k, lambda r: r.overruns - recs[max(r.tick - cfg.overrun_window_ticks, 0)].overruns
+                        >= cfg.overrun_window_late)
+
+
 def driver_fault(kind: str, source: str, value: float) -> Callable[[Harness, np.random.Generator], None]:
     def inject(h: Harness, rng: np.random.Generator) -> None:
         h.driver.faults.append(Fault(source, kind, value, f"injected {kind}"))
@@ -287,8 +303,15 @@ CASES = [
          lambda h: h.heights.clear(), configured("perception_min_valid"), perceptive=True),
     Case("odometry_jump", "odometry_jump", Reaction.STOP, heights_fault(pose_jump_m=0.6),
          lambda h: h.heights.clear(), configured("odometry_jump_m"), perceptive=True),
+    # a registration sliding at 1.5 m/s under a standing robot: it makes no jump
+    Case("odometry_velocity", "odometry_velocity", Reaction.STOP, heights_fault(velocity_xy=(1.5, 0.0)),
+         lambda h: h.heights.clear(), configured("odometry_velocity_error_mps"),
+         lambda h, k: k + h.robot.safety.odometry_velocity_ticks - 1, perceptive=True, window=45),
     Case("overrun_streak", "overrun_streak", Reaction.DAMP, late_clock(True), late_clock(False),
          configured("overrun_streak_ticks"), lambda h, k: h.first_tick(k, lambda r: r.late_streak >= h.robot.safety.overrun_streak_ticks)),
+    # one late tick in three: never two in a row, so only the window sees it
+    Case("overrun_window", "overrun_window", Reaction.DAMP, late_one_in(3), late_one_in(0),
+         configured("overrun_window_late"), window_full, window=90),
     Case("driver_bus_error", "driver_bus_error:inj:can0", Reaction.DAMP, driver_fault("bus_error", "inj:can0", 1.0),
          nothing, zero),
     Case("driver_timeout_streak", "driver_timeout_streak:inj:fsa", Reaction.DAMP,
@@ -431,13 +454,17 @@ def test_warn_only_driver_fault_is_logged_and_control_kept(phase, robot, standin
     assert len(warned) == 2 and "value 7 at tick 10" in warned[0] and "(49 more since tick 10)" in warned[1]
 
 
-OVERRIDES = [("overrun_streak", "warn"), ("perception_stale", "damp"), ("heartbeat_lost", "damp")]
+OVERRIDES = [("overrun_streak", "warn"), ("overrun_window", "warn"), ("perception_stale", "damp"),
+             ("heartbeat_lost", "damp")]
 
 
 @pytest.mark.parametrize("name,reaction", OVERRIDES)
 def test_reaction_is_configurable(name, reaction, robot, standing, policies, caplog):
     case = next(c for c in CASES if c.name == name)
-    robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions={case.name: reaction}))
+    reactions = {case.name: reaction}
+    if name == "overrun_streak":  # every tick late fills the window too
+        reactions["overrun_window"] = reaction
+    robot = dataclasses.replace(robot, safety=dataclasses.replace(robot.safety, reactions=reactions))
     with caplog.at_level(logging.WARNING, logger="pimd"):
         h, cond, _ = run_case(case, Mode.WALK, 1, robot, standing, policies)
     monitor = h.notes.get("monitor", case.monitor)
@@ -452,3 +479,28 @@ def test_reaction_is_configurable(name, reaction, robot, standing, policies, cap
         react = h.reaction_tick(cond, Reaction.DAMP)
         assert react is not None and react - cond <= MAX_LATENCY
         assert logged and "-> damp" in logged[0].getMessage()
+
+
+@pytest.mark.parametrize("phase", [Mode.HOLD, Mode.WALK], ids=["hold", "walk"])
+def test_an_odometry_that_tells_the_truth_does_not_trip_the_velocity_check(phase, robot, standing, perceptive_policy):
+    """The control for 'odometry_velocity': the emulator's true base velocity as the odometry's, the
+    robot shoved (a real velocity for the stance foot to measure): the stance foot's estimate follows
+    it closely, in both directions, and nothing trips."""
+    h = Harness(robot, standing, perceptive_policy, phase, seed=6)
+    errors, speeds = [], []
+
+    def true_velocity(h: Harness) -> None:
+        v, yaw = h.emu.base_lin_vel_world, yaw_of(h.emu.base_quat)
+        c, s = math.cos(yaw), math.sin(yaw)
+        h.heights.velocity_xy = truth = (c * v[0] + s * v[1], c * v[1] - s * v[0])
+        legs = h.loop.stance_velocity.xy
+        errors.append(math.hypot(truth[0] - legs[0], truth[1] - legs[1]))
+        speeds.append(math.hypot(*truth))
+
+    h.every_tick.append(true_velocity)
+    h.at(20, lambda h: h.emu.push((30.0, 20.0, 0.0), ticks=10))
+    h.run(120)
+    assert h.loop.safety.trips == [] and h.records[-1].mode == phase
+    print(f"{phase.value}: true speed max {max(speeds):.3f} m/s, stance foot's error max {max(errors[2:]):.3f} m/s")
+    assert max(speeds) > 0.05  # the shove moved it
+    assert max(errors[2:]) < max(speeds)  # a sign error would be about twice the speed, a turned frame 1.4 times
