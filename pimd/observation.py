@@ -100,6 +100,56 @@ class Observer:
 
 
 
+class BatchStep:
+    """One observation step for a batch of robots, as numpy over the batch: the Observer's arithmetic
+    (push_step's, in its dtypes: commands in float32, q - default in float64 against the float32
+    default, stored as float32, then scaled and clipped in float32), so that the trainer's
+    observations (its student's and a teacher's) are the daemon's. Joint inputs in policy order."""
+
+    def __init__(self, contract: PolicyContract):
+        self.contract = contract
+        self.default = np.asarray(contract.default_joint_pos, dtype=np.float32).astype(np.float64)
+        self.scale = np.concatenate([t.scale_vector() for t in contract.obs_terms])
+        self.clip_value = np.float32(contract.obs_clip)
+        self._omega = 2.0 * math.pi / contract.gait_period if contract.gait_period else 0.0
+
+    def clock(self, t: np.ndarray) -> np.ndarray:
+        """(N, 2) sin, cos of the gait phase at `t` seconds since walk started (Observer.set_phase)."""
+        a = self._omega * np.fmod(np.asarray(t, dtype=np.float64), self.contract.gait_period or 1.0)
+        return np.stack([np.sin(a), np.cos(a)], axis=1)
+
+    def scaled(self, command: np.ndarray, ang_vel: np.ndarray, gravity: np.ndarray, q: np.ndarray, dq: np.ndarray,
+               last_action: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+        """(N, one_step) float32 in contract order, scaled, not yet clipped; `t` (N,) the gait clock's time."""
+        parts = {"commands": np.asarray(command, dtype=np.float32), "base_ang_vel": ang_vel,
+                 "projected_gravity": gravity, "joint_pos": np.asarray(q, dtype=np.float64) - self.default,
+                 "joint_vel": dq, "last_action": np.asarray(last_action, dtype=np.float32)}
+        if self.contract.gait_period is not None:
+            parts["gait_clock"] = self.clock(np.zeros(len(q)) if t is None else t)
+        step = np.concatenate([np.asarray(parts[term.name]).astype(np.float32) for term in self.contract.obs_terms], 1)
+        return step * self.scale
+
+    def clip(self, step: np.ndarray) -> np.ndarray:
+        return np.clip(step, -self.clip_value, self.clip_value)
+
+    def __call__(self, *args, **kw) -> np.ndarray:
+        """The step as the Observer pushes it: scaled and clipped."""
+        return self.clip(self.scaled(*args, **kw))
+
+
+def push_history(history: np.ndarray, step: np.ndarray, newest_first: bool, fresh: np.ndarray) -> None:
+    """(N, H, one_step) histories in contract order, shifted by one with `step` (N, one_step) as the
+    newest; a `fresh` env's (just reset) history is filled with its step, as the Observer's first push."""
+    if newest_first:
+        history[:, 1:] = history[:, :-1].copy()
+        history[:, 0] = step
+    else:
+        history[:, :-1] = history[:, 1:].copy()
+        history[:, -1] = step
+    if fresh.any():
+        history[fresh] = step[fresh][:, None, :]
+
+
 _F4, _F8 = np.dtype(np.float32), np.dtype(np.float64)  # singletons: `is` is the cheap test
 
 

@@ -89,3 +89,16 @@ simulation_dt: 0.002
 control_decimation: 10
 cmd_init: [0.5, 0, 0]
 """
+
+
+def unitree_teacher(folder: Path, seed: int = 0, action_gain: float = 0.3) -> Path:
+    """A synthetic unitree_rl_gym H1 walker (LSTM, held arms, gait clock) exported by pimd-export: the
+    teacher the distillation tests use. A small `action_gain`: the emulated robot stays up under it."""
+    from pimd.export.cli import main
+
+    folder.mkdir(parents=True, exist_ok=True)
+    pt = scripted(UnitreeFormLSTM(), folder / "motion.pt", seed=seed, action_gain=action_gain)
+    (folder / "deploy_real.yaml").write_text(DEPLOY_REAL)
+    assert main([str(pt), "--from", "unitree-rl-gym", "--deploy-config", str(folder / "deploy_real.yaml"),
+                 "--robot", "h1", "-o", str(folder / "teacher"), "--check", "1"]) == 0
+    return folder / "teacher.onnx"

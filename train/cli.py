@@ -4,6 +4,8 @@ OUT/model_<it>.pt, OUT/model_last.pt that pimd-export reads.
   pimd-train --robot h1|gr1 [--iterations N] [--num-envs N] [--out DIR] [--resume CKPT]
              [--terrain flat|curriculum] [--gains policy|stand] [--seed S] [--threads N] [--shadow-him]
              [--time-limit MIN] [--set SECTION.FIELD=VALUE ...]
+             [--teacher POLICY.onnx [--teacher-beta0 B] [--teacher-decay N]]
+`--teacher` distils an exported policy into the PIM student (DAgger) instead of PPO.
 `--set` overrides any field of the training config (pimd/train/config.py), e.g.
 `--set ppo.init_std=0.2 --set env.randomization.push_force=100`; values are read as YAML scalars.
 Exit 0 on success, 2 on bad input (one line on stderr)."""
@@ -44,12 +46,20 @@ def _parser() -> OneLineParser:
                    help="also train a blind HIM estimator on the same data (for bench/estimator_compare.py)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a training-config field (repeatable), e.g. ppo.init_std=0.2")
+    p.add_argument("--teacher", metavar="POLICY.onnx",
+                   help="distil this exported policy (DAgger) instead of PPO: it acts with probability beta early on, "
+                        "the student's action mean learns its action on every state visited")
+    p.add_argument("--teacher-beta0", type=float, default=1.0,
+                   help="the teacher's share of the acting at the start (default 1)")
+    p.add_argument("--teacher-decay", type=int, default=50,
+                   help="iterations over which that share falls linearly to 0 (default 50)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
 
 def run(args: argparse.Namespace) -> None:
-    from pimd.train.config import MAX_ENVS, PLACEMENT, EnvConfig, EstimatorConfig, TrainConfig, with_overrides
+    from pimd.train.config import (MAX_ENVS, PLACEMENT, DaggerConfig, EnvConfig, EstimatorConfig, TrainConfig,
+                                   with_overrides)
     from pimd.output_paths import output_folder
     from pimd.train.runner import Runner
 
@@ -62,9 +72,10 @@ def run(args: argparse.Namespace) -> None:
         raise PimdError(f"--threads {args.threads}: more than 4 per CPU (this process may use {cpus})")
     if args.time_limit is not None and not 0 < args.time_limit < math.inf:  # NaN fails too
         raise PimdError(f"--time-limit {args.time_limit}: needs a finite number of minutes > 0")
+    defaults = _parser().parse_args([])
     if args.resume:
-        defaults = _parser().parse_args([])
-        for flag in ("num_envs", "terrain", "gains", "seed", "save_interval", "shadow_him", "variant"):
+        for flag in ("num_envs", "terrain", "gains", "seed", "save_interval", "shadow_him", "variant", "teacher",
+                     "teacher_beta0", "teacher_decay"):
             if getattr(args, flag) != getattr(defaults, flag):  # it was quietly ignored
                 raise PimdError(f"--{flag.replace('_', '-')} {getattr(args, flag)} with --resume: a resumed run keeps its "
                                 "checkpoint's config")
@@ -87,9 +98,22 @@ def run(args: argparse.Namespace) -> None:
             raise PimdError(f"--threads {args.threads}: needs at least 1")
         if args.save_interval < 0:
             raise PimdError(f"--save-interval {args.save_interval}: needs 0 (a checkpoint at the end only) or more")
+        if args.teacher is None and (args.teacher_beta0, args.teacher_decay) != (defaults.teacher_beta0,
+                                                                     defaults.teacher_decay):
+            raise PimdError("--teacher-beta0/--teacher-decay need --teacher")
+        if not 0.0 <= args.teacher_beta0 <= 1.0:  # NaN fails too
+            raise PimdError(f"--teacher-beta0 {args.teacher_beta0}: needs a probability from 0 to 1")
+        if args.teacher_decay < 1:
+            raise PimdError(f"--teacher-decay {args.teacher_decay}: needs at least 1 iteration")
+        if args.teacher is not None and args.gains != "policy":
+            raise PimdError(f"--gains {args.gains} with --teacher: the student takes the teacher's gains")
         cfg = TrainConfig(robot=args.robot, variant=args.variant, gains=args.gains, iterations=args.iterations, seed=args.seed,
                           save_interval=args.save_interval, torch_threads=args.threads,
                           estimator=dataclasses.replace(EstimatorConfig(), shadow_him=args.shadow_him),
+                          # absolute: a resumed run (from any folder) reloads it and checks its hash
+                          dagger=DaggerConfig(teacher=None if args.teacher is None else os.path.abspath(args.teacher),
+                                              beta0=args.teacher_beta0,
+                                              decay_iters=args.teacher_decay),
                           env=dataclasses.replace(EnvConfig(), num_envs=args.num_envs, terrain=args.terrain,
                                                   nthread=args.threads))
         runner = Runner(with_overrides(cfg, args.set), output_folder(args.out, "--out"), log=not args.quiet)

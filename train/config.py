@@ -169,6 +169,31 @@ class EstimatorConfig:
 
 
 @dataclass(frozen=True)
+class DaggerConfig:
+    """Distillation from a teacher policy (DAgger): the teacher acts with probability beta, which falls
+    linearly from beta0 to 0 over decay_iters iterations, the student otherwise; the student's action
+    mean is pulled to the teacher's action on the states visited, the newest `buffer` of them
+    (train/dagger.py)."""
+
+    teacher: str | None = None  # an exported .onnx with its contract; None: PPO from scratch
+    beta0: float = 1.0
+    decay_iters: int = 50
+    learning_rate: float = 1e-3
+    epochs: int = 5
+    minibatches: int = 4
+    max_grad_norm: float = 1.0
+    # samples kept (DAgger's aggregated data, the newest): each update's minibatches are drawn from all of them
+    buffer: int = 16384
+
+    def validate(self, where: str, path: str) -> None:
+        check_fields(self, where, path, unit=("beta0",), count=("decay_iters", "epochs", "minibatches", "buffer"),
+                     positive=("learning_rate", "max_grad_norm"))
+
+    def beta(self, iteration: int) -> float:
+        return self.beta0 * max(0.0, 1.0 - iteration / self.decay_iters)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     robot: Literal["h1", "gr1"] = "gr1"
     variant: str | None = None
@@ -189,13 +214,15 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
 
     def validate(self, where: str, path: str) -> None:
         check_fields(self, where, path, count=("iterations", "torch_threads"),
                      counts0=("action_curriculum_iters", "save_interval"))
         batch = self.env.num_envs * self.ppo.steps_per_env
         for name, mb in (("ppo.minibatches", self.ppo.minibatches),
-                         ("estimator.minibatches", self.estimator.minibatches)):
+                         ("estimator.minibatches", self.estimator.minibatches),
+                         ("dagger.minibatches", self.dagger.minibatches)):
             if batch < mb:
                 raise ConfigError(f"{where}: field '{name}': {mb} minibatches of a {batch}-sample batch "
                                   f"(env.num_envs x ppo.steps_per_env) leave some empty")

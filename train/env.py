@@ -1,9 +1,11 @@
 """N robots as one batch: actions -> PD targets -> one control period of physics -> observations,
 rewards, terminations, resets. Everything is a numpy operation over the batch.
 
-Observations follow the policy contract exactly as the daemon builds them (pimd.observation):
-one step = commands, base angular velocity, projected gravity, q - q_default, dq, last action,
-scaled and clipped; history in the contract's order, filled with the first step after a reset; heights
+Observations follow the policy contract exactly as the daemon builds them (pimd.observation's
+BatchStep, the Observer's arithmetic): one step = the contract's terms (commands, base angular
+velocity, projected gravity, q - q_default, dq, last action, and the gait clock of the time since
+the episode started where the contract has one), scaled and clipped; history in the contract's
+order, filled with the first step after a reset; heights
 encoded with HeightGrid's offset, clip and scale. Joint targets = default + scale * clip(a),
 inside the soft limits (as the daemon's ActionMap), and inside the action curriculum's range."""
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pimd.errors import ConfigError
+from pimd.observation import BatchStep, push_history
 from pimd.perception.sampler import FillConfig
 from pimd.train import rewards as R
 from pimd.train.config import EnvConfig
@@ -90,7 +93,7 @@ class TrainEnv:
         self.q_idx, self.v_idx = world.qpos_adr[pa], world.dof_adr[pa]
         self.default = np.asarray(c.default_joint_pos)
         self.scale = np.asarray(c.action_scale)
-        self.obs_scale = np.concatenate([t.scale_vector() for t in c.obs_terms]).astype(np.float32)
+        self.step_obs = BatchStep(c)
         rob = world.robot
         margin = rob.safety.soft_limit_margin
         lo = np.array([rob.limits[j].lower for j in names])
@@ -123,9 +126,9 @@ class TrainEnv:
     def _noise_vector(self) -> np.ndarray:
         nz = self.cfg.obs_noise
         per = {"commands": 0.0, "base_ang_vel": nz.ang_vel, "projected_gravity": nz.gravity,
-               "joint_pos": nz.joint_pos, "joint_vel": nz.joint_vel, "last_action": 0.0}
+               "joint_pos": nz.joint_pos, "joint_vel": nz.joint_vel, "last_action": 0.0, "gait_clock": 0.0}
         v = np.concatenate([np.full(t.dim, per[t.name]) for t in self.contract.obs_terms])
-        return (v * self.obs_scale).astype(np.float32)
+        return (v * self.step_obs.scale).astype(np.float32)
 
     def _critic_mirror(self) -> tuple[np.ndarray, np.ndarray]:
         m, o = self.mirror, self.one_step
@@ -193,6 +196,7 @@ class TrainEnv:
         self.rng.bit_generator.state = st["rng"]
         self.action_range = float(st["action_range"])
         self.backend.set_params(np.arange(self.N), self.friction, self.added_mass, self.strength)
+        self.kin = self._kinematics()
 
     # --- resets ----------------------------------------------------------------------------------
     def reset_all(self) -> Obs:
@@ -374,12 +378,16 @@ class TrainEnv:
             feet_vel=sd[:, lay.foot_vel].reshape(N, 2, 3), feet_force=force, contact=contact,
             first_contact=contact & ~self.contact_prev, yaw=kin["yaw"], dt=self.dt)
 
+    def clock_time(self) -> np.ndarray:
+        """(N,) seconds since each env's episode started: its gait clock's time (the daemon's, since walk started)."""
+        return self.episode_len * self.dt
+
     def _one_step(self, kin: dict, noise: bool) -> np.ndarray:
-        o = np.concatenate([self.commands, kin["ang_vel"], kin["gravity"], kin["q"] - self.default, kin["dq"],
-                            self.actions], axis=1).astype(np.float32) * self.obs_scale
+        o = self.step_obs.scaled(self.commands, kin["ang_vel"], kin["gravity"], kin["q"], kin["dq"], self.actions,
+                                 self.clock_time())
         if noise:
             o += self.noise * self.rng.uniform(-1, 1, o.shape).astype(np.float32)
-        return np.clip(o, -self.contract.obs_clip, self.contract.obs_clip)
+        return self.step_obs.clip(o)
 
     def terrain_heights(self, kin: dict, noisy: bool) -> np.ndarray:
         """(N, n_heights) terrain z at the grid points around each base (yaw-aligned)."""
@@ -413,17 +421,11 @@ class TrainEnv:
         return (np.clip(z - base_z[:, None] - g.offset, -g.clip, g.clip) * g.scale).astype(np.float32)
 
     def _observe(self, kin: dict) -> Obs:
+        self.kin = kin  # the state the observations describe (a teacher's observation reads it too)
         step = self._one_step(kin, noise=True)
         h = self.history
-        if self.contract.history_order == "newest_first":
-            h[:, 1:] = h[:, :-1].copy()
-            h[:, 0] = step
-        else:  # the order the contract (and so the daemon's Observer and the actor's current_obs) reads
-            h[:, :-1] = h[:, 1:].copy()
-            h[:, -1] = step
-        if self.fresh.any():
-            h[self.fresh] = step[self.fresh][:, None, :]
-            self.fresh[:] = False
+        push_history(h, step, self.contract.history_order == "newest_first", self.fresh)
+        self.fresh[:] = False
         base_z = kin["pos"][:, 2]
         heights = self._encode(self.terrain_heights(kin, noisy=True), base_z)
         clean_h = self._encode(self.terrain_heights(kin, noisy=False), base_z)

@@ -4,8 +4,8 @@ Joints: each joint maps to its left/right partner (or itself) with a sign. The s
 from the model: mirroring a rotation about world axis a gives a rotation by the same angle about
 -S a (S = diag(1, -1, 1)), so a partner whose axis is -S a keeps the sign (pitch joints) and one
 whose axis is +S a flips it (roll and yaw joints). Observations: commands (vx, -vy, -wz), angular
-velocity (-wx, wy, -wz), gravity (gx, -gy, gz), joint terms by the joint map. Heights: the
-grid's y index reversed."""
+velocity (-wx, wy, -wz), gravity (gx, -gy, gz), joint terms by the joint map, the gait clock half
+a period on (-sin, -cos: the legs' phases swap). Heights: the grid's y index reversed."""
 from __future__ import annotations
 
 import re
@@ -77,7 +77,10 @@ class Mirror:
         perm, sign = joint_mirror(model, contract.joint_names)
         sp, ss, start = [], [], 0
         for t in contract.obs_terms:
-            if t.name in VEC_SIGNS:
+            if t.name == "gait_clock":
+                sp += [start, start + 1]
+                ss += [-1.0, -1.0]
+            elif t.name in VEC_SIGNS:
                 sp += list(range(start, start + 3))
                 ss += list(VEC_SIGNS[t.name])
             else:

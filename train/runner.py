@@ -1,6 +1,8 @@
 """The training loop: collect T steps from N envs, PPO update (estimator frozen), then the
 estimator update on the same trajectories; action curriculum, CSV log, progress line,
-checkpoints that pimd-export reads and that resume a run exactly."""
+checkpoints that pimd-export reads and that resume a run exactly. With a teacher (dagger.teacher)
+the PPO update is DAgger's instead: the teacher acts with a decaying probability, the student
+otherwise, and the student's action mean learns the teacher's action on every state visited."""
 from __future__ import annotations
 
 import csv
@@ -22,11 +24,13 @@ from pimd.export.networks import HimEstimator, PimActorCritic, PimDims
 from pimd.robot_config import load_robot_config
 from pimd.runtime import torch_archive_kind
 from pimd.train.config import TrainConfig, with_overrides
+from pimd.train.dagger import Distiller
 from pimd.train.env import Obs, TrainEnv
 from pimd.train.estimator import EstimatorTrainer
 from pimd.train.fast_elu import use_fast_elu
 from pimd.train.ppo import PPO, Storage
 from pimd.train.precision import check, native_bf16, use_bf16_hidden
+from pimd.train.teacher import BatchedTeacher, file_sha256, load_teacher_policy, student_contract
 from pimd.train.tiles import build_terrain_world
 from pimd.train.world import build_train_world
 from pimd.typed_config import from_dict, to_dict
@@ -35,7 +39,7 @@ TRAIN_STATE_KEY = "pimd_train_state"
 LOG_COLUMNS = ("iteration", "wall_s", "cpu_s", "samples", "iters_per_s", "samples_per_s", "mean_reward", "mean_episode_length",
                "terrain_level", "action_range", "estimator_vel_loss", "estimator_swap_loss", "him_vel_loss",
                "surrogate", "value", "entropy", "sym_policy", "sym_value", "kl", "learning_rate", "action_std",
-               "collect_s", "learn_s")
+               "collect_s", "learn_s", "teacher_beta", "teacher_share", "distill_loss", "distill_loss_fit")
 # plus one column per reward term: its mean weighted value per second over the episodes ended in the iteration
 
 
@@ -83,6 +87,10 @@ class Runner:
         torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
         robot = load_robot_config(cfg.robot, cfg.variant)
         self.contract = PolicyContract.for_robot(robot, "pim", gains=cfg.gains)
+        teacher = None
+        if cfg.dagger.teacher is not None:
+            teacher = load_teacher_policy(cfg.dagger.teacher, robot)
+            self.contract = student_contract(self.contract, teacher.contract, f"--teacher {cfg.dagger.teacher}")
         terrain = build_terrain_world(cfg.env.terrain, levels=cfg.env.terrain_levels)
         self.world = build_train_world(robot, terrain, self.contract, timestep=cfg.env.physics_dt)
         self.env = TrainEnv(self.world, cfg.env, seed=cfg.seed)
@@ -100,6 +108,16 @@ class Runner:
         T, N = cfg.ppo.steps_per_env, cfg.env.num_envs
         self.storage = Storage.empty(T, N, c.obs_history_dim, c.n_heights, e.critic_dim, c.n_actions, c.one_step_dim,
                                      device=self.device)
+        self.teacher = self.distiller = None
+        if teacher is not None:
+            self.teacher = BatchedTeacher(teacher, c, robot, N)
+            self.teacher_record = {"path": str(cfg.dagger.teacher), "sha256": file_sha256(cfg.dagger.teacher),
+                                   "contract": teacher.contract.to_json(), "beta0": cfg.dagger.beta0,
+                                   "decay_iters": cfg.dagger.decay_iters}
+            self.distiller = Distiller(self.model, cfg.dagger, self.device)
+            self.labels = torch.zeros(T, N, c.n_actions, device=self.device)
+            self.label_ok = torch.zeros(T, N, device=self.device)
+            self.teacher_acted = 0
         self.iteration = 0
         self.samples = 0
         self.wall = 0.0
@@ -126,6 +144,8 @@ class Runner:
     # --- one iteration -------------------------------------------------------------------
     def _action_range(self) -> float:
         n = self.cfg.action_curriculum_iters
+        if self.teacher is not None:  # the teacher's targets (its held arms too) are followed as they are
+            return 1.0
         return 1.0 if n <= 0 else min(1.0, self.iteration / n)
 
     def collect(self) -> None:
@@ -138,6 +158,8 @@ class Runner:
         finally:
             torch.set_num_threads(self.cfg.torch_threads)
         s = self.storage
+        if self.teacher is not None:  # no PPO update: no values or returns
+            return
         with torch.no_grad():  # the critic on the whole iteration: no physics runs now, so on all threads
             self.ppo.values(s)
             last = self.model.critic(self._dev(self.obs.critic)).squeeze(-1)
@@ -148,11 +170,20 @@ class Runner:
 
     def _collect(self) -> None:
         s, e, d = self.storage, self.env, self._dev
+        beta = self.cfg.dagger.beta(self.iteration)
+        self.teacher_acted = 0
         for t in range(s.history.shape[0]):
             o = self.obs
             h, hts, cr = d(o.history), d(o.heights), d(o.critic)
             a, lp, mu, sigma = self.ppo.act(h, hts)
-            st = e.step(a.cpu().numpy().astype(np.float64))
+            act = a.cpu().numpy().astype(np.float64)
+            if self.teacher is not None:
+                label, ok = self.teacher.labels(e)
+                self.labels[t], self.label_ok[t] = d(label), d(ok)
+                teach = (torch.rand(e.N) < beta).numpy() & ok
+                act[teach] = label[teach]
+                self.teacher_acted += int(teach.sum())
+            st = e.step(act)
             s.history[t], s.heights[t], s.critic[t], s.actions[t] = h, hts, cr, a
             s.rewards[t], s.dones[t], s.timeouts[t], s.log_probs[t] = d(st.reward), d(st.done), d(st.timeout), lp
             s.mu[t], s.sigma[t] = mu, sigma
@@ -164,8 +195,14 @@ class Runner:
         self.env.action_range = self._action_range()
         self.collect()
         t1 = time.perf_counter()
-        stats = self.ppo.update(self.storage)
         s = self.storage
+        if self.teacher is not None:
+            labels = self.labels.reshape(-1, self.labels.shape[-1])
+            stats = {"teacher_beta": self.cfg.dagger.beta(self.iteration),
+                     "teacher_share": self.teacher_acted / s.rewards.numel(),
+                     **self.distiller.update(s.flat("history"), s.flat("heights"), labels, self.label_ok.reshape(-1))}
+        else:
+            stats = self.ppo.update(s)
         args = (s.flat("history"), s.flat("heights"), s.flat("next_vel"), s.flat("next_target"))
         est = self.est.update(*args)
         him = self.him.update(*args) if self.him is not None else {"vel_loss": float("nan")}
@@ -223,6 +260,8 @@ class Runner:
             episodes = "no episode ended yet"
         else:
             episodes = f"reward {r['mean_reward']:.3f} | ep len {r['mean_episode_length']:.0f}"
+        if self.teacher is not None:
+            episodes += f" | distill loss {r['distill_loss']:.4f} | teacher beta {r['teacher_beta']:.2f}"
         print(f"it {r['iteration']}/{end} | {r['iters_per_s']:.2f} it/s | {r['samples_per_s']:.0f} samples/s | "
               f"{episodes} | level {r['terrain_level']:.2f} | "
               f"est loss {r['estimator_vel_loss']:.4f} | arm/waist range {r['action_range']:.2f}", file=sys.stdout, flush=True)
@@ -244,6 +283,9 @@ class Runner:
         }
         if self.him is not None:
             state["him"] = {"model": self.him.est.state_dict(), "optimizer": self.him.opt.state_dict()}
+        if self.teacher is not None:
+            state["teacher"] = {**self.teacher_record, "state": _to_torch(self.teacher.get_state()),
+                                "distiller": self.distiller.get_state()}
         ck[TRAIN_STATE_KEY] = state
         return ck
 
@@ -278,6 +320,14 @@ class Runner:
         if overrides:
             cfg = with_overrides(cfg, list(overrides))
         r = cls(cfg, out_dir, log=log)
+        if r.teacher is not None:
+            rec = st["teacher"]
+            if r.teacher_record["sha256"] != rec["sha256"]:
+                r.close()
+                raise PimdError(f"--teacher {cfg.dagger.teacher}: not the file {path} was distilled from (sha256 "
+                                f"{r.teacher_record['sha256'][:12]}..., the checkpoint's {rec['sha256'][:12]}...)")
+            r.teacher.set_state(_to_numpy(rec["state"]))
+            r.distiller.set_state(rec["distiller"])
         r.model.load_state_dict(ck["model_state_dict"])
         r.ppo.opt.load_state_dict(ck["optimizer_state_dict"])
         r.est.opt.load_state_dict(ck["estimator_optimizer_state_dict"])

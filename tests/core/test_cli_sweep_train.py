@@ -57,3 +57,61 @@ def test_threads_with_resume_moves_the_run(tmp_path, capsys):
         assert r.cfg.torch_threads == 1 and r.cfg.env.nthread == 1
     finally:
         r.close()
+
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory):
+    from foreign_policies import unitree_teacher
+
+    return unitree_teacher(tmp_path_factory.mktemp("teacher"))
+
+
+def _with_contract(src, dst, edit):
+    """`src` with its embedded contract JSON changed by `edit` (a dict -> None)."""
+    import json
+
+    import onnx
+
+    from pimd.contract import ONNX_CONTRACT_KEY
+
+    model = onnx.load(str(src))
+    for p in model.metadata_props:
+        if p.key == ONNX_CONTRACT_KEY:
+            c = json.loads(p.value)
+            edit(c)
+            p.value = json.dumps(c)
+    onnx.save(model, str(dst))
+    return dst
+
+
+def test_bad_teachers_are_one_line_before_any_work(tmp_path, capsys, teacher):
+    def rename_held(c):
+        c["held_joints"][0]["name"] = "left_wing_joint"
+
+    def drop_held(c):
+        c["held_joints"] = c["held_joints"][:-1]
+
+    stranger = _with_contract(teacher, tmp_path / "stranger.onnx", rename_held)
+    armless = _with_contract(teacher, tmp_path / "armless.onnx", drop_held)
+    pt = teacher.with_suffix(".pt")
+    for robot, argv, says in (
+            ("h1", ["--teacher", str(tmp_path / "none.onnx")],
+             f"--teacher {tmp_path / 'none.onnx'}: policy file not found"),
+            ("gr1", ["--teacher", str(teacher)], "policy is for robot 'h1', config is 'gr1'"),
+            ("h1", ["--teacher", str(stranger)], "policy joint 'left_wing_joint' is not a joint of h1"),
+            ("h1", ["--teacher", str(armless)], "they differ in ['right_elbow_joint']"),
+            ("h1", ["--teacher", str(pt)], "give the .onnx pimd-export wrote beside it"),
+            ("h1", ["--teacher", str(teacher), "--teacher-beta0", "1.5"], "--teacher-beta0 1.5: needs a probability"),
+            ("h1", ["--teacher", str(teacher), "--teacher-decay", "0"], "--teacher-decay 0: needs at least 1"),
+            ("h1", ["--teacher", str(teacher), "--gains", "stand"], "the student takes the teacher's gains"),
+            ("h1", ["--teacher-beta0", "0.5"], "--teacher-beta0/--teacher-decay need --teacher")):
+        out = tmp_path / "run"
+        assert main(["--robot", robot, "--iterations", "1", "--num-envs", "4", "--quiet", "--out", str(out),
+                     *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("pimd-train: ") and says in err and "\n" not in err, err
+        assert not out.exists()
+    ck = tmp_path / "model_last.pt"
+    ck.write_bytes(b"never read: the flags are checked first")
+    assert main(["--resume", str(ck), "--out", str(tmp_path / "b"), "--teacher", str(teacher)]) == 2
+    assert "keeps its checkpoint's config" in capsys.readouterr().err
