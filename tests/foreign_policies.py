@@ -90,6 +90,29 @@ control_decimation: 10
 cmd_init: [0.5, 0, 0]
 """
 
+# Fourier's GR-1 walker's facts in a policy description (docs/policies.md), for FourierFormMLP
+FOURIER_DESCRIPTION = """
+robot: gr1
+joints: [l_hip_roll, l_hip_yaw, l_hip_pitch, l_knee_pitch, l_ankle_pitch,
+         r_hip_roll, r_hip_yaw, r_hip_pitch, r_knee_pitch, r_ankle_pitch]
+default_pose: [0.0, 0.0, -0.2618, 0.5236, -0.2618, 0.0, 0.0, -0.2618, 0.5236, -0.2618]
+kp: [57.0, 43.0, 114.0, 114.0, 15.3, 57.0, 43.0, 114.0, 114.0, 15.3]
+kd: [5.7, 4.3, 11.4, 11.4, 1.53, 5.7, 4.3, 11.4, 11.4, 1.53]
+observation:
+  terms: [{name: base_ang_vel}, {name: projected_gravity}, {name: commands}, {name: joint_pos}, {name: joint_vel},
+          {name: last_action}]
+  clip: 100.0
+action:
+  scale: [1.0]
+  clip: 100.0
+  lower: [-0.44, -1.05, -2.1, -0.44, -1.4, -1.14, -1.05, -2.1, -0.44, -1.4]
+  upper: [1.14, 1.05, 1.05, 2.27, 0.87, 0.44, 1.05, 1.05, 2.27, 0.87]
+hold:
+  l_ankle_roll: {target: 0.0, kp: 100.0, kd: 3.0}
+  r_ankle_roll: {target: 0.0, kp: 100.0, kd: 3.0}
+decimation: 20
+"""
+
 
 def unitree_teacher(folder: Path, seed: int = 0, action_gain: float = 0.3) -> Path:
     """A synthetic unitree_rl_gym H1 walker (LSTM, held arms, gait clock) exported by pimd-export: the
@@ -101,4 +124,17 @@ def unitree_teacher(folder: Path, seed: int = 0, action_gain: float = 0.3) -> Pa
     (folder / "deploy_real.yaml").write_text(DEPLOY_REAL)
     assert main([str(pt), "--from", "unitree-rl-gym", "--deploy-config", str(folder / "deploy_real.yaml"),
                  "--robot", "h1", "-o", str(folder / "teacher"), "--check", "1"]) == 0
+    return folder / "teacher.onnx"
+
+
+def fourier_teacher(folder: Path, seed: int = 0, action_gain: float = 0.3) -> Path:
+    """A synthetic Fourier GR-1 walker (feed-forward, per-joint action bounds, held ankle rolls and the config's
+    rest) exported by pimd-export."""
+    from pimd.export.cli import main
+
+    folder.mkdir(parents=True, exist_ok=True)
+    pt = scripted(FourierFormMLP(), folder / "walk.pt", seed=seed, action_gain=action_gain)
+    (folder / "walk.yaml").write_text(FOURIER_DESCRIPTION)
+    assert main([str(pt), "--from", "torchscript", "--describe", str(folder / "walk.yaml"), "--robot", "gr1",
+                 "-o", str(folder / "teacher"), "--check", "1"]) == 0
     return folder / "teacher.onnx"

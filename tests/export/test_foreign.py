@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from foreign_policies import DEPLOY_MUJOCO, DEPLOY_REAL, FourierFormMLP, UnitreeFormLSTM, scripted
+from foreign_policies import DEPLOY_MUJOCO, DEPLOY_REAL, FOURIER_DESCRIPTION, FourierFormMLP, UnitreeFormLSTM, scripted
 from pimd.contract import PolicyContract
 from pimd.export.cli import main
 from pimd.export.pipeline import SEQUENCE_STEPS
@@ -134,29 +134,6 @@ def test_a_module_that_is_not_what_the_yaml_says_is_one_line(tmp_path, capsys):
 def test_import_flags_that_mean_nothing_are_refused(capsys, args, says):
     code, _, err = export(args, capsys)
     assert code == 2 and says in err and len(err.strip().splitlines()) == 1, err
-
-
-FOURIER_DESCRIPTION = """
-robot: gr1
-joints: [l_hip_roll, l_hip_yaw, l_hip_pitch, l_knee_pitch, l_ankle_pitch,
-         r_hip_roll, r_hip_yaw, r_hip_pitch, r_knee_pitch, r_ankle_pitch]
-default_pose: [0.0, 0.0, -0.2618, 0.5236, -0.2618, 0.0, 0.0, -0.2618, 0.5236, -0.2618]
-kp: [57.0, 43.0, 114.0, 114.0, 15.3, 57.0, 43.0, 114.0, 114.0, 15.3]
-kd: [5.7, 4.3, 11.4, 11.4, 1.53, 5.7, 4.3, 11.4, 11.4, 1.53]
-observation:
-  terms: [{name: base_ang_vel}, {name: projected_gravity}, {name: commands}, {name: joint_pos}, {name: joint_vel},
-          {name: last_action}]
-  clip: 100.0
-action:
-  scale: [1.0]
-  clip: 100.0
-  lower: [-0.44, -1.05, -2.1, -0.44, -1.4, -1.14, -1.05, -2.1, -0.44, -1.4]
-  upper: [1.14, 1.05, 1.05, 2.27, 0.87, 0.44, 1.05, 1.05, 2.27, 0.87]
-hold:
-  l_ankle_roll: {target: 0.0, kp: 100.0, kd: 3.0}
-  r_ankle_roll: {target: 0.0, kp: 100.0, kd: 3.0}
-decimation: 20
-"""
 
 
 def test_described_torchscript_import_and_its_action_bounds(tmp_path, capsys):

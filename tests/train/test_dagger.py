@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from foreign_policies import unitree_teacher
+from foreign_policies import fourier_teacher, unitree_teacher
 from pimd.contract import PolicyContract
 from pimd.errors import PimdError
+from pimd.export.checkpoint import make_checkpoint
+from pimd.export.networks import PimActorCritic, PimDims
 from pimd.export.pipeline import export_policy
 from pimd.observation import ActionMap, Observer
 from pimd.robot_config import load_robot_config
@@ -39,17 +41,44 @@ def test_student_contract_takes_the_teachers_clock_and_gains(teacher_path):
     assert gains["left_knee_joint"] == (200.0, 4.0) and gains["torso_joint"] == (300.0, 3.0)  # driven, held
 
 
-def test_teacher_observation_and_actions_are_the_daemons(teacher_path):
+@pytest.fixture(scope="module")
+def gr1_teacher_path(tmp_path_factory):
+    return fourier_teacher(tmp_path_factory.mktemp("gr1_teacher"))
+
+
+@pytest.fixture(scope="module")
+def pim_teacher_path(tmp_path_factory):
+    """A pimd PIM policy (6 steps of history, heights), untrained, exported from its checkpoint."""
+    folder = tmp_path_factory.mktemp("pim_teacher")
+    c = PolicyContract.for_robot(load_robot_config("h1"), "pim")
+    torch.manual_seed(0)
+    model = PimActorCritic(PimDims(one_step=c.one_step_dim, history_length=c.history_length, n_actions=c.n_actions,
+                                   critic_obs=300, n_heights=c.n_heights), c.history_order)
+    torch.save(make_checkpoint(model, c), folder / "ck.pt")
+    return export_policy(folder / "ck.pt", folder / "teacher").onnx_path
+
+
+TEACHERS = {"unitree": ("h1", "teacher_path", "flat"), "fourier": ("gr1", "gr1_teacher_path", "flat"),
+            "pim": ("h1", "pim_teacher_path", "curriculum")}
+
+
+@pytest.mark.parametrize("form", list(TEACHERS))
+def test_teacher_observation_and_actions_are_the_daemons(form, request):
     """Per env, the daemon's Observer (its joint order by name, clock from the start of walk, last action
-    recorded by its ActionMap) and a policy of its own, against the batched teacher; env 1's episode ends
-    at step 4, where its clock, last action and LSTM state start again."""
-    robot = load_robot_config("h1")
+    recorded by its ActionMap), its height encoding and a policy of its own, against the batched teacher;
+    env 1's episode ends at step 4, where its clock, history, last action and LSTM state start again.
+    unitree_rl_gym's form (H1: LSTM, clock, held arms), Fourier's (GR-1: feed-forward, per-joint action
+    bounds, held ankle rolls), pimd's PIM (H1: 6 steps of history, heights, on the curriculum's tiles)."""
+    robot_name, fixture, terrain = TEACHERS[form]
+    teacher_path = request.getfixturevalue(fixture)
+    robot = load_robot_config(robot_name)
     policy = load_teacher_policy(teacher_path, robot)
     tc = policy.contract
     student = student_contract(PolicyContract.for_robot(robot, "pim"), tc)
     N = 3
-    env = TrainEnv(build_train_world(robot, build_terrain_world("flat"), student),
-                   EnvConfig(num_envs=N, nthread=1, random_initial_episode_len=False), seed=2)
+    env = TrainEnv(build_train_world(robot, build_terrain_world(terrain, levels=2), student),
+                   EnvConfig(num_envs=N, nthread=1, terrain=terrain, terrain_levels=2, random_initial_episode_len=False),
+                   seed=2)
     teacher = BatchedTeacher(policy, student, robot, N)
     env.reset_all()
     env.episode_limit[1] = 4
@@ -73,11 +102,15 @@ def test_teacher_observation_and_actions_are_the_daemons(teacher_path):
             o.set_phase(env.episode_len[k] * env.dt)
             want = o.push(env.commands[k], kin["ang_vel"][k], kin["gravity"][k], kin["q"][k], kin["dq"][k])
             assert np.array_equal(teacher.history[k].reshape(-1), want)
-            q = amap.targets(daemon_policies[k].act(want.copy()), record_into=o.last_action).copy()
+            heights = None
+            if tc.heights is not None:  # the daemon's encoding of the terrain around the base
+                z = env.world.terrain.heightmap.around(kin["pos"], kin["yaw"], tc.heights.points())[k]
+                heights = tc.heights.encode(z, kin["pos"][k, 2])
+            q = amap.targets(daemon_policies[k].act(want.copy(), heights), record_into=o.last_action).copy()
             got = s_default[teacher.idx] + s_scale[teacher.idx] * labels[k, teacher.idx]
             assert np.abs(got - q).max() < 1e-5  # one batched ONNX call against N single ones
             assert np.allclose(s_default[held] + s_scale[held] * labels[k, held], [h.target for h in tc.held_joints])
-        if env.episode_len[1] == 0 and restarted:
+        if env.episode_len[1] == 0 and restarted and tc.gait_period is not None:
             assert teacher.history[1, 0, -2:].tolist() == [0.0, 1.0]  # the clock's phase 0 again
         # the student's own observation, with its clock, is the daemon's too
         student_observer.last_action[:] = env.actions[0]
@@ -85,7 +118,8 @@ def test_teacher_observation_and_actions_are_the_daemons(teacher_path):
         sw = student_observer.one_step_obs(env.commands[0], kin["ang_vel"][0], kin["gravity"][0], kin["q"][0],
                                            kin["dq"][0])
         assert np.array_equal(env._one_step(kin, noise=False)[0], sw)
-        assert np.array_equal(env.mirror.step(sw[None])[0, -2:], -sw[-2:])  # mirrored: the legs' phases swap
+        if student.has_term("gait_clock"):  # mirrored: the legs' phases swap
+            assert np.array_equal(env.mirror.step(sw[None])[0, -2:], -sw[-2:])
         st = env.step(labels + rng.normal(0.0, 0.05, labels.shape))
         restarted += int(st.done[1])
     assert restarted == 1 and not st.done[[0, 2]].any()
