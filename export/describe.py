@@ -17,7 +17,8 @@ def _contract_lines(contract: PolicyContract | None, none_text: str) -> list[str
     return ["contract:"] + ["  " + ln for ln in contract_yaml(contract).splitlines()]
 
 
-def describe_onnx(path: Path) -> str:
+def load_onnx(path: Path):
+    """The checked ONNX model, or one line saying why the file is not one."""
     import onnx
 
     try:
@@ -26,6 +27,11 @@ def describe_onnx(path: Path) -> str:
     except Exception as e:
         first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
         raise ContractError(f"{path}: not a loadable ONNX model ({type(e).__name__}: {first[:120]})") from None
+    return model
+
+
+def describe_onnx(path: Path) -> str:
+    model = load_onnx(path)
 
     def shape(v) -> list:
         return [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]

@@ -17,6 +17,7 @@ import onnx
 
 from pimd.contract import ONNX_CONTRACT_KEY, TERM_DIMS, PolicyContract
 from pimd.errors import ContractError
+from pimd.export.describe import load_onnx
 from pimd.export.artifact import artifact_paths, onnx_metadata
 from pimd.export.description import ActionSpec, ObservationSpec, PolicyDescription, TermSpec
 from pimd.export.parity import BATCH, ParityError, format_report, random_batches, recorded_batches, run_onnx_parity
@@ -58,12 +59,7 @@ class MjlabFile:
 def read_mjlab_onnx(path: Path) -> MjlabFile:
     if not path.is_file():
         raise ContractError(f"{path}: {'is a folder, not' if path.is_dir() else 'not found:'} an mjlab policy (.onnx)")
-    try:
-        model = onnx.load(str(path))
-        onnx.checker.check_model(model)
-    except Exception as e:
-        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
-        raise ContractError(f"{path}: not a loadable ONNX model ({type(e).__name__}: {first[:120]})") from None
+    model = load_onnx(path)
     g = model.graph
     inits = {i.name for i in g.initializer}
     inputs = [i for i in g.input if i.name not in inits]

@@ -46,12 +46,7 @@ def support_points(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, float]:
 
 def foot_geoms(model: mujoco.MjModel, foot_bodies, where: str) -> list[int]:
     """The collision geoms (contype or conaffinity set) on the foot bodies."""
-    feet = set()
-    for b in foot_bodies:
-        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b)
-        if bid < 0:
-            raise ConfigError(f"{where} has no foot body '{b}'")
-        feet.add(bid)
+    feet = set(_body_ids(model, foot_bodies, where))
     geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in feet
              and (model.geom_contype[g] or model.geom_conaffinity[g])]
     if not geoms:
@@ -91,8 +86,7 @@ class BaseHeight:
         self.point_geom = np.concatenate([np.full(len(p), g, dtype=np.intp) for g, p, _ in support])
         self.points = np.concatenate([p for _, p, _ in support]).reshape(-1)  # (3 k,) in each point's geom frame
         self.radius = np.concatenate([np.full(len(p), r) for _, p, r in support])
-        self.feet = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot.model.foot_bodies],
-                             dtype=np.intp)
+        self.feet = np.array(_body_ids(m, robot.model.foot_bodies, f"{robot.model_path}: model"), dtype=np.intp)
         self.base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.model.base_body)
         self._bind_views()
 
@@ -148,13 +142,18 @@ class StanceVelocity:
         self._prev, self._tick = d.copy(), tick
 
 
+def _body_ids(model: mujoco.MjModel, names, where: str) -> list[int]:
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in names]
+    missing = [b for b, i in zip(names, ids) if i < 0]
+    if missing:
+        raise ConfigError(f"{where} has no foot body '{missing[0]}'")
+    return ids
+
+
 def _off_the_leg_chains(model: mujoco.MjModel, foot_bodies, where: str) -> list[str]:
     """Bodies that hang directly off a base -> foot chain without being on one."""
     chain = set()
-    for foot in foot_bodies:
-        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, foot)
-        if b < 0:
-            raise ConfigError(f"{where} has no foot body '{foot}'")
+    for b in _body_ids(model, foot_bodies, where):
         while b > 0:
             chain.add(b)
             b = model.body_parentid[b]
