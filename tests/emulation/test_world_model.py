@@ -54,15 +54,15 @@ def test_a_world_model_without_a_config_joint_is_one_line_and_exit_2(tmp_path: P
     with pytest.raises(ConfigError, match="h1_renamed.xml: model has no joint 'left_knee_joint'"):
         run_emulated(load_robot_config("h1"), make_terrain("flat"), load_policy(POLICIES / "h1_stand.onnx"), 1.0,
                      world_model=world)
-    run = subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "h1", "--emulate", "--world-model", str(world),
+    run = subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "h1", "--emulate", "--world-model", str(world),
                           "--duration", "1"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 2
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "has no joint 'left_knee_joint'" in lines[0], run.stderr
-    run = subprocess.run([sys.executable, "-m", "pimd.cli", "--robot", "h1", "--world-model", str(world)],
+    run = subprocess.run([sys.executable, "-P", "-m", "pimd.cli", "--robot", "h1", "--world-model", str(world)],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "--world-model" in run.stderr and "needs --emulate" in run.stderr
-    run = subprocess.run([sys.executable, "-m", "pimd.drivers.emulate_cli", "--robot", "h1", "--world-model", str(world),
+    run = subprocess.run([sys.executable, "-P", "-m", "pimd.drivers.emulate_cli", "--robot", "h1", "--world-model", str(world),
                           "--duration", "1", "--lidar", "off"], capture_output=True, text=True, timeout=120)
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1 and "has no joint 'left_knee_joint'" in lines[0], run.stderr
