@@ -241,8 +241,9 @@ def export_mjlab(path: str | Path, out_stem: str | Path, *, robot: str, checks: 
     print(format_report(report, f"{path.name} (mjlab, {cfg.robot}) against {onnx_path.name}"))
     if not report["passed"]:
         onnx_path.unlink()
-        raise ParityError(f"{out}: parity failed: max |diff| onnx {report['max_abs_diff']['onnx']:.3g} > "
-                          f"{report['tolerance']:g} (report {report_path}; artifact removed)")
+        raise ParityError(f"{out}: parity failed: max |diff| onnx {report['max_abs_diff']['onnx']:.3g}, "
+                          f"{report['max_scaled_diff']:.3g} relative to max(1, |action|) > {report['tolerance']:g} "
+                          f"(report {report_path}; artifact removed)")
     return MjlabExport(onnx_path, report_path, report, contract)
 
 

@@ -143,7 +143,7 @@ def run_sequence_parity(reference: torch.jit.ScriptModule, contract: PolicyContr
     session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
     report = _contract_report(contract, session, ts_text, tolerance)
     rec = contract.recurrent
-    worst = {"torchscript": 0.0, "onnx": 0.0}
+    worst, scaled = {"torchscript": 0.0, "onnx": 0.0}, 0.0
     for name, seq in sequences.items():
         diff = {"torchscript": 0.0, "onnx": 0.0}
         reference.reset_memory()
@@ -158,9 +158,10 @@ def run_sequence_parity(reference: torch.jit.ScriptModule, contract: PolicyContr
             feed.update(zip(contract.state_inputs, out[1:]))
             diff["torchscript"] = max(diff["torchscript"], _max_diff(eager, ts))
             diff["onnx"] = max(diff["onnx"], _max_diff(eager, out[0]))
+            scaled = max(scaled, _scaled_diff(eager, ts), _scaled_diff(eager, out[0]))
         report["sources"][name] = {"batches": 1, "samples": len(seq), "max_abs_diff": diff}
         worst = {k: max(worst[k], diff[k]) for k in worst}
-    return _finish_report(report, worst, tolerance)
+    return _finish_report(report, worst, scaled, tolerance)
 
 
 def _one_thread(ort):
@@ -192,9 +193,12 @@ def _contracts_read_back(report: dict[str, Any]) -> bool:
     return all(v for k, v in report.items() if k.startswith("contract_in_"))
 
 
-def _finish_report(report: dict[str, Any], worst: dict[str, float], tolerance: float) -> dict[str, Any]:
+def _finish_report(report: dict[str, Any], worst: dict[str, float], scaled: float, tolerance: float) -> dict[str, Any]:
+    """`scaled`: the worst |difference| / max(1, |reference action|), what the tolerance bounds (float32
+    rounding grows with the value: a trained network's raw actions reach 50 on random inputs)."""
     report["max_abs_diff"] = worst
-    report["passed"] = max(worst.values()) <= tolerance and _contracts_read_back(report)
+    report["max_scaled_diff"] = scaled
+    report["passed"] = scaled <= tolerance and _contracts_read_back(report)
     return report
 
 
@@ -205,16 +209,24 @@ def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.nan_to_num(d, nan=np.inf).max(initial=0.0))
 
 
+def _scaled_diff(reference: np.ndarray, b: np.ndarray) -> float:
+    if reference.shape != b.shape:
+        return float("inf")
+    a = reference.astype(np.float64)
+    d = np.abs(a - b.astype(np.float64)) / np.maximum(1.0, np.abs(a))
+    return float(np.nan_to_num(d, nan=np.inf).max(initial=0.0))
+
+
 def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, pt_path: Path,
                sources: dict[str, list[Batch]], tolerance: float = TOLERANCE) -> dict[str, Any]:
-    """Max |difference| per backend and per batch source; `passed` when all are within tolerance
-    and both artifacts carry exactly this contract."""
+    """Max |difference| per backend and per batch source; `passed` when every difference is within
+    tolerance x max(1, |action|) and both artifacts carry exactly this contract."""
     import onnxruntime as ort
 
     scripted, ts_text = _load_script(pt_path)
     session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
     report = _contract_report(contract, session, ts_text, tolerance)
-    worst = {"torchscript": 0.0, "onnx": 0.0}
+    worst, scaled = {"torchscript": 0.0, "onnx": 0.0}, 0.0
     reference.eval()
     for name, batches in sources.items():
         diff = {"torchscript": 0.0, "onnx": 0.0}
@@ -226,10 +238,11 @@ def run_parity(reference: nn.Module, contract: PolicyContract, onnx_path: Path, 
             onnx_out = session.run(list(contract.output_names[:1]), feed)[0]
             diff["torchscript"] = max(diff["torchscript"], _max_diff(eager, ts))
             diff["onnx"] = max(diff["onnx"], _max_diff(eager, onnx_out))
+            scaled = max(scaled, _scaled_diff(eager, ts), _scaled_diff(eager, onnx_out))
         report["sources"][name] = {"batches": len(batches), "samples": int(sum(len(f["obs_history"]) for f in batches)),
                                    "max_abs_diff": diff}
         worst = {k: max(worst[k], diff[k]) for k in worst}
-    return _finish_report(report, worst, tolerance)
+    return _finish_report(report, worst, scaled, tolerance)
 
 
 def format_report(report: dict[str, Any], title: str) -> str:
@@ -239,8 +252,9 @@ def format_report(report: dict[str, Any], title: str) -> str:
                      f"{report.get('reference', 'eager')}: {_diffs(s['max_abs_diff'])}")
     if not _contracts_read_back(report):
         lines.append("  the contract read back from an artifact differs from the one written")
-    lines.append(f"  worst: {_diffs(report['max_abs_diff'])} "
-                 f"(tolerance {report['tolerance']:g}): {'PASS' if report['passed'] else 'FAIL'}")
+    lines.append(f"  worst: {_diffs(report['max_abs_diff'])}; relative to max(1, |action|) "
+                 f"{report['max_scaled_diff']:.3g} (tolerance {report['tolerance']:g}): "
+                 f"{'PASS' if report['passed'] else 'FAIL'}")
     return "\n".join(lines)
 
 
@@ -258,13 +272,14 @@ def run_onnx_parity(original: Path, original_io: tuple[str, str], contract: Poli
     session = ort.InferenceSession(str(onnx_path), _one_thread(ort), providers=["CPUExecutionProvider"])
     report = {**_contract_report(contract, session, None, tolerance), "reference": original.name}
     name_in, name_out = original_io
-    worst = {"onnx": 0.0}
+    worst, scaled = {"onnx": 0.0}, 0.0
     for name, batches in sources.items():
         diff = 0.0
         for feed in batches:
             want = reference.run([name_out], {name_in: feed["obs_history"]})[0]
-            diff = max(diff, _max_diff(want, session.run(list(contract.output_names[:1]), feed)[0]))
+            got = session.run(list(contract.output_names[:1]), feed)[0]
+            diff, scaled = max(diff, _max_diff(want, got)), max(scaled, _scaled_diff(want, got))
         report["sources"][name] = {"batches": len(batches), "samples": int(sum(len(f["obs_history"]) for f in batches)),
                                    "max_abs_diff": {"onnx": diff}}
         worst["onnx"] = max(worst["onnx"], diff)
-    return _finish_report(report, worst, tolerance)
+    return _finish_report(report, worst, scaled, tolerance)

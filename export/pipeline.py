@@ -119,8 +119,9 @@ def finish(module: nn.Module, contract: PolicyContract, out_stem: Path, *, check
         onnx_path.unlink()
         pt_path.unlink()
         w = report["max_abs_diff"]
-        raise ParityError(f"{out_stem}: parity failed: max |diff| torchscript {w['torchscript']:.3g}, onnx {w['onnx']:.3g} "
-                          f"> {report['tolerance']:g} (report {report_path}; artifacts removed)")
+        raise ParityError(f"{out_stem}: parity failed: max |diff| torchscript {w['torchscript']:.3g}, onnx {w['onnx']:.3g}, "
+                          f"{report['max_scaled_diff']:.3g} relative to max(1, |action|) > {report['tolerance']:g} "
+                          f"(report {report_path}; artifacts removed)")
     return ExportResult(onnx_path, pt_path, report_path, report, contract)
 
 

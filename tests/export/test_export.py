@@ -219,3 +219,13 @@ def test_inspect_prints_format_dims_and_contract(kit, capsys):
         assert "robot: gr1" in out and "kind: pim" in out
     assert main(["--inspect", str(kit.tmp / "a.onnx")]) == 0
     assert "input  heights ['batch', 96]" in capsys.readouterr().out
+
+
+def test_the_tolerance_grows_with_the_action_above_1():
+    """float32 rounding grows with the value: a trained network's raw actions reach 50 on random inputs,
+    and 1.7e-5 of difference there is 3e-7 of it; below 1 the bound is absolute."""
+    from pimd.export.parity import TOLERANCE, _scaled_diff
+
+    big, small = np.array([[50.0, -0.2]]), np.array([[0.5, -0.2]])
+    assert _scaled_diff(big, big + [[2e-5, 0.0]]) < TOLERANCE < _scaled_diff(small, small + [[2e-5, 0.0]])
+    assert _scaled_diff(big, big + [[0.0, 2e-5]]) > TOLERANCE  # the small action beside it: absolute
