@@ -97,6 +97,7 @@ class ControlLoop:
         self.heights_ready = heights is None
         self._waiting_logged = -1e9
         self._walk_ticks = -1  # policy steps since walk started (the gait clock); -1: not walking
+        self._clocked = c.gait_period is not None
         self.record_times = False  # benchmarks: keep per-tick compute times
         self.started_at = 0.0
         self.stop_requested = False
@@ -204,7 +205,8 @@ class ControlLoop:
         elif self._walk_ticks < 0:  # each walk starts the gait clock at phase 0 and the network's memory at zero
             self.policy.reset()
             self._walk_ticks = 0
-        self.observer.set_phase(max(self._walk_ticks, 0) * self.contract.dt)
+        if self._clocked:  # phase 0 outside a walk's steps
+            self.observer.set_phase(max(self._walk_ticks, 0) * self.contract.dt)
         if self._walk_ticks >= 0:
             self._walk_ticks += 1
         obs = self.observer.push(command, s.imu.gyro, self.gravity, s.q, s.dq)
