@@ -122,10 +122,8 @@ class PolicyDescription:
             obs_terms=tuple(ObsTerm(t.name, _dim(t.name, n), t.scale) for t in self.observation.terms),
             obs_clip=self.observation.clip, history_length=self.observation.history, history_order="newest_first",
             heights=None, dt=self.dt, decimation=self.decimation,
-            input_names=("obs_history",) + (() if recurrent is None else
-                                            tuple(f"{s}_in" for s in recurrent.state_names)),
-            output_names=("actions",) + (() if recurrent is None else
-                                         tuple(f"{s}_out" for s in recurrent.state_names)),
+            input_names=("obs_history",) + (() if recurrent is None else recurrent.inputs),
+            output_names=("actions",) + (() if recurrent is None else recurrent.outputs),
             gait_period=self.gait_period, recurrent=recurrent, held_joints=tuple(hold),
             action_lower=self.action.lower, action_upper=self.action.upper)
         c.validate(where, "")

@@ -59,6 +59,15 @@ class Recurrent:
     def state_names(self) -> tuple[str, ...]:
         return ("h",) if self.kind == "gru" else ("h", "c")
 
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The network's state inputs (h_in[, c_in]); `outputs` the same state returned."""
+        return tuple(f"{n}_in" for n in self.state_names)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return tuple(f"{n}_out" for n in self.state_names)
+
 
 @dataclass(frozen=True)
 class HeldJoint:
@@ -166,7 +175,7 @@ class PolicyContract:
     @property
     def state_inputs(self) -> tuple[str, ...]:
         """The recurrent state's ONNX inputs (h_in, c_in), none for a feed-forward network."""
-        return () if self.recurrent is None else tuple(f"{n}_in" for n in self.recurrent.state_names)
+        return () if self.recurrent is None else self.recurrent.inputs
 
     def has_term(self, name: str) -> bool:
         return any(t.name == name for t in self.obs_terms)
@@ -217,7 +226,7 @@ class PolicyContract:
         want_inputs += self.state_inputs
         if tuple(self.input_names) != want_inputs:
             raise ContractError(f"{where}: contract input_names {list(self.input_names)} should be {list(want_inputs)}")
-        want_outputs = ("actions",) + tuple(f"{n}_out" for n in (self.recurrent.state_names if self.recurrent else ()))
+        want_outputs = ("actions",) + (self.recurrent.outputs if self.recurrent else ())
         if tuple(self.output_names) != want_outputs:
             raise ContractError(f"{where}: contract output_names {list(self.output_names)} should be {list(want_outputs)}")
         held = [h.name for h in self.held_joints]

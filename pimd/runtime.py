@@ -49,7 +49,7 @@ class OnnxPolicy(Policy):
         self._feed: dict[str, np.ndarray] = {}
         rec = self.contract.recurrent
         # the state the network returns goes back in on the next call: outputs name -> input name
-        self._carry = [] if rec is None else [(f"{n}_out", f"{n}_in") for n in rec.state_names]
+        self._carry = [] if rec is None else list(zip(rec.outputs, rec.inputs))
         self._outputs = list(self.contract.output_names)
         self.reset()
 
